@@ -1,0 +1,1 @@
+"""Offline benchmarks shared by the `companion bench` commands."""

@@ -1,0 +1,1 @@
+"""Command modules for companion.cli (one per command)."""

@@ -1,0 +1,1 @@
+"""Integer linear programmes for coverage and target tracking (thesis Chapter 3)."""

@@ -1,0 +1,1 @@
+"""MAVLink adapter: pymavlink as a codec only, sockets owned by asyncio."""

@@ -1,0 +1,248 @@
+"""Mission profiles: YAML files validated on load (pydantic).
+
+A profile says where the fleet flies (geodetic origin), which system id plays which role, the radio and
+planner settings, the estimator and ILP settings, the endpoints, and for simulation how each vehicle moves.
+:func:`load_profile` raises :class:`~companion.errors.ProfileError` naming the file, the field and what was
+expected, e.g. ``demo.yaml: radio.range_km: Input should be greater than 0 (got -5)``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from companion.errors import ProfileError
+
+PLANNER_ALGORITHMS = ("center_of_mass", "single_hop", "nearest_point", "mid_point", "hybrid", "lookahead")
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Origin(_Model):
+    lat_deg: Annotated[float, Field(ge=-90.0, le=90.0)]
+    lon_deg: Annotated[float, Field(ge=-180.0, le=180.0)]
+    alt_m: float = 0.0
+
+
+class Radio(_Model):
+    range_km: Annotated[float, Field(gt=0.0, allow_inf_nan=False)] = 50.0
+    mode: Literal["single", "multi"] = "multi"
+
+
+class Planner(_Model):
+    algorithm: str = "lookahead"
+    horizon_steps: Annotated[int, Field(ge=0, le=8)] = 4
+    step_s: Annotated[float, Field(gt=0.0)] = 2.0
+    speeds_mps: tuple[float, ...] = (20.0, 30.0, 40.0)
+    heading_changes_deg: tuple[float, ...] = (-30.0, 0.0, 30.0)
+    lookahead_s: Annotated[float, Field(ge=0.0)] = 600.0
+    altitude_m: float = 1000.0
+
+    @field_validator("algorithm")
+    @classmethod
+    def _known_algorithm(cls, v: str) -> str:
+        if v not in PLANNER_ALGORITHMS:
+            raise ValueError(f"unknown algorithm {v!r}; expected one of {', '.join(PLANNER_ALGORITHMS)}")
+        return v
+
+    @field_validator("speeds_mps", "heading_changes_deg")
+    @classmethod
+    def _non_empty(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if not v:
+            raise ValueError("the control set must not be empty")
+        return v
+
+    @field_validator("speeds_mps")
+    @classmethod
+    def _positive_speeds(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if any(not (s > 0.0) for s in v):
+            raise ValueError("speeds must be > 0 m/s")
+        return v
+
+
+class Estimator(_Model):
+    update_period_s: Annotated[float, Field(ge=0.0)] = 30.0
+    sigma_acc_mps2: Annotated[float, Field(gt=0.0)] = 0.3
+    sigma_gps_m: Annotated[float, Field(gt=0.0)] = 3.0
+    sigma_vel_mps: Annotated[float, Field(gt=0.0)] = 0.3
+    noise_scale: Annotated[float, Field(gt=0.0)] = 10.0
+    gate_sigma: Annotated[float, Field(gt=0.0)] = 5.0
+    uncertainty_k_s: Annotated[float, Field(ge=0.0)] = 30.0
+    stale_after_s: Annotated[float, Field(gt=0.0)] = 5.0
+
+
+class Ilp(_Model):
+    enabled: bool = False
+    update_period_s: Annotated[float, Field(gt=0.0)] = 600.0
+    width_km: Annotated[float, Field(gt=0.0)] = 500.0
+    length_km: Annotated[float, Field(gt=0.0)] = 500.0
+    drone_grid_km: Annotated[float, Field(gt=0.0)] = 70.0
+    cover_grid_km: Annotated[float, Field(gt=0.0)] = 10.0
+    r_cov_km: Annotated[float, Field(gt=0.0)] = 100.0
+    r_com_km: Annotated[float, Field(gt=0.0)] = 150.0
+    hops: Annotated[int, Field(ge=1)] = 3
+    formulation: Literal["literal", "compact"] = "compact"
+    solver: Literal["cbc", "highs"] = "cbc"
+    time_limit_s: Annotated[float, Field(gt=0.0)] = 30.0
+
+
+class Start(_Model):
+    x_m: float = 0.0
+    y_m: float = 0.0
+    alt_m: float = 1000.0
+    heading_deg: float = 0.0
+
+
+class GuidedMotion(_Model):
+    kind: Literal["guided"] = "guided"
+
+
+class Chapter5Motion(_Model):
+    """Fly tracker ``index`` of the Chapter 5 scenario generated from seed ``scenario``."""
+
+    kind: Literal["chapter5"] = "chapter5"
+    scenario: Annotated[int, Field(ge=0)]
+    index: Annotated[int, Field(ge=0)]
+
+
+class CsvMotion(_Model):
+    """Fly vehicle ``vehicle`` of a ``t_s,vehicle,x_m,y_m`` CSV (path relative to the profile)."""
+
+    kind: Literal["csv"] = "csv"
+    file: str
+    vehicle: str
+
+
+class RandomWaypointMotion(_Model):
+    kind: Literal["random_waypoint"] = "random_waypoint"
+    speed_kmh: tuple[float, float] = (5.0, 60.0)
+    pause_s: tuple[float, float] = (0.0, 0.0)
+
+
+Motion = Annotated[
+    GuidedMotion | Chapter5Motion | CsvMotion | RandomWaypointMotion, Field(discriminator="kind")
+]
+
+
+class Vehicle(_Model):
+    sysid: Annotated[int, Field(ge=1, le=255)]
+    role: Literal["relay", "tracker", "target"]
+    kind: Literal["fixed_wing", "multirotor", "ground"] = "fixed_wing"
+    autopilot: Literal["ardupilot", "px4"] = "ardupilot"
+    start: Start = Start()
+    min_speed_mps: Annotated[float, Field(ge=0.0)] = 20.0
+    max_speed_mps: Annotated[float, Field(gt=0.0)] = 40.0
+    cruise_speed_mps: Annotated[float, Field(gt=0.0)] = 30.0
+    max_turn_rate_dps: Annotated[float, Field(gt=0.0)] = 15.0
+    motion: Motion = GuidedMotion()
+
+    @model_validator(mode="after")
+    def _speeds_ordered(self) -> Vehicle:
+        if not self.min_speed_mps <= self.cruise_speed_mps <= self.max_speed_mps:
+            raise ValueError("speeds must satisfy min_speed_mps <= cruise_speed_mps <= max_speed_mps")
+        return self
+
+
+class Endpoints(_Model):
+    mavlink: tuple[str, ...] = ("udpin:127.0.0.1:14540",)
+    gcs: str | None = None
+    mqtt: str | None = None
+    tlog: str | None = None
+
+
+class Sim(_Model):
+    connect: str = "udpout:127.0.0.1:14540"
+    speedup: Annotated[float, Field(gt=0.0)] = 1.0
+    duration_s: Annotated[float, Field(gt=0.0)] = 10260.0
+    gps_noise_m: Annotated[float, Field(ge=0.0)] = 3.0
+    vel_noise_mps: Annotated[float, Field(ge=0.0)] = 0.3
+    stream_hz: Annotated[float, Field(gt=0.0)] = 5.0
+    signing_key: str | None = None
+
+
+class Profile(_Model):
+    name: str
+    description: str = ""
+    seed: int = 0
+    origin: Origin
+    radio: Radio = Radio()
+    planner: Planner = Planner()
+    estimator: Estimator = Estimator()
+    ilp: Ilp = Ilp()
+    vehicles: tuple[Vehicle, ...]
+    endpoints: Endpoints = Endpoints()
+    sim: Sim = Sim()
+
+    @model_validator(mode="after")
+    def _roles(self) -> Profile:
+        ids = [v.sysid for v in self.vehicles]
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if dup:
+            raise ValueError(f"system ids must be unique, repeated: {dup}")
+        relays = [v for v in self.vehicles if v.role == "relay"]
+        if len(relays) > 1:
+            raise ValueError("at most one vehicle may have role 'relay'")
+        return self
+
+    # Convenience views ------------------------------------------------------------------------------
+    def by_role(self, role: str) -> tuple[Vehicle, ...]:
+        return tuple(v for v in self.vehicles if v.role == role)
+
+    @property
+    def relay(self) -> Vehicle | None:
+        r = self.by_role("relay")
+        return r[0] if r else None
+
+
+def _format_error(path: str, exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(part) for part in err["loc"])
+        got = err.get("input")
+        shown = "" if isinstance(got, dict | list) else f" (got {got!r})"
+        parts.append(f"{loc or '<top>'}: {err['msg']}{shown}")
+    return f"{path}: " + "; ".join(parts)
+
+
+def parse_profile(data: Any, source: str = "<profile>") -> Profile:
+    """Validate an already-loaded mapping; errors name ``source`` and each bad field."""
+    if not isinstance(data, dict):
+        raise ProfileError(f"{source}: expected a mapping at the top level, got {type(data).__name__}")
+    try:
+        return Profile.model_validate(data)
+    except ValidationError as exc:
+        raise ProfileError(_format_error(source, exc)) from exc
+
+
+def load_profile(path: str | Path) -> Profile:
+    """Read and validate a YAML profile. A bare name (``demo``) is looked up in ``mission_profiles/``."""
+    p = resolve_profile_path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ProfileError(f"{p}: cannot read profile: {exc.strerror or exc}") from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"{p}:{mark.line + 1}" if mark is not None else str(p)
+        raise ProfileError(f"{where}: not valid YAML: {getattr(exc, 'problem', exc)}") from exc
+    return parse_profile(data, str(p))
+
+
+def profiles_dir() -> Path:
+    """The shipped ``mission_profiles/`` directory (next to the package in a source checkout)."""
+    return Path(__file__).resolve().parent.parent / "mission_profiles"
+
+
+def resolve_profile_path(path: str | Path) -> Path:
+    p = Path(path)
+    if p.exists() or p.suffix:
+        return p
+    candidate = profiles_dir() / f"{p.name}.yaml"
+    return candidate if candidate.exists() else p

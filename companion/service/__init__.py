@@ -1,0 +1,1 @@
+"""The live service: MAVLink in, estimator and planner, guidance out."""
