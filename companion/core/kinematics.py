@@ -193,7 +193,7 @@ def point_mass_step(
     max_speed_mps: float,
     max_accel_mps2: float,
 ) -> tuple[float, float, float, float]:
-    """Multirotor / ground vehicle: velocity moves toward the (speed-clamped) command at bounded acceleration."""
+    """Multirotor / ground vehicle: velocity moves toward the speed-clamped command, bounded acceleration."""
     cs = math.hypot(cmd_vx_mps, cmd_vy_mps)
     if cs > max_speed_mps > 0:
         cmd_vx_mps, cmd_vy_mps = cmd_vx_mps * max_speed_mps / cs, cmd_vy_mps * max_speed_mps / cs

@@ -8,6 +8,7 @@ bad CRCs, bad signatures and unknown message ids are counted in :class:`CodecSta
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -43,8 +44,6 @@ def signing_timestamp(now_s: float | None = None) -> int:
 
 def key_from_passphrase(passphrase: str) -> bytes:
     """The 32-byte signing key MAVProxy/QGC derive from a passphrase (SHA-256 of the text)."""
-    import hashlib
-
     return hashlib.sha256(passphrase.encode("utf-8")).digest()
 
 
@@ -113,7 +112,7 @@ class MavCodec:
                     self.stats.bad_signature += 1
                 else:
                     self.stats.bad_data += 1
-                self.stats.count(reason.split(" in msgID")[0][:60])
+                self.stats.count(reason.split(" in msgID", maxsplit=1)[0][:60])
             elif isinstance(msg, mavlink.MAVLink_unknown):
                 self.stats.unknown_id += 1
                 self.stats.count("unknown message id")

@@ -22,7 +22,7 @@ def e7_to_deg(value: int) -> float:
 
 def lat_lon_from_e7(lat_e7: int, lon_e7: int) -> tuple[float, float]:
     """(lat, lon) in degE7 -> degrees; raises ValueError on sentinels or out-of-range values."""
-    if lat_e7 == INT32_MAX or lon_e7 == INT32_MAX:
+    if INT32_MAX in (lat_e7, lon_e7):
         raise ValueError("lat/lon is INT32_MAX (unknown)")
     lat, lon = lat_e7 / 1e7, lon_e7 / 1e7
     if not -90.0 <= lat <= 90.0:
