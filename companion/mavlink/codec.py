@@ -1,22 +1,38 @@
 """MAVLink 2 codec: pymavlink used only to parse bytes into messages and pack messages into bytes.
 
 A :class:`MavCodec` holds the state of one *logical link*: the parser's partial-frame buffer for incoming
-bytes (so use one codec per stream peer: per TCP connection, per UDP source address), the outgoing sequence
-number of the local system, and the optional MAVLink 2 signing key. It never raises on bad input: garbage,
-bad CRCs, bad signatures and unknown message ids are counted in :class:`CodecStats` and dropped.
+bytes (so use one codec per stream peer: per TCP connection, per UDP source address - :class:`PeerCodecs`
+does that bookkeeping), the outgoing sequence number of the local system, and the optional MAVLink 2
+signing key. It never raises on bad input: garbage, bad CRCs, bad signatures and unknown message ids are
+counted in :class:`CodecStats` and dropped.
+
+Where this differs from bare pymavlink, on purpose:
+
+- ``encode`` advances the sequence number (``msg.pack`` alone does not) and keeps the signing timestamp
+  at or after wall time, so a receiver started later does not reject our frames as a stale stream.
+- After a frame fails its CRC / flags check, the parser rescans from the byte after its start marker, so a
+  corrupted length byte cannot swallow the valid frames behind it (pymavlink discards the whole span).
+  Frames with an unknown message id are consumed whole (their CRC cannot be checked without the dialect).
+- Signatures are verified *before* the stream's replay timestamp is recorded; pymavlink records first,
+  so one forged frame with a far-future timestamp would lock the real sender out.
 """
 
 from __future__ import annotations
 
 import hashlib
+import struct
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
+from typing import Any
 
 from companion.mavlink.dialect import MAVLinkMessage, mavlink
 
 # MAVLink 2 signing timestamps count 10 us units since 2015-01-01 00:00:00 UTC.
 _SIGNING_EPOCH_S = 1420070400
+_NEW_STREAM_SLACK = 6000 * 1000  # a new stream may start at most 60 s behind our clock (as pymavlink)
+_SIGNATURE_TIMESTAMP = struct.Struct("<IH")
+_RESCAN_REASONS = ("invalid MAVLink CRC", "invalid incompat_flags", "invalid MAVLink message length")
 
 
 @dataclass(slots=True)
@@ -25,8 +41,8 @@ class CodecStats:
 
     messages: int = 0
     bytes_in: int = 0
-    bad_data: int = 0  # garbage / truncated / bad CRC frames
-    bad_signature: int = 0  # signed with another key, or unsigned while signing is required
+    bad_data: int = 0  # garbage runs / truncated / bad CRC frames
+    bad_signature: int = 0  # signed with another key, replayed, or unsigned while signing is required
     unknown_id: int = 0
     last_error: str = ""
     by_reason: dict[str, int] = field(default_factory=dict)
@@ -34,6 +50,18 @@ class CodecStats:
     def count(self, reason: str) -> None:
         self.by_reason[reason] = self.by_reason.get(reason, 0) + 1
         self.last_error = reason
+
+    def add(self, other: CodecStats) -> None:
+        """Accumulate ``other`` into this one (for totals over several codecs)."""
+        self.messages += other.messages
+        self.bytes_in += other.bytes_in
+        self.bad_data += other.bad_data
+        self.bad_signature += other.bad_signature
+        self.unknown_id += other.unknown_id
+        for reason, n in other.by_reason.items():
+            self.by_reason[reason] = self.by_reason.get(reason, 0) + n
+        if other.last_error:
+            self.last_error = other.last_error
 
 
 def signing_timestamp(now_s: float | None = None) -> int:
@@ -45,6 +73,28 @@ def signing_timestamp(now_s: float | None = None) -> int:
 def key_from_passphrase(passphrase: str) -> bytes:
     """The 32-byte signing key MAVProxy/QGC derive from a passphrase (SHA-256 of the text)."""
     return hashlib.sha256(passphrase.encode("utf-8")).digest()
+
+
+class _MAVLink(mavlink.MAVLink):  # type: ignore[misc]  # pymavlink is untyped for mypy here
+    """pymavlink's parser with the signature checked before the replay timestamp is recorded."""
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        signing = self.signing
+        expected = hashlib.sha256(bytes(signing.secret_key) + bytes(msgbuf[:-6])).digest()[:6]
+        if expected != bytes(msgbuf[-6:]):
+            return False
+        tlow, thigh = _SIGNATURE_TIMESTAMP.unpack_from(msgbuf, len(msgbuf) - 12)
+        timestamp = tlow + (thigh << 32)
+        stream = (msgbuf[-13], srcSystem, srcComponent)  # (link id, system, component)
+        last = signing.stream_timestamps.get(stream)
+        if last is not None:
+            if timestamp <= last:
+                return False  # replayed or reordered frame
+        elif timestamp + _NEW_STREAM_SLACK < signing.timestamp:
+            return False  # a "new" stream from more than a minute ago: a replay
+        signing.stream_timestamps[stream] = timestamp
+        signing.timestamp = max(signing.timestamp, timestamp)
+        return True
 
 
 class MavCodec:
@@ -65,7 +115,7 @@ class MavCodec:
         link_id: int = 0,
         allow_unsigned: Callable[[int], bool] | None = None,
     ) -> None:
-        self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._mav = _MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
         self.stats = CodecStats()
         if signing_key is not None:
@@ -91,39 +141,67 @@ class MavCodec:
     def signing(self) -> bool:
         return self._mav.signing.secret_key is not None
 
+    @property
+    def seq(self) -> int:
+        """The sequence number the next encoded frame will carry (0..255)."""
+        return int(self._mav.seq)
+
+    def reset(self) -> None:
+        """Forget a partial frame (e.g. after a stream reconnects); counters and signing state stay."""
+        self._mav.buf = bytearray()
+        self._mav.buf_index = 0
+        self._mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+
     def decode(self, data: bytes) -> list[MAVLinkMessage]:
         """Bytes -> the complete, valid messages they finish; everything else is counted and dropped."""
-        self.stats.bytes_in += len(data)
-        try:
-            parsed = self._mav.parse_buffer(data)
-        except Exception as exc:  # pymavlink raises assorted types on pathological input
-            self.stats.bad_data += 1
-            self.stats.count(f"parser: {type(exc).__name__}")
-            self._mav.buf = bytearray()
-            self._mav.buf_index = 0
-            return []
-        if not parsed:
-            return []
+        st = self.stats
+        st.bytes_in += len(data)
+        mav = self._mav
         out: list[MAVLinkMessage] = []
-        for msg in parsed:
-            if isinstance(msg, mavlink.MAVLink_bad_data):
-                reason = str(getattr(msg, "reason", "bad data"))
-                if "signature" in reason.lower() or "unsigned" in reason.lower():
-                    self.stats.bad_signature += 1
+        try:
+            msg = mav.parse_char(data)
+            while msg is not None:
+                if isinstance(msg, mavlink.MAVLink_bad_data):
+                    self._bad(msg)
+                elif isinstance(msg, mavlink.MAVLink_unknown):
+                    st.unknown_id += 1
+                    st.count("unknown message id")
                 else:
-                    self.stats.bad_data += 1
-                self.stats.count(reason.split(" in msgID", maxsplit=1)[0][:60])
-            elif isinstance(msg, mavlink.MAVLink_unknown):
-                self.stats.unknown_id += 1
-                self.stats.count("unknown message id")
-            else:
-                self.stats.messages += 1
-                out.append(msg)
+                    st.messages += 1
+                    out.append(msg)
+                msg = mav.parse_char(b"")
+        except Exception as exc:  # pymavlink raises assorted types on pathological input
+            st.bad_data += 1
+            st.count(f"parser: {type(exc).__name__}")
+            self.reset()
         return out
+
+    def _bad(self, msg: Any) -> None:
+        st = self.stats
+        reason = str(getattr(msg, "reason", "bad data"))
+        if "signature" in reason.lower() or "unsigned" in reason.lower():
+            st.bad_signature += 1
+        else:
+            st.bad_data += 1
+        st.count(reason.split(" in msgID", maxsplit=1)[0].split(" 0x", maxsplit=1)[0][:60])
+        data = bytes(msg.data)
+        if len(data) > 1 and reason.startswith(_RESCAN_REASONS):
+            mav = self._mav  # resync: put back everything after this frame's start marker
+            mav.buf = bytearray(data[1:]) + mav.buf[mav.buf_index :]
+            mav.buf_index = 0
+
+    def _before_pack(self) -> None:
+        s = self._mav.signing
+        if s.sign_outgoing and s.secret_key is not None:
+            s.timestamp = max(s.timestamp, signing_timestamp())
 
     def encode(self, msg: MAVLinkMessage) -> bytes:
         """Pack ``msg`` as this codec's system/component with the next sequence number (signed if keyed)."""
-        return bytes(msg.pack(self._mav))
+        self._before_pack()
+        mav = self._mav
+        frame = bytes(msg.pack(mav))
+        mav.seq = (mav.seq + 1) & 0xFF
+        return frame
 
     def encode_as(self, msg: MAVLinkMessage, system_id: int, component_id: int) -> bytes:
         """Pack on behalf of another component of this system (e.g. a sim vehicle's second component)."""
@@ -131,6 +209,52 @@ class MavCodec:
         saved = mav.srcSystem, mav.srcComponent
         mav.srcSystem, mav.srcComponent = system_id, component_id
         try:
-            return bytes(msg.pack(mav))
+            return self.encode(msg)
         finally:
             mav.srcSystem, mav.srcComponent = saved
+
+
+class PeerCodecs:
+    """One parsing :class:`MavCodec` per remote peer, created on first data (frames may span chunks).
+
+    At most ``max_peers`` codecs are kept; a new peer then replaces the least recently *created* one.
+    ``codec_options`` (``signing_key=``, ``allow_unsigned=``) go to every codec.
+    """
+
+    def __init__(
+        self, system_id: int = 255, component_id: int = 190, *, max_peers: int = 256, **codec_options: Any
+    ) -> None:
+        self._ids = (system_id, component_id)
+        self._options = codec_options
+        self._max_peers = max_peers
+        self._codecs: dict[Hashable, MavCodec] = {}
+        self.retired = CodecStats()  # counters of codecs already evicted or forgotten
+
+    def codec(self, peer: Hashable) -> MavCodec:
+        codec = self._codecs.get(peer)
+        if codec is None:
+            if len(self._codecs) >= self._max_peers:
+                self.forget(next(iter(self._codecs)))
+            codec = self._codecs[peer] = MavCodec(*self._ids, **self._options)
+        return codec
+
+    def decode(self, data: bytes, peer: Hashable) -> list[MAVLinkMessage]:
+        codec = self._codecs.get(peer)
+        if codec is None:
+            codec = self.codec(peer)
+        return codec.decode(data)
+
+    def forget(self, peer: Hashable) -> None:
+        codec = self._codecs.pop(peer, None)
+        if codec is not None:
+            self.retired.add(codec.stats)
+
+    def peers(self) -> list[Hashable]:
+        return list(self._codecs)
+
+    def totals(self) -> CodecStats:
+        total = CodecStats()
+        total.add(self.retired)
+        for codec in self._codecs.values():
+            total.add(codec.stats)
+        return total
