@@ -1,0 +1,210 @@
+"""Plane geometry of radio disks: lens areas, chords and smallest enclosing circles (metres).
+
+Everything is numpy-vectorised and exact up to floating-point rounding in every degenerate case.
+
+* :func:`circle_intersection_area` is thesis eq. (4.30), computed as the sum of two circular segments with
+  half-angles from ``atan2`` (not ``arccos``) and a series for ``x - sin x`` at small angles, so a 1 m
+  disk against a 200 km disk keeps full relative precision (the textbook arccos form loses ~6 digits there).
+* Smallest enclosing circles use the support-set property: the smallest enclosing circle (SEC) of a set is
+  the SEC of at most three of its points, and the SEC radius is monotone under inclusion, hence
+  ``radius(P) = max over triples T of P of radius(T)`` and the circle of a maximising triple is the SEC of
+  P. With a closed form for three points this gives an exact, batched SEC for the small sets the planner
+  and the ideal bound use. (No well-kept SEC library ships wheels: ``cyminiball`` is source-only, the
+  pure-Python ``miniball`` is not vectorised, so the closed form lives here.)
+"""
+
+from __future__ import annotations
+
+import math
+from itertools import combinations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from companion.errors import ParameterError
+
+FloatArray = NDArray[np.float64]
+
+_SERIES_BELOW = 0.25  # below this angle x - sin(x) comes from its Taylor series (relative error < 1e-16)
+
+
+def broadcast_flat(*args: ArrayLike) -> tuple[tuple[int, ...], list[FloatArray]]:
+    """Broadcast float arguments together; return the common shape and flat 1-D copies of each."""
+    arrays = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in args))
+    shape = arrays[0].shape if arrays else ()
+    return shape, [np.ravel(a) for a in arrays]
+
+
+def _x_minus_sin(x: FloatArray) -> FloatArray:
+    """``x - sin(x)`` for x in [0, 2 pi] without cancellation at small x."""
+    out = x - np.sin(x)
+    small = x < _SERIES_BELOW
+    if np.any(small):
+        s = x[small]
+        s2 = s * s
+        out[small] = s * s2 * (1 / 6 - s2 * (1 / 120 - s2 * (1 / 5040 - s2 * (1 / 362880 - s2 / 39916800))))
+    return out
+
+
+def _lens_partial(d: FloatArray, r1: FloatArray, r2: FloatArray) -> FloatArray:
+    """Lens area for strictly partial overlap ``|r1 - r2| < d < r1 + r2`` (1-D arrays)."""
+    # 4 x the area of the triangle (centre 1, centre 2, a chord end): chord = k / d.
+    k = np.sqrt((r1 + r2 - d) * (d + r1 - r2) * (d - r1 + r2) * (d + r1 + r2))
+    # d cos(theta_1) * 2 r1 = d^2 + r1^2 - r2^2, written to avoid cancellation when d ~ r2.
+    theta1 = np.arctan2(k, (d - r2) * (d + r2) + r1 * r1)
+    theta2 = np.arctan2(k, (d - r1) * (d + r1) + r2 * r2)
+    area: FloatArray = 0.5 * (r1 * r1 * _x_minus_sin(2.0 * theta1) + r2 * r2 * _x_minus_sin(2.0 * theta2))
+    return area
+
+
+def circle_intersection_area(d_m: ArrayLike, r1_m: ArrayLike, r2_m: ArrayLike) -> FloatArray:
+    """Area (m^2) of the intersection of two disks of radii ``r1_m``, ``r2_m`` with centres ``d_m`` apart.
+
+    Thesis (4.30), broadcast over the arguments. Exact cases: ``d >= r1 + r2`` (disjoint or externally
+    tangent) gives 0; ``d <= |r1 - r2|`` (one disk inside the other, d = 0, a zero radius) gives
+    ``pi * min(r1, r2)^2``. Inputs must be >= 0 (distances and radii); the result is a float array
+    (0-d for scalar inputs), never NaN for finite non-negative inputs.
+    """
+    shape, (d, r1, r2) = broadcast_flat(d_m, r1_m, r2_m)
+    small = np.minimum(r1, r2)
+    out = np.where(d <= np.abs(r1 - r2), math.pi * small * small, 0.0)
+    part = (d > np.abs(r1 - r2)) & (d < r1 + r2)
+    if np.any(part):
+        out[part] = np.minimum(_lens_partial(d[part], r1[part], r2[part]), math.pi * small[part] ** 2)
+    return out.reshape(shape)
+
+
+def circle_chord_length(d_m: ArrayLike, r1_m: ArrayLike, r2_m: ArrayLike) -> FloatArray:
+    """Length (m) of the common chord of two circles, 0 unless they cross (``|r1 - r2| < d < r1 + r2``).
+
+    It is minus the derivative of :func:`circle_intersection_area` with respect to ``d``.
+    """
+    shape, (d, r1, r2) = broadcast_flat(d_m, r1_m, r2_m)
+    out = np.zeros(d.shape)
+    part = (d > np.abs(r1 - r2)) & (d < r1 + r2)
+    if np.any(part):
+        dd, a, b = d[part], r1[part], r2[part]
+        out[part] = np.sqrt((a + b - dd) * (dd + a - b) * (dd - a + b) * (dd + a + b)) / dd
+    return out.reshape(shape)
+
+
+def sec_3(p: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Smallest enclosing circles of batches of three points: ``p`` shaped (..., 3, 2) in metres.
+
+    Returns ``(centre (..., 2), radius (...))``. Closed form: if the triangle is right, obtuse or
+    degenerate (coincident or collinear points) the circle has its longest side as diameter, otherwise it
+    is the circumcircle. Exact up to rounding; no NaN for finite input.
+    """
+    pts = np.asarray(p, dtype=np.float64)
+    if pts.shape[-2:] != (3, 2):
+        raise ParameterError("p", f"expected shape (..., 3, 2), got {pts.shape}")
+    a, b, c = pts[..., 0, :], pts[..., 1, :], pts[..., 2, :]
+    # Side opposite each vertex, squared: s0 = |b - c|^2, s1 = |c - a|^2, s2 = |a - b|^2.
+    s = np.stack([((b - c) ** 2).sum(-1), ((c - a) ** 2).sum(-1), ((a - b) ** 2).sum(-1)], axis=-1)
+    longest = np.argmax(s, axis=-1)
+    s_max = np.take_along_axis(s, longest[..., None], axis=-1)[..., 0]
+    # Endpoints of the longest side are the two vertices other than `longest`.
+    ends = np.array([[1, 2], [2, 0], [0, 1]])[longest]
+    e0 = np.take_along_axis(pts, ends[..., 0, None, None].repeat(2, -1), axis=-2)[..., 0, :]
+    e1 = np.take_along_axis(pts, ends[..., 1, None, None].repeat(2, -1), axis=-2)[..., 0, :]
+    centre = 0.5 * (e0 + e1)
+    radius = 0.5 * np.sqrt(s_max)
+    acute = s.sum(-1) - s_max > s_max  # the two shorter sides squared exceed the longest squared
+    if np.any(acute):
+        # Circumcentre relative to a: solves 2 [u; v] x = [|u|^2; |v|^2] with u = b - a, v = c - a.
+        u, v = (b - a)[acute], (c - a)[acute]
+        den = 2.0 * (u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
+        uu, vv = (u * u).sum(-1), (v * v).sum(-1)
+        ox = (v[:, 1] * uu - u[:, 1] * vv) / den
+        oy = (u[:, 0] * vv - v[:, 0] * uu) / den
+        centre[acute] = a[acute] + np.stack([ox, oy], axis=-1)
+        radius[acute] = np.hypot(ox, oy)
+    return centre, radius
+
+
+def sec_radius_3(p: ArrayLike) -> FloatArray:
+    """Smallest-enclosing-circle radius (m) of batches of three points ``p`` shaped (..., 3, 2)."""
+    return sec_3(p)[1]
+
+
+def _triples(k: int) -> NDArray[np.intp]:
+    return np.array(list(combinations(range(k), 3)), dtype=np.intp).reshape(-1, 3)
+
+
+def sec_batch(p: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Exact smallest enclosing circles of batches of k points, ``p`` shaped (..., k, 2), k >= 1.
+
+    Returns ``(centre (..., 2), radius (...))``. k = 1: the point; k = 2: the midpoint; k >= 3: the circle
+    of the triple with the largest SEC radius (support-set property, see the module docstring). Cost is
+    C(k, 3) closed-form evaluations per set, meant for small k (<= ~30).
+    """
+    pts = np.asarray(p, dtype=np.float64)
+    if pts.ndim < 2 or pts.shape[-1] != 2 or pts.shape[-2] < 1:
+        raise ParameterError("p", f"expected shape (..., k, 2) with k >= 1, got {pts.shape}")
+    k = pts.shape[-2]
+    if k == 1:
+        return pts[..., 0, :].copy(), np.zeros(pts.shape[:-2])
+    if k == 2:
+        diff = pts[..., 0, :] - pts[..., 1, :]
+        return 0.5 * (pts[..., 0, :] + pts[..., 1, :]), 0.5 * np.hypot(diff[..., 0], diff[..., 1])
+    tri = _triples(k)
+    centres, radii = sec_3(pts[..., tri, :])  # (..., C, 2), (..., C)
+    best = np.argmax(radii, axis=-1)
+    centre = np.take_along_axis(centres, best[..., None, None].repeat(2, -1), axis=-2)[..., 0, :]
+    return centre, np.take_along_axis(radii, best[..., None], axis=-1)[..., 0]
+
+
+def _circle_two(p: FloatArray, q: FloatArray) -> tuple[FloatArray, float]:
+    return 0.5 * (p + q), 0.5 * float(np.hypot(*(p - q)))
+
+
+def _inside(c: FloatArray, r: float, q: FloatArray) -> bool:
+    return float(np.hypot(*(q - c))) <= r * (1.0 + 1e-12) + 1e-9
+
+
+def _circumcircle(a: FloatArray, b: FloatArray, c: FloatArray) -> tuple[FloatArray, float]:
+    """Circle through three points; for (near-)collinear points the SEC of the three instead."""
+    u, v = b - a, c - a
+    den = 2.0 * (u[0] * v[1] - u[1] * v[0])
+    uu, vv = float(u @ u), float(v @ v)
+    if abs(den) <= 1e-14 * (uu + vv):
+        centre, radius = sec_3(np.stack([a, b, c]))
+        return centre, float(radius)
+    o = np.array([(v[1] * uu - u[1] * vv) / den, (u[0] * vv - v[0] * uu) / den])
+    return a + o, float(np.hypot(*o))
+
+
+def _circle_with_two(pts: FloatArray, p: FloatArray, q: FloatArray) -> tuple[FloatArray, float]:
+    """SEC of ``pts`` with p and q on its boundary (Welzl's innermost step)."""
+    c, r = _circle_two(p, q)
+    for s in pts:
+        if not _inside(c, r, s):
+            c, r = _circumcircle(p, q, s)
+    return c, r
+
+
+def smallest_enclosing_circle(points: ArrayLike) -> tuple[FloatArray, float]:
+    """Exact smallest enclosing circle of ``points`` (N, 2) in metres: returns ``(centre (2,), radius_m)``.
+
+    N <= 30 uses the vectorised support-triple search (:func:`sec_batch`); larger sets use Welzl's
+    move-to-front algorithm (expected O(N)) in a fixed, seeded order so the result is deterministic.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 1:
+        raise ParameterError("points", f"expected shape (N, 2) with N >= 1, got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ParameterError("points", "must be finite")
+    if pts.shape[0] <= 30:
+        centre, radius = sec_batch(pts)
+        return centre, float(radius)
+    pts = pts[np.random.default_rng(0).permutation(pts.shape[0])]
+    c: FloatArray = pts[0].copy()
+    r = 0.0
+    for i in range(1, pts.shape[0]):
+        if _inside(c, r, pts[i]):
+            continue
+        c, r = pts[i].copy(), 0.0  # pts[i] is on the boundary of the SEC of pts[: i + 1]
+        for j in range(i):
+            if not _inside(c, r, pts[j]):
+                c, r = _circle_with_two(pts[:j], pts[i], pts[j])
+    return c, r
