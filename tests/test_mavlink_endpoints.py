@@ -3,26 +3,32 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import os
 import socket
 from collections.abc import Callable
 
 import pytest
 
 from companion.errors import EndpointError, ParameterError
-from companion.mavlink.codec import MavCodec
+from companion.mavlink.codec import MavCodec, PeerCodecs
 from companion.mavlink.dialect import mavlink
 from companion.mavlink.endpoints import (
     Address,
+    Backoff,
     Endpoint,
     EndpointSpec,
     LossyEndpoint,
     MemoryEndpoint,
+    TcpClientEndpoint,
+    TcpServerEndpoint,
     UdpInEndpoint,
     UdpOutEndpoint,
     create_endpoint,
     open_endpoint,
     parse_endpoint,
 )
+from companion.mavlink.serial_port import SerialEndpoint
 
 Received = list[tuple[bytes, Address]]
 
@@ -347,3 +353,187 @@ def test_lossy_rejects_bad_probability() -> None:
     a, _ = MemoryEndpoint.pair("a", "b")
     with pytest.raises(ParameterError, match="drop"):
         LossyEndpoint(a, drop=1.5)
+
+
+# --- TCP ----------------------------------------------------------------------------------------------
+
+
+def frames_of(n: int, sysid: int = 1) -> list[bytes]:
+    codec = MavCodec(sysid, 1)
+    return [
+        codec.encode(
+            mavlink.MAVLink_global_position_int_message(i, 473977420 + i, 85455940, 500, 20, 1, 2, 3, 9)
+        )
+        for i in range(n)
+    ]
+
+
+async def test_tcpin_and_tcp_client_carry_frames_both_ways() -> None:
+    server_codecs, client_codecs = PeerCodecs(), PeerCodecs()
+    at_server: list[tuple[int, Address]] = []
+    at_client: list[int] = []
+
+    def server_sink(data: bytes, peer: Address) -> None:
+        at_server.extend((m.time_boot_ms, peer) for m in server_codecs.decode(data, peer))
+
+    def client_sink(data: bytes, peer: Address) -> None:
+        at_client.extend(m.time_boot_ms for m in client_codecs.decode(data, peer))
+
+    server = await open_endpoint("tcpin:127.0.0.1:0", server_sink)
+    assert isinstance(server, TcpServerEndpoint) and server.local_address is not None
+    port = server.local_address[1]
+    client = await open_endpoint(f"tcp:127.0.0.1:{port}", client_sink)
+    other = await open_endpoint(f"tcp:127.0.0.1:{port}", lambda d, p: None)
+    try:
+        frames = frames_of(200)
+        for f in frames:
+            assert client.send(f)
+        await wait_for(lambda: len(at_server) == 200)
+        assert [t for t, _ in at_server] == list(range(200))
+        client_addr = at_server[0][1]
+        await wait_for(lambda: len(server.peers()) == 2)
+        assert client_addr in server.peers()
+        assert client.peers() == [("127.0.0.1", port)]
+        for f in frames[:50]:
+            assert server.send(f, client_addr)  # only this client
+        await wait_for(lambda: len(at_client) == 50)
+        assert at_client == list(range(50))
+        assert other.stats.rx_bytes == 0
+        assert server.send(b"x", ("127.0.0.1", 1)) is False  # not a connected client
+        assert server_codecs.totals().bad_data == 0
+    finally:
+        for ep in (client, other, server):
+            await ep.close()
+
+
+async def test_tcp_client_refused_at_start_names_url() -> None:
+    probe = socket.socket()
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    url = f"tcp:127.0.0.1:{port}"
+    with pytest.raises(EndpointError) as info:
+        await open_endpoint(url, lambda d, p: None)
+    assert str(info.value) == f"{url}: cannot connect to 127.0.0.1:{port}: Connection refused"
+
+
+async def test_tcp_client_reconnects_with_backoff_after_server_restart() -> None:
+    got, sink = collector()
+    server = await open_endpoint("tcpin:127.0.0.1:0", sink)
+    assert isinstance(server, TcpServerEndpoint) and server.local_address is not None
+    port = server.local_address[1]
+    client = await open_endpoint(
+        f"tcp:127.0.0.1:{port}", lambda d, p: None, backoff=Backoff(initial_s=0.01, max_s=0.05, seed=1)
+    )
+    assert isinstance(client, TcpClientEndpoint)
+    try:
+        assert client.send(b"one")
+        await wait_for(lambda: len(got) == 1)
+        await server.close()
+        await wait_for(lambda: not client.connected)
+        assert client.send(b"lost") is False  # disconnected: dropped and counted, never raises
+        await asyncio.sleep(0.1)  # a few refused attempts while the server is down
+        assert client.stats.errors >= 2
+        server = await open_endpoint(f"tcpin:127.0.0.1:{port}", sink)
+        await wait_for(lambda: client.connected, timeout_s=3.0)
+        assert client.stats.reconnects == 1
+        assert client.send(b"two")
+        await wait_for(lambda: [d for d, _ in got] == [b"one", b"two"])
+    finally:
+        await client.close()
+        await server.close()
+
+
+async def test_tcp_write_buffer_bound_drops_whole_frames() -> None:
+    listener = socket.socket()
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(1)
+    listener.setblocking(False)
+    port = listener.getsockname()[1]
+    client = await open_endpoint(f"tcp:127.0.0.1:{port}", lambda d, p: None, max_tx_buffer_bytes=4096)
+    loop = asyncio.get_running_loop()
+    peer, _ = await loop.sock_accept(listener)  # accepted, but nobody reads: the buffers fill up
+    try:
+        frames = frames_of(1)
+        sent = 0
+        while client.send(frames[0]):
+            sent += 1
+            assert sent < 200_000, "the write buffer bound never triggered"
+        assert client.stats.tx_dropped == 1
+        received = bytearray()
+        peer.setblocking(False)
+        while len(received) < sent * len(frames[0]):
+            received += await loop.sock_recv(peer, 65536)
+        rx = MavCodec(255, 190)
+        assert len(rx.decode(bytes(received))) == sent and rx.stats.bad_data == 0  # whole frames only
+    finally:
+        peer.close()
+        listener.close()
+        await client.close()
+
+
+# --- serial (a real pty pair) -------------------------------------------------------------------------
+
+
+async def test_serial_over_pty_both_ways() -> None:
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    got, sink = collector()
+    ep = await open_endpoint(f"serial:{path}:115200", sink)
+    assert isinstance(ep, SerialEndpoint) and ep.peers() == [path]
+    try:
+        frames = frames_of(20)
+        os.write(master, b"".join(frames))
+        rx = MavCodec(255, 190)
+        await wait_for(lambda: sum(len(d) for d, _ in got) == sum(map(len, frames)))
+        msgs = [m for d, _ in got for m in rx.decode(d)]
+        assert [m.time_boot_ms for m in msgs] == list(range(20))
+        assert all(p == path for _, p in got)
+        assert ep.send(frames[3])
+        await asyncio.sleep(0.01)
+        assert os.read(master, 4096) == frames[3]
+    finally:
+        await ep.close()
+        os.close(master)
+        os.close(slave)
+
+
+async def test_serial_open_error_names_url_and_reason() -> None:
+    with pytest.raises(EndpointError) as info:
+        await open_endpoint("serial:/dev/ttyNOPE0:57600", lambda d, p: None)
+    assert str(info.value) == (
+        "serial:/dev/ttyNOPE0:57600: cannot open serial device /dev/ttyNOPE0: No such file or directory"
+    )
+
+
+async def test_serial_send_buffer_bound_and_device_loss() -> None:
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    ep = await open_endpoint(path, lambda d, p: None, max_tx_buffer_bytes=2048, backoff=Backoff(0.01, 0.02))
+    assert isinstance(ep, SerialEndpoint)
+    try:
+        frame = frames_of(1)[0]
+        sent = 0
+        while ep.send(frame):  # nobody reads the master: the pty fills, then our bounded buffer
+            sent += 1
+            assert sent < 100_000
+        assert ep.stats.tx_dropped == 1
+        received = bytearray()
+        os.set_blocking(master, False)
+        while len(received) < sent * len(frame):
+            await asyncio.sleep(0.001)
+            with contextlib.suppress(BlockingIOError):
+                received += os.read(master, 65536)
+        rx = MavCodec(255, 190)
+        assert len(rx.decode(bytes(received))) == sent and rx.stats.bad_data == 0
+        os.close(master)  # the "USB adapter" goes away: EIO on read
+        master = -1
+        await wait_for(lambda: not ep.is_open)
+        assert ep.stats.errors >= 1 and "serial device lost" in ep.stats.last_error
+        assert ep.send(frame) is False
+    finally:
+        await ep.close()
+        if master >= 0:
+            os.close(master)
+        os.close(slave)

@@ -8,6 +8,7 @@ in-process pairs. Parsing never touches the network; resolving and binding happe
 from __future__ import annotations
 
 import logging
+import os
 import random
 import re
 import socket
@@ -99,8 +100,11 @@ class Endpoint(Protocol):
 
 def os_reason(exc: BaseException) -> str:
     """The OS's words for ``exc`` ('Connection refused', 'Name or service not known', ...)."""
-    if isinstance(exc, OSError) and exc.strerror:
-        return exc.strerror
+    if isinstance(exc, OSError):
+        if isinstance(exc.errno, int) and exc.errno > 0:
+            return os.strerror(exc.errno)  # asyncio/pyserial wrap it: 'Connect call failed (...)'
+        if exc.strerror:
+            return exc.strerror  # getaddrinfo errors have negative codes and their own words
     return str(exc) or type(exc).__name__
 
 

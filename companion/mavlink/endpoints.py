@@ -5,7 +5,7 @@
 >>> await ep.close()
 
 Implementations: :mod:`.udp` (udpin, udpout), :mod:`.tcp` (tcp client with reconnect, tcpin server),
-:mod:`.serial` (pyserial, fd on the event loop), :mod:`.memory` (in-process pairs), :mod:`.lossy` (fault
+:mod:`.serial_port` (pyserial, fd on the event loop), :mod:`.memory` (in-process pairs), :mod:`.lossy` (fault
 injection wrapper). Every failure to open is an :class:`~companion.errors.EndpointError` naming the URL.
 """
 
@@ -26,6 +26,7 @@ from companion.mavlink.base import (
 )
 from companion.mavlink.lossy import FaultStats, LossyEndpoint
 from companion.mavlink.memory import MemoryEndpoint
+from companion.mavlink.tcp import TcpClientEndpoint, TcpServerEndpoint
 from companion.mavlink.udp import UdpInEndpoint, UdpOutEndpoint
 
 __all__ = [
@@ -38,6 +39,8 @@ __all__ = [
     "LossyEndpoint",
     "MemoryEndpoint",
     "Sink",
+    "TcpClientEndpoint",
+    "TcpServerEndpoint",
     "UdpInEndpoint",
     "UdpOutEndpoint",
     "create_endpoint",
@@ -55,8 +58,14 @@ def create_endpoint(url_or_spec: str | EndpointSpec, **options: Any) -> Endpoint
             return UdpInEndpoint(spec, **options)
         if spec.kind == "udpout":
             return UdpOutEndpoint(spec, **options)
-        if spec.kind in ("tcp", "tcpin", "serial"):
-            raise EndpointError(f"{spec.url}: {spec.kind} endpoints are not available yet")
+        if spec.kind == "tcp":
+            return TcpClientEndpoint(spec, **options)
+        if spec.kind == "tcpin":
+            return TcpServerEndpoint(spec, **options)
+        if spec.kind == "serial":
+            from companion.mavlink.serial_port import SerialEndpoint  # imports pyserial only when needed
+
+            return SerialEndpoint(spec, **options)
     except TypeError as exc:  # an option this transport does not take
         raise EndpointError(f"{spec.url}: bad endpoint option: {exc}") from exc
     raise EndpointError(f"{spec.url}: memory endpoints are created in pairs with MemoryEndpoint.pair()")
