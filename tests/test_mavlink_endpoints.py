@@ -11,6 +11,7 @@ from collections.abc import Callable
 import pytest
 
 from companion.errors import EndpointError, ParameterError
+from companion.mavlink.blast import blast, measure_ingest
 from companion.mavlink.codec import MavCodec, PeerCodecs
 from companion.mavlink.dialect import mavlink
 from companion.mavlink.endpoints import (
@@ -537,3 +538,25 @@ async def test_serial_send_buffer_bound_and_device_loss() -> None:
         if master >= 0:
             os.close(master)
         os.close(slave)
+
+
+# --- ingest benchmark parts (functional check only: no timing assertion) -----------------------------
+
+
+async def test_measure_ingest_receives_and_decodes_blasted_positions() -> None:
+    result = await measure_ingest(0.3, warmup_s=0.1)
+    assert result.messages > 0 and result.bad_data == 0
+    assert 0 < result.datagrams_received <= result.datagrams_sent
+    assert result.msgs_per_cpu_s > 0
+
+
+def test_blast_at_a_rate_sends_about_that_many() -> None:
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    try:
+        sent = blast("127.0.0.1", rx.getsockname()[1], duration_s=0.2, rate_hz=500.0)
+        assert 0 < sent <= 101  # never more than rate x duration (+1 for the first due datagram)
+        rx.settimeout(1.0)
+        assert len(MavCodec(255, 190).decode(rx.recv(512))) == 1
+    finally:
+        rx.close()
