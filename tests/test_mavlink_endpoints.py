@@ -560,3 +560,19 @@ def test_blast_at_a_rate_sends_about_that_many() -> None:
         assert len(MavCodec(255, 190).decode(rx.recv(512))) == 1
     finally:
         rx.close()
+
+
+async def test_close_is_prompt_while_reconnecting_and_idempotent() -> None:
+    server = await open_endpoint("tcpin:127.0.0.1:0", lambda d, p: None)
+    assert isinstance(server, TcpServerEndpoint) and server.local_address is not None
+    client = await open_endpoint(
+        f"tcp:127.0.0.1:{server.local_address[1]}", lambda d, p: None, backoff=Backoff(30.0, 30.0)
+    )
+    assert isinstance(client, TcpClientEndpoint)
+    await server.close()
+    await wait_for(lambda: not client.connected)  # now sleeping ~15-30 s before the next attempt
+    async with asyncio.timeout(2.0):  # a hang guard (Ctrl-C must stop within a second), not a benchmark
+        await client.close()
+        await client.close()
+        await server.close()
+    assert client.stats.reconnects == 0

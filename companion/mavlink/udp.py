@@ -72,14 +72,12 @@ class _UdpBase(asyncio.DatagramProtocol):
     def connection_lost(self, exc: Exception | None) -> None:
         self._transport = None
 
-    def _deliver(self, data: bytes, peer: Address) -> None:
-        try:
-            self._sink(data, peer)
-        except Exception:
-            self._stats.sink_errors += 1
-            if not self._sink_logged:
-                self._sink_logged = True
-                log.exception("%s: the receive sink raised (counted in sink_errors)", self._spec.url)
+    def _sink_failed(self) -> None:
+        """Called from an ``except`` block around the sink: log the first failure, count all."""
+        self._stats.sink_errors += 1
+        if not self._sink_logged:
+            self._sink_logged = True
+            log.exception("%s: the receive sink raised (counted in sink_errors)", self._spec.url)
 
     def _sendto(self, data: bytes, addr: Address | None) -> bool:
         tr = self._transport
@@ -157,13 +155,7 @@ class UdpInEndpoint(_UdpBase):
         try:
             self._sink(data, peer)
         except Exception:
-            self._deliver_failed()
-
-    def _deliver_failed(self) -> None:
-        self._stats.sink_errors += 1
-        if not self._sink_logged:
-            self._sink_logged = True
-            log.exception("%s: the receive sink raised (counted in sink_errors)", self._spec.url)
+            self._sink_failed()
 
     def peers(self) -> list[Address]:
         """Peers heard within ``peer_timeout_s``, longest-known first."""
@@ -217,7 +209,10 @@ class UdpOutEndpoint(_UdpBase):
         st = self._stats
         st.rx_datagrams += 1
         st.rx_bytes += len(data)
-        self._deliver(data, self.remote or normalize_address(addr))
+        try:
+            self._sink(data, self.remote or normalize_address(addr))
+        except Exception:
+            self._sink_failed()
 
     def peers(self) -> list[Address]:
         return [self.remote] if self.remote is not None else []
