@@ -17,6 +17,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from companion.errors import ProfileError
 
 PLANNER_ALGORITHMS = ("center_of_mass", "single_hop", "nearest_point", "mid_point", "hybrid", "lookahead")
+GUIDANCE_KINDS = ("auto", "setpoint", "reposition", "mission_item")
+RELAY_DRIVERS = ("pymavlink", "mavsdk")
 
 
 class _Model(BaseModel):
@@ -140,6 +142,8 @@ class Vehicle(_Model):
     cruise_speed_mps: Annotated[float, Field(gt=0.0)] = 30.0
     max_turn_rate_dps: Annotated[float, Field(gt=0.0)] = 15.0
     motion: Motion = GuidedMotion()
+    #: guidance message override for this vehicle (relay: the relay driver's; tracker: its ILP waypoint)
+    guidance: Literal["auto", "setpoint", "reposition", "mission_item"] = "auto"
 
     @model_validator(mode="after")
     def _speeds_ordered(self) -> Vehicle:
@@ -153,6 +157,37 @@ class Endpoints(_Model):
     gcs: str | None = None
     mqtt: str | None = None
     tlog: str | None = None
+
+
+class RelayDriverSettings(_Model):
+    """How the service commands the relay (periods in vehicle seconds). See companion.service.relay_driver."""
+
+    kind: Literal["pymavlink", "mavsdk"] = "pymavlink"
+    guidance: Literal["auto", "setpoint", "reposition", "mission_item"] = "auto"
+    stream_hz: Annotated[float, Field(gt=2.0, le=50.0)] = 4.0
+    max_hz: Annotated[float, Field(gt=2.0, le=50.0)] = 10.0
+    carrot_s: Annotated[float, Field(ge=0.0)] = 60.0
+    ack_timeout_s: Annotated[float, Field(gt=0.0)] = 1.0
+    mode_retries: Annotated[int, Field(ge=0, le=20)] = 3
+    retry_interval_s: Annotated[float, Field(gt=0.0)] = 5.0
+    prime_s: Annotated[float, Field(ge=0.0)] = 1.0
+    reengage: bool = True
+
+
+class Service(_Model):
+    """The live service's own settings (periods in vehicle seconds)."""
+
+    #: the companion's MAVLink system id; None = the relay's (a companion computer shares its autopilot's)
+    system_id: Annotated[int, Field(ge=1, le=255)] | None = None
+    component_id: Annotated[int, Field(ge=1, le=255)] = 191
+    heartbeat_period_s: Annotated[float, Field(gt=0.0)] = 1.0
+    status_period_s: Annotated[float, Field(gt=0.0)] = 1.0
+    stale_check_period_s: Annotated[float, Field(gt=0.0)] = 0.5
+    timebase_window_s: Annotated[float, Field(gt=0.0)] = 30.0
+    reboot_backstep_s: Annotated[float, Field(gt=0.0)] = 1.0
+    record_period_s: Annotated[float, Field(gt=0.0)] = 2.0
+    tasking_ack_timeout_s: Annotated[float, Field(gt=0.0)] = 2.0
+    tasking_retries: Annotated[int, Field(ge=0, le=20)] = 2
 
 
 class Sim(_Model):
@@ -176,6 +211,8 @@ class Profile(_Model):
     ilp: Ilp = Ilp()
     vehicles: tuple[Vehicle, ...]
     endpoints: Endpoints = Endpoints()
+    relay_driver: RelayDriverSettings = RelayDriverSettings()
+    service: Service = Service()
     sim: Sim = Sim()
 
     @model_validator(mode="after")
@@ -197,6 +234,38 @@ class Profile(_Model):
     def relay(self) -> Vehicle | None:
         r = self.by_role("relay")
         return r[0] if r else None
+
+
+def apply_overrides(profile: Profile, overrides: dict[str, Any], source: str = "<overrides>") -> Profile:
+    """A copy of ``profile`` with dotted-path fields replaced and the whole profile validated again.
+
+    ``{"radio.range_km": 100, "vehicles.2.role": "relay"}`` (list items by index). Errors name ``source``
+    and the field, like :func:`parse_profile`.
+    """
+    data: Any = profile.model_dump(mode="json")
+    for dotted, value in overrides.items():
+        node: Any = data
+        parts = dotted.split(".")
+        for i, part in enumerate(parts):
+            last = i == len(parts) - 1
+            if isinstance(node, dict):
+                if part not in node:
+                    raise ProfileError(f"{source}: {dotted}: no field '{part}' (expected one of "
+                                       f"{', '.join(sorted(node))})")
+                if last:
+                    node[part] = value
+                else:
+                    node = node[part]
+            elif isinstance(node, list):
+                if not (part.isdigit() and int(part) < len(node)):
+                    raise ProfileError(f"{source}: {dotted}: '{part}' is not an index below {len(node)}")
+                if last:
+                    node[int(part)] = value
+                else:
+                    node = node[int(part)]
+            else:
+                raise ProfileError(f"{source}: {dotted}: '{parts[i - 1]}' is not a section")
+    return parse_profile(data, source)
 
 
 def _format_error(path: str, exc: ValidationError) -> str:
