@@ -1,0 +1,447 @@
+"""Per-tracker Kalman filters (thesis 4.1-4.21, initialisation 5.1-5.4) on filterpy.
+
+State ``x = [x, y, vx, vy]`` (ENU metres, m/s), constant-velocity model ``F = [[I, dt I], [0, I]]``,
+measurement of position and velocity with ``H = I`` (4.20), on *irregular* time steps: every accepted
+measurement predicts from the last accepted time by its own ``dt``.
+
+Noise (thesis 5.1-5.4, with its "hat" scaling): the filter uses ``sigma_hat = noise_scale * sigma`` for the
+acceleration, GPS and velocity noise, so ``R = diag(sigma_gps_hat^2 I, sigma_vel_hat^2 I)``. Scaling all
+three by the same factor leaves the steady-state gain unchanged (only P and the gate scale), so the factor
+decides how tolerant the gate is of manoeuvres the constant-velocity model does not know, against how
+small a glitch it still rejects. Default 5 (the thesis uses 10), from ``companion bench estimator`` on
+scenarios 0-2: RMSE is the same within 1 % for every factor >= 2; factors <= 3 reject genuine turns
+(hundreds of false rejections at 1, some at 30 s refresh up to 3); 5 rejects none at 2 s or 30 s refresh
+yet rejects every 100 m position glitch at 2 s, which 10 lets through (p95 error 7.7 m instead of 2.4 m).
+
+Process noise: the thesis's (4.15) drops the ``dt^3/2`` cross terms of ``G G^T sigma^2`` and (5.3) writes
+a diagonal form; both are wrong for the model. Two exact forms for the actual ``dt`` are offered:
+
+* ``process_noise="cwna"`` (default): continuous white-noise acceleration of spectral density
+  ``q = sigma_acc_hat^2`` (m^2/s^3) integrated over ``dt`` (filterpy's ``Q_continuous_white_noise``)::
+
+      Q = q [[dt^3/3 I, dt^2/2 I], [dt^2/2 I, dt I]]
+
+  It is additive over split intervals (``Q(a+b) = F(b) Q(a) F(b)^T + Q(b)``), so the filter does not depend
+  on how the MAVLink messages happen to be spaced, and it is full rank.
+* ``process_noise="dwna"``: the thesis's model with the cross terms kept, acceleration constant over each
+  step, ``Q = G G^T sigma_acc_hat^2`` with ``G = [dt^2/2 I, dt I]^T`` (filterpy's
+  ``Q_discrete_white_noise``)::
+
+      Q = sigma_acc_hat^2 [[dt^4/4 I, dt^3/2 I], [dt^3/2 I, dt^2 I]]
+
+  It is rank 2 (position and velocity noise perfectly correlated, ``dp = dv dt/2``): over the bench's 30 s
+  refresh it cannot explain a turn early in the interval, so its gate falsely rejects turns that cwna
+  accepts, and its 30 s RMSE is ~10 % worse (p95 ~30 % worse). At 2 s steps the two agree within 1 % in
+  position (cwna's velocity RMSE is ~6 % lower).
+
+Initialisation: the first measurement (or an explicit state, as (5.1) in the bench) with
+``P0 = p0_pos_sigma_m^2 diag(I, p0_vel_ratio I)`` (5.2: 4^2 diag(I, 0.1 I)), not scaled.
+
+Rejection (the state is never touched by a rejected measurement):
+
+* ``nonfinite``: any NaN / inf in the time, position or velocity;
+* ``old``: a time not strictly newer than the last accepted measurement;
+* ``gate``: squared Mahalanobis distance of the innovation ``y^T S^-1 y`` above ``gate_sigma^2``
+  (chi-square with 4 degrees of freedom; gate 5 rejects a consistent measurement with probability 5e-5).
+
+Recovery rule: gate rejections are kept as a *pending* chain while each one agrees with the previous
+rejected one (the same chi-square gate on ``z_k - F z_{k-1}`` with covariance ``F R F^T + R + Q``). When
+``reinit_after`` (default 3) mutually consistent measurements have been rejected in a row, the vehicle
+really moved (a reset, a jump of its position source): the filter restarts from the first of them with
+``P0`` and runs the others through, and the update reports ``reinitialised``. An accepted measurement or
+an inconsistent one clears the chain, so isolated outliers never move the estimate.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Hashable, Sequence
+from dataclasses import dataclass, field
+from typing import Literal, NamedTuple
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+from numpy.typing import ArrayLike, NDArray
+
+from companion.errors import ParameterError
+
+FloatArray = NDArray[np.float64]
+VehicleId = Hashable
+
+Reason = Literal["initialised", "accepted", "reinitialised", "nonfinite", "old", "gate", "decimated"]
+REJECT_REASONS: tuple[Reason, ...] = ("nonfinite", "old", "gate", "decimated")
+
+_I2 = np.eye(2)
+_I4 = np.eye(4)
+
+
+class UpdateResult(NamedTuple):
+    """What became of one measurement. ``mahalanobis_sq`` is ``y^T S^-1 y`` when the gate was evaluated."""
+
+    accepted: bool
+    reason: Reason
+    mahalanobis_sq: float = math.nan
+
+
+_NONFINITE = UpdateResult(False, "nonfinite")
+_OLD = UpdateResult(False, "old")
+_DECIMATED = UpdateResult(False, "decimated")
+_INITIALISED = UpdateResult(True, "initialised")
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Filter parameters (thesis section 5.1 values by default). Sigmas are per axis, before scaling."""
+
+    sigma_acc_mps2: float = 0.3
+    sigma_gps_m: float = 3.0
+    sigma_vel_mps: float = 0.3
+    noise_scale: float = 5.0
+    gate_sigma: float = 5.0
+    p0_pos_sigma_m: float = 4.0
+    p0_vel_ratio: float = 0.1
+    process_noise: Literal["dwna", "cwna"] = "cwna"
+    reinit_after: int = 3
+
+    def __post_init__(self) -> None:
+        for name in ("sigma_acc_mps2", "sigma_gps_m", "sigma_vel_mps", "noise_scale", "gate_sigma",
+                     "p0_pos_sigma_m", "p0_vel_ratio"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ParameterError(name, f"must be a finite number > 0, got {v!r}")
+        if self.process_noise not in ("dwna", "cwna"):
+            raise ParameterError("process_noise", f"must be 'dwna' or 'cwna', got {self.process_noise!r}")
+        if self.reinit_after < 1:
+            raise ParameterError("reinit_after", f"must be >= 1, got {self.reinit_after}")
+
+    @classmethod
+    def from_profile(cls, est: object, **overrides: object) -> EstimatorConfig:
+        """From a :class:`companion.profiles.Estimator` (fields of the same names)."""
+        names = ("sigma_acc_mps2", "sigma_gps_m", "sigma_vel_mps", "noise_scale", "gate_sigma",
+                 "process_noise")
+        kw: dict[str, object] = {n: getattr(est, n) for n in names if hasattr(est, n)}
+        kw.update(overrides)
+        return cls(**kw)  # type: ignore[arg-type]
+
+    @property
+    def acc_var(self) -> float:
+        """``sigma_acc_hat^2`` in (m/s^2)^2 (dwna) or m^2/s^3 (cwna)."""
+        return (self.noise_scale * self.sigma_acc_mps2) ** 2
+
+    @property
+    def R(self) -> FloatArray:
+        """Measurement covariance (5.4), 4x4, m^2 and (m/s)^2."""
+        g = (self.noise_scale * self.sigma_gps_m) ** 2
+        v = (self.noise_scale * self.sigma_vel_mps) ** 2
+        return np.diag([g, g, v, v])
+
+    @property
+    def P0(self) -> FloatArray:
+        """Initial covariance (5.2), 4x4."""
+        s2 = self.p0_pos_sigma_m**2
+        return np.diag([s2, s2, s2 * self.p0_vel_ratio, s2 * self.p0_vel_ratio])
+
+    @property
+    def gate_sq(self) -> float:
+        return self.gate_sigma**2
+
+
+def transition(dt_s: float) -> FloatArray:
+    """Constant-velocity transition ``F(dt)`` (4.17), 4x4."""
+    f = np.eye(4)
+    f[0, 2] = f[1, 3] = dt_s
+    return f
+
+
+def process_noise(dt_s: float, var: float, model: str = "cwna") -> FloatArray:
+    """Process-noise covariance for a step of ``|dt_s|`` seconds (see the module docstring), 4x4."""
+    dt = abs(dt_s)
+    if model == "dwna":
+        a, b, c = dt**4 / 4.0, dt**3 / 2.0, dt**2
+    else:
+        a, b, c = dt**3 / 3.0, dt**2 / 2.0, dt
+    q = np.empty((4, 4))
+    q[:2, :2] = a * _I2
+    q[:2, 2:] = q[2:, :2] = b * _I2
+    q[2:, 2:] = c * _I2
+    return q * var
+
+
+def _process_noise_many(dt_s: FloatArray, var: float, model: str) -> FloatArray:
+    dt = np.abs(dt_s)[:, None, None]
+    if model == "dwna":
+        a, b, c = dt**4 / 4.0, dt**3 / 2.0, dt**2
+    else:
+        a, b, c = dt**3 / 3.0, dt**2 / 2.0, dt
+    return np.block([[a * _I2, b * _I2], [b * _I2, c * _I2]]) * var
+
+
+class TrackerFilter:
+    """The Kalman filter of one tracker, on filterpy's :class:`~filterpy.kalman.KalmanFilter`.
+
+    Build with :meth:`from_measurement` (the live case) or :meth:`from_state` (the bench's (5.1)).
+    """
+
+    def __init__(self, config: EstimatorConfig, t_s: float, x: ArrayLike, P: ArrayLike) -> None:
+        x0 = np.array(x, dtype=float).reshape(4)
+        p0 = np.array(P, dtype=float).reshape(4, 4)
+        if not (math.isfinite(t_s) and np.all(np.isfinite(x0)) and np.all(np.isfinite(p0))):
+            raise ParameterError("x", "initial time, state and covariance must be finite")
+        self.config = config
+        self._gate_sq = config.gate_sq
+        self._var = config.acc_var
+        self._model = config.process_noise
+        kf = KalmanFilter(dim_x=4, dim_z=4)
+        kf.H = np.eye(4)
+        kf.R = config.R
+        kf.x = x0
+        kf.P = p0
+        self._kf = kf
+        self._t = float(t_s)
+        self._pending: list[tuple[float, FloatArray]] = []
+        self.reinit_count = 0
+
+    @classmethod
+    def from_measurement(
+        cls, config: EstimatorConfig, t_s: float, pos: Sequence[float], vel: Sequence[float]
+    ) -> TrackerFilter:
+        """Initialise at the measurement itself with ``P0`` (5.2)."""
+        return cls(config, t_s, [pos[0], pos[1], vel[0], vel[1]], config.P0)
+
+    @classmethod
+    def from_state(
+        cls, config: EstimatorConfig, t_s: float, x: ArrayLike, P: ArrayLike | None = None
+    ) -> TrackerFilter:
+        """Initialise at an explicit state guess (5.1) with ``P`` (default ``P0``)."""
+        return cls(config, t_s, x, config.P0 if P is None else P)
+
+    # --- state ------------------------------------------------------------------------------------------
+    @property
+    def t_s(self) -> float:
+        """Time of the last accepted measurement (or of the initial state), seconds."""
+        return self._t
+
+    @property
+    def x(self) -> FloatArray:
+        """Posterior state ``[x, y, vx, vy]`` at :attr:`t_s` (a copy)."""
+        return np.array(self._kf.x, dtype=float)
+
+    @property
+    def P(self) -> FloatArray:
+        """Posterior covariance at :attr:`t_s` (a copy)."""
+        return np.array(self._kf.P, dtype=float)
+
+    @property
+    def pending(self) -> int:
+        """Number of mutually consistent gate rejections in a row (the recovery chain)."""
+        return len(self._pending)
+
+    def _fq(self, dt: float) -> tuple[FloatArray, FloatArray]:
+        return transition(dt), process_noise(dt, self._var, self._model)
+
+    # --- prediction (never mutates) ----------------------------------------------------------------------
+    def predict_state(self, t_s: float) -> tuple[FloatArray, FloatArray]:
+        """Prior ``(x (4,), P (4,4))`` at ``t_s`` without changing the filter.
+
+        Before :attr:`t_s` the state is extrapolated backwards and P still grows by ``Q(|dt|)``.
+        """
+        F, Q = self._fq(float(t_s) - self._t)
+        return F @ self._kf.x, F @ self._kf.P @ F.T + Q
+
+    def predict_states(self, times_s: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Vectorised :meth:`predict_state`: ``x (M, 4)`` and ``P (M, 4, 4)`` for ``M`` times."""
+        dt = np.asarray(times_s, dtype=float).reshape(-1) - self._t
+        F = np.broadcast_to(np.eye(4), (dt.size, 4, 4)).copy()
+        F[:, 0, 2] = F[:, 1, 3] = dt
+        x = F @ self._kf.x
+        P = F @ self._kf.P @ F.transpose(0, 2, 1) + _process_noise_many(dt, self._var, self._model)
+        return x, P
+
+    def predict_positions(self, times_s: ArrayLike) -> FloatArray:
+        """Predicted positions ``(M, 2)`` in metres at ``M`` times (constant velocity from the estimate)."""
+        dt = np.asarray(times_s, dtype=float).reshape(-1) - self._t
+        x: FloatArray = self._kf.x
+        out: FloatArray = x[:2][None, :] + dt[:, None] * x[2:][None, :]
+        return out
+
+    # --- update -----------------------------------------------------------------------------------------
+    def update(self, t_s: float, pos: Sequence[float], vel: Sequence[float]) -> UpdateResult:
+        """Feed one measurement (time s, position m (2,), velocity m/s (2,)); see the module docstring."""
+        z = np.array((pos[0], pos[1], vel[0], vel[1]), dtype=float)
+        if not (math.isfinite(t_s) and math.isfinite(z.sum())):
+            return _NONFINITE
+        dt = t_s - self._t
+        if not dt > 0.0:
+            return _OLD
+        kf = self._kf
+        x_old, p_old = kf.x, kf.P
+        F, Q = self._fq(dt)
+        kf.predict(F=F, Q=Q)
+        kf.update(z)
+        y = kf.y
+        d2 = float(y @ kf.SI @ y)
+        if d2 <= self._gate_sq:
+            self._t = float(t_s)
+            self._pending.clear()
+            return UpdateResult(True, "accepted", d2)
+        kf.x, kf.P = x_old, p_old  # filterpy rebinds x and P, so the saved arrays are the old state
+        if self._chain(float(t_s), z):
+            return UpdateResult(True, "reinitialised", d2)
+        return UpdateResult(False, "gate", d2)
+
+    def _chain(self, t_s: float, z: FloatArray) -> bool:
+        """Record a gate rejection; restart the filter when the chain is long enough. True if restarted."""
+        if self._pending:
+            t_p, z_p = self._pending[-1]
+            F, Q = self._fq(t_s - t_p)
+            R = self._kf.R
+            r = z - F @ z_p
+            S = F @ R @ F.T + R + Q
+            if float(r @ np.linalg.solve(S, r)) > self._gate_sq:
+                self._pending.clear()
+        self._pending.append((t_s, z))
+        if len(self._pending) < self.config.reinit_after:
+            return False
+        chain, self._pending = self._pending, []
+        kf = self._kf
+        t0, z0 = chain[0]
+        kf.x, kf.P = z0.copy(), self.config.P0
+        self._t = t0
+        for t_k, z_k in chain[1:]:
+            F, Q = self._fq(t_k - self._t)
+            kf.predict(F=F, Q=Q)
+            kf.update(z_k)
+            self._t = t_k
+        self.reinit_count += 1
+        return True
+
+
+@dataclass(frozen=True)
+class BankPrediction:
+    """Predicted states of every vehicle of an :class:`EstimatorBank` at one time ``t_s``.
+
+    ``ids`` in the bank's order (first seen first); ``pos_m (N, 2)``, ``vel_mps (N, 2)``, ``cov (N, 4, 4)``
+    and ``last_update_s (N,)`` (time of each vehicle's last accepted measurement).
+    """
+
+    t_s: float
+    ids: tuple[VehicleId, ...]
+    pos_m: FloatArray
+    vel_mps: FloatArray
+    cov: FloatArray
+    last_update_s: FloatArray
+
+
+@dataclass
+class _Slot:
+    filt: TrackerFilter
+    last_s: float
+    counts: Counter[str] = field(default_factory=Counter)
+
+
+class EstimatorBank:
+    """One :class:`TrackerFilter` per vehicle id (int or str), created at a vehicle's first measurement.
+
+    ``update_period_s`` decimates: after an accepted measurement, later ones less than ``update_period_s``
+    seconds newer are dropped as ``decimated`` before touching the filter (the bench refreshes every
+    30 s; 0 = use every message). Counters of every outcome are kept per vehicle and in total.
+    """
+
+    def __init__(self, config: EstimatorConfig | None = None, update_period_s: float = 0.0) -> None:
+        if not (math.isfinite(update_period_s) and update_period_s >= 0):
+            raise ParameterError("update_period_s", f"must be finite and >= 0 s, got {update_period_s!r}")
+        self.config = config or EstimatorConfig()
+        self.update_period_s = float(update_period_s)
+        # accept when t - last >= period - eps, so a grid of exactly `period` is not decimated by rounding
+        self._min_gap_s = self.update_period_s * (1.0 - 1e-9)
+        self._slots: dict[VehicleId, _Slot] = {}
+        self.counts: Counter[str] = Counter()
+
+    def __contains__(self, vid: object) -> bool:
+        return vid in self._slots
+
+    def __len__(self) -> int:
+        return len(self._slots)
+
+    @property
+    def ids(self) -> tuple[VehicleId, ...]:
+        return tuple(self._slots)
+
+    def filter(self, vid: VehicleId) -> TrackerFilter:
+        try:
+            return self._slots[vid].filt
+        except KeyError:
+            raise ParameterError("vehicle", f"no estimate for vehicle {vid!r}") from None
+
+    def update(
+        self, vid: VehicleId, t_s: float, pos: Sequence[float], vel: Sequence[float]
+    ) -> UpdateResult:
+        """Feed one measurement of vehicle ``vid``; returns what became of it."""
+        slot = self._slots.get(vid)
+        if slot is None:
+            try:
+                filt = TrackerFilter.from_measurement(self.config, t_s, pos, vel)
+            except ParameterError:
+                res = _NONFINITE
+            else:
+                self._slots[vid] = _Slot(filt, float(t_s))
+                res = _INITIALISED
+            self.counts[res.reason] += 1
+            if res.accepted:
+                self._slots[vid].counts[res.reason] += 1
+            return res
+        if not (
+            math.isfinite(t_s)
+            and math.isfinite(pos[0])
+            and math.isfinite(pos[1])
+            and math.isfinite(vel[0])
+            and math.isfinite(vel[1])
+        ):
+            res = _NONFINITE
+        elif not t_s > slot.last_s:
+            res = _OLD
+        elif t_s - slot.last_s < self._min_gap_s:
+            res = _DECIMATED
+        else:
+            res = slot.filt.update(t_s, pos, vel)
+            if res.accepted:
+                slot.last_s = slot.filt.t_s
+        slot.counts[res.reason] += 1
+        self.counts[res.reason] += 1
+        return res
+
+    def adopt(self, vid: VehicleId, filt: TrackerFilter) -> None:
+        """Use ``filt`` for ``vid`` (e.g. initialised from a state guess as (5.1)), replacing any other."""
+        self._slots[vid] = _Slot(filt, filt.t_s)
+
+    def reset(self, vid: VehicleId) -> None:
+        """Forget vehicle ``vid``: its next measurement initialises a fresh filter."""
+        self._slots.pop(vid, None)
+
+    def last_update_s(self, vid: VehicleId) -> float | None:
+        """Time of the last accepted measurement of ``vid`` (None if unknown)."""
+        slot = self._slots.get(vid)
+        return None if slot is None else slot.last_s
+
+    def stale_ids(self, now_s: float, stale_after_s: float) -> tuple[VehicleId, ...]:
+        """Vehicles whose last accepted measurement is more than ``stale_after_s`` before ``now_s``."""
+        return tuple(v for v, s in self._slots.items() if now_s - s.last_s > stale_after_s)
+
+    def counts_for(self, vid: VehicleId) -> dict[str, int]:
+        slot = self._slots.get(vid)
+        return {} if slot is None else dict(slot.counts)
+
+    def predict_all(self, t_s: float, ids: Sequence[VehicleId] | None = None) -> BankPrediction:
+        """Predicted position, velocity and covariance of ``ids`` (default: all) at ``t_s``; no mutation."""
+        chosen = tuple(self._slots) if ids is None else tuple(ids)
+        n = len(chosen)
+        pos = np.empty((n, 2))
+        vel = np.empty((n, 2))
+        cov = np.empty((n, 4, 4))
+        last = np.empty(n)
+        for k, vid in enumerate(chosen):
+            x, P = self.filter(vid).predict_state(t_s)
+            pos[k], vel[k], cov[k] = x[:2], x[2:], P
+            last[k] = self._slots[vid].last_s
+        return BankPrediction(float(t_s), chosen, pos, vel, cov, last)
