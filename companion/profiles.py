@@ -72,7 +72,10 @@ class Estimator(_Model):
     sigma_acc_mps2: Annotated[float, Field(gt=0.0)] = 0.3
     sigma_gps_m: Annotated[float, Field(gt=0.0)] = 3.0
     sigma_vel_mps: Annotated[float, Field(gt=0.0)] = 0.3
-    noise_scale: Annotated[float, Field(gt=0.0)] = 10.0
+    # 5, not the thesis's 10: same RMSE, no false gate rejections of turns, rejects 100 m glitches (see
+    # companion/core/estimator.py); cwna: Q of continuous white acceleration, exact for any dt
+    noise_scale: Annotated[float, Field(gt=0.0)] = 5.0
+    process_noise: Literal["cwna", "dwna"] = "cwna"
     gate_sigma: Annotated[float, Field(gt=0.0)] = 5.0
     uncertainty_k_s: Annotated[float, Field(ge=0.0)] = 30.0
     stale_after_s: Annotated[float, Field(gt=0.0)] = 5.0
