@@ -201,6 +201,12 @@ class Sim(_Model):
     vel_noise_mps: Annotated[float, Field(ge=0.0)] = 0.3
     stream_hz: Annotated[float, Field(gt=0.0)] = 5.0
     signing_key: str | None = None
+    #: False: guided vehicles start disarmed on the ground (scripted ones always fly)
+    armed: bool = True
+    #: each vehicle booted U(0, boot_spread_s) s before the sim started (time_boot_ms differ)
+    boot_spread_s: Annotated[float, Field(ge=0.0)] = 30.0
+    #: the truth CSV samples every vehicle every truth_period_s of vehicle time
+    truth_period_s: Annotated[float, Field(gt=0.0)] = 2.0
 
 
 class Profile(_Model):
