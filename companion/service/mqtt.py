@@ -1,0 +1,416 @@
+"""MQTT publisher (aiomqtt): the service's :class:`~companion.service.bus.Bus` mirrored to a broker as JSON.
+
+>>> pub = MqttPublisher(bus, "mqtt://127.0.0.1:1883", profile="demo")   # EndpointError on a bad URL
+>>> task = tg.create_task(pub.run())        # connects, reconnects, never raises MqttError
+>>> pub.stop(); await task                  # publishes the retained "offline" status, disconnects cleanly
+
+URL: ``mqtt://HOST[:PORT][/PREFIX]`` (port 1883 by default). Every Bus topic ``T`` is published as
+``PREFIX/T``; the default prefix is ``companion/<profile>``. Topic layout and payloads (JSON objects, SI
+units, ``t_s`` = service vehicle time; non-finite floats become ``null``)::
+
+    companion/<profile>/service/status          retained, QoS 1: state ("starting", "online", "stopping",
+                                                "offline"), profile, t_s, speedup, counters. The last
+                                                will (set at every connect) is {"state": "offline",
+                                                "profile": ..., "reason": "connection lost"}.
+    companion/<profile>/service/event           t_s, severity, text
+    companion/<profile>/vehicle/<sysid>/estimate t_s, sysid, role, x_m, y_m, vx_mps, vy_mps, lat_deg,
+                                                lon_deg, alt_m, stale, sigma_m
+    companion/<profile>/vehicle/<sysid>/state   retained: sysid, role, autopilot, mav_type, mode, armed,
+                                                stale, boots
+    companion/<profile>/network                 t_s, mode, range_m, probability, connected, nodes, edges
+    companion/<profile>/relay/plan              t_s, algorithm, speed_mps, yaw_rad, probability,
+                                                latency_ms, path [[lat, lon]], path_m [[x, y]]
+    companion/<profile>/ilp/assignment          t_s, waypoints {sysid: [lat, lon]}, covered_targets, status
+
+(the payloads are the service's Bus payloads, see :mod:`companion.service.bus`; this module adds none but
+the status it owns: "online" at connect when the service has not published one yet, and "offline").
+
+Flow control - the flight loop never waits on MQTT:
+
+* ``Bus.publish`` is synchronous; the publisher's Bus subscription (``bus_queue`` messages, drop oldest)
+  is drained at once by a pump task into an :class:`Outbox`.
+* **Outbox drop policy: keep the latest per topic.** A state topic holds at most one unsent payload; a
+  newer one replaces it (counted in ``coalesced``). At most ``max_topics`` topics are pending; beyond that
+  the oldest pending topic is dropped (``dropped_overflow``). Event topics (``service/event``) are not
+  state: they queue FIFO, at most ``event_queue`` of them, dropping the oldest (``dropped_overflow``).
+  While the broker is away nothing is sent and the outbox keeps the latest state, which is published on
+  reconnect; retained topics are re-published at every connect (a restarted broker has forgotten them).
+* Publishes are awaited one at a time in the publisher's own task (at most one message in flight in
+  paho's buffer), each bounded by ``publish_timeout_s``; a timeout counts as a lost connection.
+* Reconnect forever with jittered exponential backoff (``U(0.5, 1) * min(max, initial * 2**n)`` of wall
+  time, :class:`companion.mavlink.base.Backoff`); the connect itself runs in aiomqtt's executor thread and
+  is bounded by ``connect_timeout_s``. Broker time is wall time, not vehicle time.
+
+Counters: :attr:`MqttPublisher.stats` (:class:`MqttStats`); ``stats.as_dict()`` is JSON-ready.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import os
+import re
+import time
+import uuid
+from collections import OrderedDict, deque
+from dataclasses import asdict, dataclass
+from typing import Any
+from urllib.parse import urlsplit
+
+import aiomqtt
+
+from companion.errors import EndpointError
+from companion.mavlink.base import Backoff
+from companion.service.bus import Bus, Payload, Subscription, topic_matches
+
+log = logging.getLogger("companion.mqtt")
+
+DEFAULT_PORT = 1883
+STATUS_TOPIC = "service/status"
+EVENT_TOPICS: tuple[str, ...] = ("service/event",)
+_BAD_TOPIC_CHARS = re.compile(r"[+#\x00]")
+
+
+@dataclass(frozen=True, slots=True)
+class MqttUrl:
+    """A parsed ``mqtt://HOST[:PORT][/PREFIX]``; ``prefix`` is '' when the URL gives none."""
+
+    url: str
+    host: str
+    port: int
+    prefix: str
+
+
+def parse_mqtt_url(url: str) -> MqttUrl:
+    """Parse ``mqtt://HOST[:PORT][/PREFIX]``; raises :class:`EndpointError` naming the URL."""
+    form = "expected mqtt://HOST[:PORT][/PREFIX]"
+    parts = urlsplit(url)
+    if parts.scheme != "mqtt":
+        raise EndpointError(f"--mqtt {url!r}: unknown scheme {parts.scheme!r}; {form}")
+    try:
+        host, port = parts.hostname, parts.port
+    except ValueError as exc:  # port out of range / not a number
+        raise EndpointError(f"--mqtt {url!r}: bad port; {form}") from exc
+    if not host:
+        raise EndpointError(f"--mqtt {url!r}: no host; {form}")
+    if "#" in url or "?" in url or parts.username or parts.password:
+        raise EndpointError(f"--mqtt {url!r}: '?', '#' and credentials are not supported; {form}")
+    prefix = parts.path.strip("/")
+    if _BAD_TOPIC_CHARS.search(prefix) or "//" in prefix:
+        raise EndpointError(f"--mqtt {url!r}: the topic prefix {prefix!r} may not contain '+', '#' or '//'")
+    return MqttUrl(url, host, DEFAULT_PORT if port is None else port, prefix)
+
+
+def default_prefix(profile: str) -> str:
+    """``companion/<profile>`` with MQTT-special characters and spaces of the name replaced by '_'."""
+    name = re.sub(r"[+#/\s\x00]", "_", profile) or "default"
+    return f"companion/{name}"
+
+
+def _finite(value: Any) -> Any:
+    """JSON-ready copy with non-finite floats as None and numpy values as Python ones."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    tolist = getattr(value, "tolist", None)  # numpy scalar or array
+    if callable(tolist):
+        return _finite(tolist())
+    return value
+
+
+def encode_payload(payload: Payload) -> bytes:
+    """Compact JSON; NaN/inf become null (strict JSON), numpy values become numbers and lists.
+
+    Raises TypeError / ValueError for a payload that is not JSON-ready (counted by the publisher).
+    """
+    try:
+        text = json.dumps(payload, separators=(",", ":"), allow_nan=False)
+    except (TypeError, ValueError):
+        text = json.dumps(_finite(payload), separators=(",", ":"), allow_nan=False)
+    return text.encode("utf-8")
+
+
+@dataclass(slots=True)
+class MqttStats:
+    """Publisher counters (monotonic). ``connected`` and ``last_error`` are the current state."""
+
+    received: int = 0  # messages taken from the Bus
+    bus_dropped: int = 0  # dropped by the Bus subscription (drop oldest) before the pump took them
+    published: int = 0  # handed to the broker
+    coalesced: int = 0  # unsent state replaced by a newer payload of the same topic (keep latest)
+    dropped_overflow: int = 0  # outbox full: oldest pending topic / oldest event dropped
+    encode_errors: int = 0  # payloads that are not JSON-ready (dropped)
+    connects: int = 0  # successful connections (first one included)
+    connect_failures: int = 0  # failed connection attempts (refused, timeout, negative CONNACK)
+    disconnects: int = 0  # connections lost after being established (incl. publish timeouts)
+    connected: bool = False
+    last_error: str = ""
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class Outbox:
+    """Pending messages: latest payload per state topic (insertion order), FIFO for event topics."""
+
+    def __init__(self, stats: MqttStats, max_topics: int = 1024, event_queue: int = 256,
+                 event_topics: tuple[str, ...] = EVENT_TOPICS) -> None:
+        if max_topics < 1 or event_queue < 1:
+            raise ValueError("max_topics and event_queue must be >= 1")
+        self._stats = stats
+        self._max_topics = max_topics
+        self._event_topics = event_topics
+        self._state: OrderedDict[str, tuple[Payload, bool]] = OrderedDict()
+        self._events: deque[tuple[str, Payload, bool]] = deque()
+        self._event_max = event_queue
+
+    def __len__(self) -> int:
+        return len(self._state) + len(self._events)
+
+    def _is_event(self, topic: str) -> bool:
+        return any(topic_matches(p, topic) for p in self._event_topics)
+
+    def put(self, topic: str, payload: Payload, retain: bool) -> None:
+        if self._is_event(topic):
+            if len(self._events) >= self._event_max:
+                self._events.popleft()
+                self._stats.dropped_overflow += 1
+            self._events.append((topic, payload, retain))
+            return
+        if topic in self._state:
+            self._stats.coalesced += 1
+            self._state[topic] = (payload, retain)  # keeps its place in the order
+            return
+        if len(self._state) >= self._max_topics:
+            self._state.popitem(last=False)
+            self._stats.dropped_overflow += 1
+        self._state[topic] = (payload, retain)
+
+    def put_back(self, topic: str, payload: Payload, retain: bool) -> None:
+        """Re-queue a message whose publish failed, unless a newer payload of its topic is pending."""
+        if self._is_event(topic):
+            if len(self._events) < self._event_max:
+                self._events.appendleft((topic, payload, retain))
+        elif topic not in self._state and len(self._state) < self._max_topics:
+            self._state[topic] = (payload, retain)
+            self._state.move_to_end(topic, last=False)
+
+    def pop(self) -> tuple[str, Payload, bool] | None:
+        """The next message: events first (rare, ordered), then the oldest pending state topic."""
+        if self._events:
+            return self._events.popleft()
+        if self._state:
+            topic, (payload, retain) = self._state.popitem(last=False)
+            return topic, payload, retain
+        return None
+
+
+class _Lost(Exception):
+    """The broker connection went away (raised inside a session)."""
+
+
+class MqttPublisher:
+    """Mirror a :class:`Bus` to an MQTT broker (see the module docstring for topics and policies)."""
+
+    def __init__(
+        self,
+        bus: Bus,
+        url: str | MqttUrl,
+        *,
+        profile: str,
+        prefix: str | None = None,
+        client_id: str | None = None,
+        bus_queue: int = 4096,
+        max_topics: int = 1024,
+        event_queue: int = 256,
+        keepalive_s: int = 10,
+        connect_timeout_s: float = 5.0,
+        publish_timeout_s: float = 5.0,
+        stop_timeout_s: float = 1.0,
+        backoff: Backoff | None = None,
+    ) -> None:
+        self.url = parse_mqtt_url(url) if isinstance(url, str) else url
+        self.profile = profile
+        self.prefix = prefix or self.url.prefix or default_prefix(profile)
+        self.client_id = client_id or f"companion-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+        self.stats = MqttStats()
+        self.keepalive_s = keepalive_s
+        self.connect_timeout_s = connect_timeout_s
+        self.publish_timeout_s = publish_timeout_s
+        self.stop_timeout_s = stop_timeout_s
+        self._bus = bus
+        self._sub: Subscription = bus.subscribe("#", maxsize=bus_queue)
+        self._outbox = Outbox(self.stats, max_topics, event_queue)
+        self._retained: dict[str, Payload] = {}  # last retained payload per Bus topic (re-sent on connect)
+        self._backoff = backoff or Backoff(initial_s=0.2, max_s=10.0)
+        self._wake = asyncio.Event()
+        self._stopping = asyncio.Event()
+        self._reason = "stopped"
+
+    # --- topics and payloads --------------------------------------------------------------------------
+    def topic(self, bus_topic: str) -> str:
+        """The MQTT topic of a Bus topic: ``PREFIX/bus_topic``."""
+        return f"{self.prefix}/{bus_topic}"
+
+    def _offline(self, reason: str) -> Payload:
+        return {"state": "offline", "profile": self.profile, "reason": reason, "wall_unix_s": time.time()}
+
+    def _will(self) -> aiomqtt.Will:
+        payload = {"state": "offline", "profile": self.profile, "reason": "connection lost"}
+        return aiomqtt.Will(self.topic(STATUS_TOPIC), encode_payload(payload), qos=1, retain=True)
+
+    # --- control --------------------------------------------------------------------------------------
+    def stop(self, reason: str = "stopped") -> None:
+        """Ask :meth:`run` to flush, publish the retained "offline" status and disconnect cleanly.
+
+        :meth:`run` returns within about ``stop_timeout_s`` of wall time even if the broker is stuck.
+        """
+        self._reason = reason
+        self._stopping.set()
+        self._wake.set()
+
+    async def run(self) -> None:
+        """Pump the Bus and keep a broker connection until :meth:`stop` (or the Bus closing).
+
+        Never raises for broker trouble (it is logged and counted); cancellation is honoured (a best-effort
+        "offline" status is published first, so a cancelled service does not stay "online").
+        """
+        pump = asyncio.create_task(self._pump(), name="mqtt-pump")
+        conn = asyncio.create_task(self._connection_loop(), name="mqtt-connection")
+        try:
+            await self._stopping.wait()
+            try:
+                await asyncio.wait_for(asyncio.shield(conn), self.stop_timeout_s)
+            except TimeoutError:
+                log.warning("mqtt %s: no clean stop within %.1f s; dropping the connection",
+                            self.url.url, self.stop_timeout_s)
+        finally:
+            for task in (pump, conn):
+                task.cancel()
+            await asyncio.gather(pump, conn, return_exceptions=True)
+            self._sub.unsubscribe()
+            self.stats.connected = False
+
+    async def _pump(self) -> None:
+        """Bus -> outbox, as fast as the Bus delivers (this is what keeps the Bus queue from dropping)."""
+        async for topic, payload in self._sub:
+            self.stats.received += 1
+            self.stats.bus_dropped = self._sub.dropped
+            retain = self._bus.retained(topic) is payload
+            if retain:
+                self._retained[topic] = payload
+            elif not payload and topic in self._retained:  # an empty retained publish clears the topic
+                del self._retained[topic]
+                retain = True
+            self._outbox.put(topic, payload, retain)
+            self._wake.set()
+        self.stop("bus closed")  # the service closed its bus: flush and go offline
+
+    # --- connection -----------------------------------------------------------------------------------
+    async def _connection_loop(self) -> None:
+        while not self._stopping.is_set():
+            client = aiomqtt.Client(
+                self.url.host, self.url.port, identifier=self.client_id, will=self._will(),
+                keepalive=self.keepalive_s, timeout=self.connect_timeout_s, clean_session=True,
+            )  # fmt: skip
+            connected = False
+            try:
+                async with client:
+                    connected = True
+                    self._on_connected()
+                    await self._session(client)
+                    return  # stopped cleanly (aexit sends DISCONNECT: no will)
+            except (aiomqtt.MqttError, _Lost) as exc:
+                self._on_failure(connected, exc)
+            delay = self._backoff.next_delay_s()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._stopping.wait(), delay)
+
+    def _on_connected(self) -> None:
+        self.stats.connects += 1
+        self.stats.connected = True
+        self._backoff.reset()
+        log.info("mqtt %s: connected (prefix %s)", self.url.url, self.prefix)
+
+    def _on_failure(self, connected: bool, exc: BaseException) -> None:
+        self.stats.connected = False
+        self.stats.last_error = str(exc) or type(exc).__name__
+        if connected:
+            self.stats.disconnects += 1
+            log.warning("mqtt %s: connection lost (%s); reconnecting with backoff", self.url.url, exc)
+        else:
+            self.stats.connect_failures += 1
+            if self.stats.connect_failures == 1 or self.stats.connect_failures % 50 == 0:
+                log.warning("mqtt %s: cannot connect (%s), attempt %d; retrying with backoff",
+                            self.url.url, exc, self.stats.connect_failures)
+
+    async def _session(self, client: aiomqtt.Client) -> None:
+        lost = asyncio.create_task(self._watch(client), name="mqtt-watch")
+        try:
+            await self._announce(client, lost)
+            while True:
+                item = self._outbox.pop()
+                if item is None:
+                    if self._stopping.is_set():
+                        await self._publish(client, lost, STATUS_TOPIC, self._offline(self._reason), True)
+                        return
+                    self._wake.clear()
+                    waiter = asyncio.create_task(self._wake.wait())
+                    try:
+                        await asyncio.wait((waiter, lost), return_when=asyncio.FIRST_COMPLETED)
+                    finally:
+                        waiter.cancel()
+                    if lost.done():
+                        raise _Lost(str(lost.exception() or "disconnected"))
+                    continue
+                topic, payload, retain = item
+                try:
+                    await self._publish(client, lost, topic, payload, retain)
+                except BaseException:
+                    self._outbox.put_back(topic, payload, retain)
+                    raise
+        except asyncio.CancelledError:
+            # Cancelled without stop(): say "offline" before aexit's clean DISCONNECT suppresses the will.
+            with contextlib.suppress(Exception, asyncio.CancelledError):
+                await asyncio.wait_for(
+                    client.publish(self.topic(STATUS_TOPIC), encode_payload(self._offline("cancelled")),
+                                   qos=0, retain=True), 0.2)  # fmt: skip
+            raise
+        finally:
+            lost.cancel()
+
+    @staticmethod
+    async def _watch(client: aiomqtt.Client) -> None:
+        """Returns (with MqttError) when the connection drops; we subscribe to nothing."""
+        async for _ in client.messages:
+            pass
+
+    async def _announce(self, client: aiomqtt.Client, lost: asyncio.Task[None]) -> None:
+        """At every connect: the retained topics again (status first; "online" if the service has none)."""
+        status = self._retained.get(STATUS_TOPIC)
+        if status is None:
+            status = {"state": "online", "profile": self.profile, "wall_unix_s": time.time()}
+        await self._publish(client, lost, STATUS_TOPIC, status, True)
+        for topic, payload in list(self._retained.items()):
+            if topic != STATUS_TOPIC:
+                await self._publish(client, lost, topic, payload, True)
+
+    async def _publish(self, client: aiomqtt.Client, lost: asyncio.Task[None], topic: str, payload: Payload,
+                       retain: bool) -> None:
+        if lost.done():
+            raise _Lost(str(lost.exception() or "disconnected"))
+        try:
+            data = encode_payload(payload) if payload else b""
+        except (TypeError, ValueError) as exc:
+            self.stats.encode_errors += 1
+            self.stats.last_error = f"{topic}: payload is not JSON-ready: {exc}"
+            return
+        qos = 1 if topic == STATUS_TOPIC else 0
+        await client.publish(self.topic(topic), data, qos=qos, retain=retain, timeout=self.publish_timeout_s)
+        self.stats.published += 1
