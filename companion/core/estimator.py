@@ -58,7 +58,7 @@ import math
 from collections import Counter
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -68,6 +68,8 @@ from companion.errors import ParameterError
 
 FloatArray = NDArray[np.float64]
 VehicleId = Hashable
+#: A horizontal vector (x, y): any indexable pair of floats (tuple, list, numpy array).
+Vec2 = Sequence[float] | NDArray[np.floating[Any]]
 
 Reason = Literal["initialised", "accepted", "reinitialised", "nonfinite", "old", "gate", "decimated"]
 REJECT_REASONS: tuple[Reason, ...] = ("nonfinite", "old", "gate", "decimated")
@@ -204,7 +206,7 @@ class TrackerFilter:
 
     @classmethod
     def from_measurement(
-        cls, config: EstimatorConfig, t_s: float, pos: Sequence[float], vel: Sequence[float]
+        cls, config: EstimatorConfig, t_s: float, pos: Vec2, vel: Vec2
     ) -> TrackerFilter:
         """Initialise at the measurement itself with ``P0`` (5.2)."""
         return cls(config, t_s, [pos[0], pos[1], vel[0], vel[1]], config.P0)
@@ -266,7 +268,7 @@ class TrackerFilter:
         return out
 
     # --- update -----------------------------------------------------------------------------------------
-    def update(self, t_s: float, pos: Sequence[float], vel: Sequence[float]) -> UpdateResult:
+    def update(self, t_s: float, pos: Vec2, vel: Vec2) -> UpdateResult:
         """Feed one measurement (time s, position m (2,), velocity m/s (2,)); see the module docstring."""
         z = np.array((pos[0], pos[1], vel[0], vel[1]), dtype=float)
         if not (math.isfinite(t_s) and math.isfinite(z.sum())):
@@ -375,7 +377,7 @@ class EstimatorBank:
             raise ParameterError("vehicle", f"no estimate for vehicle {vid!r}") from None
 
     def update(
-        self, vid: VehicleId, t_s: float, pos: Sequence[float], vel: Sequence[float]
+        self, vid: VehicleId, t_s: float, pos: Vec2, vel: Vec2
     ) -> UpdateResult:
         """Feed one measurement of vehicle ``vid``; returns what became of it."""
         slot = self._slots.get(vid)
