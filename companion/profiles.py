@@ -136,7 +136,8 @@ Motion = Annotated[
 
 class Vehicle(_Model):
     sysid: Annotated[int, Field(ge=1, le=255)]
-    role: Literal["relay", "tracker", "target"]
+    #: ``other``: a vehicle the service shows and forwards but never plans for or tasks
+    role: Literal["relay", "tracker", "target", "other"]
     kind: Literal["fixed_wing", "multirotor", "ground"] = "fixed_wing"
     autopilot: Literal["ardupilot", "px4"] = "ardupilot"
     start: Start = Start()
