@@ -54,6 +54,7 @@ an inconsistent one clears the chain, so isolated outliers never move the estima
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import Counter
 from collections.abc import Hashable, Sequence
@@ -170,6 +171,16 @@ def process_noise(dt_s: float, var: float, model: str = "cwna") -> FloatArray:
     return q * var
 
 
+@functools.lru_cache(maxsize=512)
+def _fq_cached(dt_s: float, var: float, model: str) -> tuple[FloatArray, FloatArray]:
+    """``(F, Q)`` for one step, read-only and shared: MAVLink times are whole milliseconds, so the same
+    ``dt`` recurs and the cache saves most of the matrix building per update."""
+    f, q = transition(dt_s), process_noise(dt_s, var, model)
+    f.setflags(write=False)
+    q.setflags(write=False)
+    return f, q
+
+
 def _process_noise_many(dt_s: FloatArray, var: float, model: str) -> FloatArray:
     dt = np.abs(dt_s)[:, None, None]
     if model == "dwna":
@@ -240,7 +251,8 @@ class TrackerFilter:
         return len(self._pending)
 
     def _fq(self, dt: float) -> tuple[FloatArray, FloatArray]:
-        return transition(dt), process_noise(dt, self._var, self._model)
+        # dt quantised to 1 us (MAVLink's finest time unit) so that recurring steps hit the cache
+        return _fq_cached(round(dt, 6), self._var, self._model)
 
     # --- prediction (never mutates) ----------------------------------------------------------------------
     def predict_state(self, t_s: float) -> tuple[FloatArray, FloatArray]:
@@ -270,9 +282,11 @@ class TrackerFilter:
     # --- update -----------------------------------------------------------------------------------------
     def update(self, t_s: float, pos: Vec2, vel: Vec2) -> UpdateResult:
         """Feed one measurement (time s, position m (2,), velocity m/s (2,)); see the module docstring."""
-        z = np.array((pos[0], pos[1], vel[0], vel[1]), dtype=float)
-        if not (math.isfinite(t_s) and math.isfinite(z.sum())):
+        px, py, vx, vy = float(pos[0]), float(pos[1]), float(vel[0]), float(vel[1])
+        isfinite = math.isfinite
+        if not (isfinite(t_s) and isfinite(px) and isfinite(py) and isfinite(vx) and isfinite(vy)):
             return _NONFINITE
+        z = np.array((px, py, vx, vy))
         dt = t_s - self._t
         if not dt > 0.0:
             return _OLD
