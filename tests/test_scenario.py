@@ -197,3 +197,11 @@ def test_more_trackers_by_config() -> None:
     assert tr.n == 4 and tr.names[-1] == "tracker4"
     # the first three trackers do not depend on how many follow
     np.testing.assert_array_equal(tr.pos_m[:3], chapter5_scenario(1, duration_s=600.0).pos_m)
+
+
+def test_sec_helper_agrees_with_the_core_geometry() -> None:
+    from companion.core.geometry import sec_batch
+
+    tr = chapter5_scenario(11, duration_s=4000.0)
+    core = sec_batch(np.transpose(tr.pos_m, (1, 0, 2)))[1]
+    np.testing.assert_allclose(sec_radius(tr.pos_m), core, rtol=1e-9, atol=1e-6)
