@@ -93,10 +93,10 @@ class Autopilot:
 
     # --- time ------------------------------------------------------------------------------------------
     def boot_ms(self, t_s: float) -> int:
-        return int(max(0.0, t_s - self.boot_t_s) * 1000.0) & 0xFFFFFFFF
+        return round(max(0.0, t_s - self.boot_t_s) * 1000.0) & 0xFFFFFFFF
 
     def boot_us(self, t_s: float) -> int:
-        return int(max(0.0, t_s - self.boot_t_s) * 1e6)
+        return round(max(0.0, t_s - self.boot_t_s) * 1e6)
 
     # --- receive ---------------------------------------------------------------------------------------
     def handle(self, msg: MAVLinkMessage, now_s: float) -> list[Out]:
@@ -316,7 +316,7 @@ class Autopilot:
         self.last_fix_geo = (lat, lon, alt)
         if msg_id == st.GPS_RAW_INT:
             return st.gps_raw_int(self.boot_us(m.t_s), lat, lon, alt, m, self.gps_noise_m)
-        return st.global_position_int(self.boot_ms(m.t_s), lat, lon, alt, m, self.vehicle.truth().yaw_rad)
+        return st.global_position_int(self.boot_ms(m.t_s), lat, lon, alt, m, self.vehicle.yaw_rad)
 
     def telemetry(self, msg_id: int, t_s: float) -> MAVLinkMessage | None:
         """Any stream message at ``t_s`` (position ones converted here, one at a time)."""

@@ -242,6 +242,12 @@ def _request_message(ap: Autopilot, c: Command, now_s: float) -> Result:
     return _ACCEPTED, [Out(msg)]
 
 
+def _get_home(ap: Autopilot, c: Command, now_s: float) -> Result:
+    """MAV_CMD_GET_HOME_POSITION (deprecated, still sent by MAVProxy's wp module)."""
+    home = ap.telemetry(mav.MAVLINK_MSG_ID_HOME_POSITION, now_s)
+    return _ACCEPTED, [Out(home)] if home is not None else []
+
+
 def _capabilities(ap: Autopilot, c: Command, now_s: float) -> Result:
     if c.params[0] != 1.0:
         return _ACCEPTED, []
@@ -277,6 +283,7 @@ HANDLERS: dict[int, Handler] = {
     mav.MAV_CMD_NAV_LAND: _land,
     mav.MAV_CMD_REQUEST_MESSAGE: _request_message,
     mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _capabilities,
+    mav.MAV_CMD_GET_HOME_POSITION: _get_home,
     mav.MAV_CMD_SET_MESSAGE_INTERVAL: _set_interval,
     mav.MAV_CMD_GET_MESSAGE_INTERVAL: _get_interval,
 }

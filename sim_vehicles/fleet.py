@@ -24,6 +24,7 @@ from companion.core.frames import GeoPoint, LocalFrame
 from companion.core.scenario import chapter5_scenario
 from companion.core.tracks import Tracks
 from companion.errors import CompanionError, ProfileError
+from companion.mavlink.codec import key_from_passphrase
 from companion.profiles import Chapter5Motion, CsvMotion, Profile, RandomWaypointMotion, Vehicle
 from sim_vehicles.autopilot import Autopilot
 from sim_vehicles.models import SimVehicle, VehicleLimits, VehicleSpec
@@ -34,6 +35,18 @@ SIM_NOISE_STREAM = 0x51
 SIM_BOOT_STREAM = 0xB0
 DEFAULT_LOITER_RADIUS_M = {"ardupilot": 60.0, "px4": 80.0}  # WP_LOITER_RAD / NAV_LOITER_RAD defaults
 CHAPTER5_MIN_DURATION_S = 10260.0
+
+
+def signing_key_bytes(text: str) -> bytes:
+    """``Sim.signing_key`` -> the 32-byte MAVLink 2 key: 64 hex digits are the key itself, anything else
+    is a passphrase hashed with SHA-256 (as MAVProxy's ``signing setup`` and QGroundControl do)."""
+    t = text.strip()
+    if len(t) == 64:
+        try:
+            return bytes.fromhex(t)
+        except ValueError:
+            pass
+    return key_from_passphrase(text)
 
 
 def vehicle_name(v: Vehicle) -> str:
@@ -49,9 +62,14 @@ def limits_for(v: Vehicle) -> VehicleLimits:
     turn = math.radians(v.max_turn_rate_dps)
     if v.kind == "fixed_wing":
         return VehicleLimits(
-            v.min_speed_mps, v.max_speed_mps, v.cruise_speed_mps, turn, 5.0, 5.0,
+            v.min_speed_mps,
+            v.max_speed_mps,
+            v.cruise_speed_mps,
+            turn,
+            5.0,
+            5.0,
             DEFAULT_LOITER_RADIUS_M[v.autopilot],
-        )  # fmt: skip
+        )
     if isinstance(v.motion, RandomWaypointMotion):
         top = max(v.motion.speed_kmh) / 3.6
         return VehicleLimits(0.0, max(top, 0.1), max(top, 0.1), turn, 2.0, 1.0)
@@ -142,19 +160,25 @@ def build_fleet(
     *,
     profile_path: str | Path | None = None,
     seed: int | None = None,
-    armed: bool = True,
-    boot_spread_s: float = 30.0,
+    armed: bool | None = None,
+    boot_spread_s: float | None = None,
     unix0_s: float | None = None,
     duration_s: float | None = None,
-    signing_required: bool = False,
+    signing_required: bool | None = None,
 ) -> Fleet:
     """The profile's vehicles, ready to step (offline) or to run (:mod:`sim_vehicles.runner`).
 
-    ``seed`` defaults to ``profile.seed``; ``armed`` False starts every guided vehicle disarmed on the
-    ground (scripted ones always fly); ``unix0_s`` is the unix time of vehicle time 0 (default: now).
+    ``None`` arguments come from the profile: ``seed`` from ``profile.seed``, the rest from
+    ``profile.sim`` (``armed`` False starts every guided vehicle disarmed on the ground, scripted ones
+    always fly; ``signing_required`` when ``sim.signing_key`` is set). ``unix0_s`` is the unix time of
+    vehicle time 0 (default: now).
     """
     s = profile.seed if seed is None else int(seed)
     sim = profile.sim
+    armed = sim.armed if armed is None else armed
+    boot_spread_s = sim.boot_spread_s if boot_spread_s is None else boot_spread_s
+    if signing_required is None:
+        signing_required = sim.signing_key is not None
     o = profile.origin
     frame = LocalFrame(GeoPoint(o.lat_deg, o.lon_deg, o.alt_m))
     base = Path(profile_path).parent if profile_path is not None else Path.cwd()
@@ -170,18 +194,33 @@ def build_fleet(
         except CompanionError as exc:  # a bad CSV, a bad scenario parameter
             raise ProfileError(f"vehicles[{k}].motion: {exc}") from exc
         spec = VehicleSpec(
-            sysid=v.sysid, name=vehicle_name(v), role=v.role, kind=v.kind, autopilot=v.autopilot,
-            x_m=v.start.x_m, y_m=v.start.y_m, up_m=v.start.alt_m,
-            heading_rad=math.radians(v.start.heading_deg), limits=limits_for(v), source=source,
-        )  # fmt: skip
+            sysid=v.sysid,
+            name=vehicle_name(v),
+            role=v.role,
+            kind=v.kind,
+            autopilot=v.autopilot,
+            x_m=v.start.x_m,
+            y_m=v.start.y_m,
+            up_m=v.start.alt_m,
+            heading_rad=math.radians(v.start.heading_deg),
+            limits=limits_for(v),
+            source=source,
+        )
         vehicle = SimVehicle(spec, active=armed)
         boot_offset = float(boot_rng.uniform(0.0, boot_spread_s)) if boot_spread_s > 0 else 0.0
         autopilots.append(
             Autopilot(
-                vehicle, get_personality(v.autopilot), frame,
-                armed=armed, boot_t_s=-boot_offset, unix0_s=unix0, position_hz=sim.stream_hz,
-                gps_noise_m=sim.gps_noise_m, vel_noise_mps=sim.vel_noise_mps, rng=noise_rng(s, v.sysid),
+                vehicle,
+                get_personality(v.autopilot),
+                frame,
+                armed=armed,
+                boot_t_s=-boot_offset,
+                unix0_s=unix0,
+                position_hz=sim.stream_hz,
+                gps_noise_m=sim.gps_noise_m,
+                vel_noise_mps=sim.vel_noise_mps,
+                rng=noise_rng(s, v.sysid),
                 signing_required=signing_required,
             )
-        )  # fmt: skip
+        )
     return Fleet(profile, frame, autopilots, s)

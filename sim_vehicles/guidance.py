@@ -65,7 +65,8 @@ def wire_to_enu(ap: Autopilot, frame: int, lat: float, lon: float, alt: float) -
 
     AMSL frames: exactly ``LocalFrame.to_enu``. Relative / terrain frames: the point at (lat, lon) whose
     ENU ``up`` equals ``alt`` (the inverse of how the sim reports ``relative_alt``), found by a fixed-point
-    iteration on the geodetic height (converges to < 1 mm in 3 steps over hundreds of km).
+    iteration on the geodetic height (the error shrinks by 1 - cos(distance / earth radius) per step: 4
+    steps to below 0.1 mm at 400 km).
     """
     _check_lat_lon(lat, lon)
     if not (math.isfinite(alt) and abs(alt) <= MAX_ABS_ALT_M):
@@ -76,8 +77,10 @@ def wire_to_enu(ap: Autopilot, frame: int, lat: float, lon: float, alt: float) -
     if frame not in RELATIVE_FRAMES:
         raise ValueError(f"unsupported frame {frame}")
     h = ap.home_geo[2] + alt
-    for _ in range(3):
+    for _ in range(8):
         e, n, u = ap.frame.to_enu(lat, lon, h)
+        if abs(alt - float(u)) < 1e-5:
+            break
         h += alt - float(u)
     return float(e), float(n), float(alt)
 

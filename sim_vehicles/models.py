@@ -187,6 +187,11 @@ class SimVehicle:
         return max(lim.loiter_radius_m, 1.2 * self.cruise_mps / lim.max_turn_rate_rps)
 
     @property
+    def yaw_rad(self) -> float:
+        """ENU yaw of the motion (rad)."""
+        return self._s.yaw_rad
+
+    @property
     def position_m(self) -> tuple[float, float, float]:
         return self._s.x_m, self._s.y_m, self.up_m
 
@@ -225,6 +230,8 @@ class SimVehicle:
         """Step until vehicle time ``t_s`` in sub-steps of at most ``max_step_s`` (no-op if in the past)."""
         while self.t_s < t_s - 1e-9:
             self.step(min(max_step_s, t_s - self.t_s))
+        if abs(self.t_s - t_s) <= 1e-9:
+            self.t_s = float(t_s)  # land exactly on the grid time (no accumulated rounding)
 
     def _step_fixed_wing(self, dt_s: float) -> None:
         yaw_cmd, v_cmd, self.plan = fixed_wing_command(
@@ -263,9 +270,18 @@ class SimVehicle:
     def truth(self) -> Truth:
         s = self._s
         return Truth(
-            self.t_s, s.x_m, s.y_m, self.up_m, self._vx, self._vy, self._vz, s.yaw_rad,
-            math.hypot(self._vx, self._vy), self._turn_rate, self.airborne,
-        )  # fmt: skip
+            self.t_s,
+            s.x_m,
+            s.y_m,
+            self.up_m,
+            self._vx,
+            self._vy,
+            self._vz,
+            s.yaw_rad,
+            math.hypot(self._vx, self._vy),
+            self._turn_rate,
+            self.airborne,
+        )
 
     def measurement(
         self, rng: np.random.Generator, gps_noise_m: float = 3.0, vel_noise_mps: float = 0.3

@@ -120,6 +120,8 @@ class AutopilotSettings:
     offboard_loss_s: float = 1.0  # PX4 COM_OF_LOSS_T (default 1.0 s)
     offboard_loss_action: int = 0  # PX4 COM_OBL_RC_ACT: 3 = RTL, 4 = LAND, else HOLD (no RC in the sim)
     takeoff_up_m: float = 100.0
+    gcs_sysid: int = 255  # ArduPilot SYSID_MYGCS (stored only)
+    arming_check: int = 1  # ArduPilot ARMING_CHECK (stored only: the sim's pre-arm checks always pass)
 
 
 def _speed_setter(v: SimVehicle, field: str) -> Callable[[float], None]:
@@ -174,7 +176,8 @@ def build_params(autopilot: str, v: SimVehicle, settings: AutopilotSettings) -> 
     sysid = _attr(settings, "sysid_param")
     if autopilot == "ardupilot":
         add("SYSID_THISMAV", INT32, 1, 255, sysid)
-        add("SYSID_MYGCS", INT32, 1, 255, (lambda: 255.0, lambda _x: None))
+        add("SYSID_MYGCS", INT32, 1, 255, _attr(settings, "gcs_sysid"))
+        add("ARMING_CHECK", INT32, 0, 0x7FFFFFFF, _attr(settings, "arming_check"))
         if kind == "fixed_wing":
             add("AIRSPEED_CRUISE", REAL32, 0.0, speed_hi, limit("cruise_speed_mps"))
             add("AIRSPEED_MIN", INT32, 0, speed_hi, limit("min_speed_mps"))

@@ -47,22 +47,55 @@ def _table(rows: list[tuple[str, int, Behaviour]]) -> dict[int, Mode]:
     return {num: Mode(name, num, beh) for name, num, beh in rows}
 
 
-_PLANE = _table([
-    ("MANUAL", 0, "manual"), ("CIRCLE", 1, "hold"), ("STABILIZE", 2, "manual"), ("TRAINING", 3, "manual"),
-    ("ACRO", 4, "manual"), ("FBWA", 5, "manual"), ("FBWB", 6, "manual"), ("CRUISE", 7, "manual"),
-    ("AUTOTUNE", 8, "manual"), ("AUTO", 10, "auto"), ("RTL", 11, "rtl"), ("LOITER", 12, "hold"),
-    ("TAKEOFF", 13, "takeoff"), ("GUIDED", 15, "guided"), ("INITIALISING", 16, "init"),
-])  # fmt: skip
-_COPTER = _table([
-    ("STABILIZE", 0, "manual"), ("ACRO", 1, "manual"), ("ALT_HOLD", 2, "manual"), ("AUTO", 3, "auto"),
-    ("GUIDED", 4, "guided"), ("LOITER", 5, "hold"), ("RTL", 6, "rtl"), ("CIRCLE", 7, "hold"),
-    ("LAND", 9, "land"), ("POSHOLD", 16, "hold"), ("BRAKE", 17, "hold"), ("SMART_RTL", 21, "rtl"),
-])  # fmt: skip
-_ROVER = _table([
-    ("MANUAL", 0, "manual"), ("ACRO", 1, "manual"), ("STEERING", 3, "manual"), ("HOLD", 4, "hold"),
-    ("LOITER", 5, "hold"), ("AUTO", 10, "auto"), ("RTL", 11, "rtl"), ("SMART_RTL", 12, "rtl"),
-    ("GUIDED", 15, "guided"), ("INITIALISING", 16, "init"),
-])  # fmt: skip
+_PLANE = _table(
+    [
+        ("MANUAL", 0, "manual"),
+        ("CIRCLE", 1, "hold"),
+        ("STABILIZE", 2, "manual"),
+        ("TRAINING", 3, "manual"),
+        ("ACRO", 4, "manual"),
+        ("FBWA", 5, "manual"),
+        ("FBWB", 6, "manual"),
+        ("CRUISE", 7, "manual"),
+        ("AUTOTUNE", 8, "manual"),
+        ("AUTO", 10, "auto"),
+        ("RTL", 11, "rtl"),
+        ("LOITER", 12, "hold"),
+        ("TAKEOFF", 13, "takeoff"),
+        ("GUIDED", 15, "guided"),
+        ("INITIALISING", 16, "init"),
+    ]
+)
+_COPTER = _table(
+    [
+        ("STABILIZE", 0, "manual"),
+        ("ACRO", 1, "manual"),
+        ("ALT_HOLD", 2, "manual"),
+        ("AUTO", 3, "auto"),
+        ("GUIDED", 4, "guided"),
+        ("LOITER", 5, "hold"),
+        ("RTL", 6, "rtl"),
+        ("CIRCLE", 7, "hold"),
+        ("LAND", 9, "land"),
+        ("POSHOLD", 16, "hold"),
+        ("BRAKE", 17, "hold"),
+        ("SMART_RTL", 21, "rtl"),
+    ]
+)
+_ROVER = _table(
+    [
+        ("MANUAL", 0, "manual"),
+        ("ACRO", 1, "manual"),
+        ("STEERING", 3, "manual"),
+        ("HOLD", 4, "hold"),
+        ("LOITER", 5, "hold"),
+        ("AUTO", 10, "auto"),
+        ("RTL", 11, "rtl"),
+        ("SMART_RTL", 12, "rtl"),
+        ("GUIDED", 15, "guided"),
+        ("INITIALISING", 16, "init"),
+    ]
+)
 
 
 def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
@@ -70,14 +103,21 @@ def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
     return (main_mode & 0xFF) << 16 | (sub_mode & 0xFF) << 24
 
 
-_PX4 = _table([
-    ("MANUAL", px4_custom_mode(1), "manual"), ("ALTCTL", px4_custom_mode(2), "manual"),
-    ("POSCTL", px4_custom_mode(3), "hold"), ("TAKEOFF", px4_custom_mode(4, 2), "takeoff"),
-    ("HOLD", px4_custom_mode(4, 3), "hold"), ("MISSION", px4_custom_mode(4, 4), "auto"),
-    ("RTL", px4_custom_mode(4, 5), "rtl"), ("LAND", px4_custom_mode(4, 6), "land"),
-    ("ACRO", px4_custom_mode(5), "manual"), ("OFFBOARD", px4_custom_mode(6), "offboard"),
-    ("STABILIZED", px4_custom_mode(7), "manual"),
-])  # fmt: skip
+_PX4 = _table(
+    [
+        ("MANUAL", px4_custom_mode(1), "manual"),
+        ("ALTCTL", px4_custom_mode(2), "manual"),
+        ("POSCTL", px4_custom_mode(3), "hold"),
+        ("TAKEOFF", px4_custom_mode(4, 2), "takeoff"),
+        ("HOLD", px4_custom_mode(4, 3), "hold"),
+        ("MISSION", px4_custom_mode(4, 4), "auto"),
+        ("RTL", px4_custom_mode(4, 5), "rtl"),
+        ("LAND", px4_custom_mode(4, 6), "land"),
+        ("ACRO", px4_custom_mode(5), "manual"),
+        ("OFFBOARD", px4_custom_mode(6), "offboard"),
+        ("STABILIZED", px4_custom_mode(7), "manual"),
+    ]
+)
 _PX4_ALIASES = {"LOITER": "HOLD", "AUTO.LOITER": "HOLD", "AUTO.MISSION": "MISSION", "AUTO.RTL": "RTL"}
 
 
@@ -121,11 +161,26 @@ class Personality:
     def mode_for(self, kind: Kind, behaviour: Behaviour) -> Mode:
         """The canonical mode with ``behaviour`` (GUIDED/OFFBOARD, LOITER/HOLD, AUTO/MISSION, RTL...)."""
         preferred = {
-            "ardupilot": {"guided": "GUIDED", "hold": "LOITER", "auto": "AUTO", "rtl": "RTL",
-                          "takeoff": "TAKEOFF", "land": "LAND", "manual": "MANUAL"},
-            "px4": {"offboard": "OFFBOARD", "guided": "OFFBOARD", "hold": "HOLD", "auto": "MISSION",
-                    "rtl": "RTL", "takeoff": "TAKEOFF", "land": "LAND", "manual": "MANUAL"},
-        }[self.name]  # fmt: skip
+            "ardupilot": {
+                "guided": "GUIDED",
+                "hold": "LOITER",
+                "auto": "AUTO",
+                "rtl": "RTL",
+                "takeoff": "TAKEOFF",
+                "land": "LAND",
+                "manual": "MANUAL",
+            },
+            "px4": {
+                "offboard": "OFFBOARD",
+                "guided": "OFFBOARD",
+                "hold": "HOLD",
+                "auto": "MISSION",
+                "rtl": "RTL",
+                "takeoff": "TAKEOFF",
+                "land": "LAND",
+                "manual": "MANUAL",
+            },
+        }[self.name]
         if kind == "ground" and self.name == "ardupilot" and behaviour == "hold":
             return self.mode(kind, "HOLD")
         if kind == "multirotor" and self.name == "ardupilot" and behaviour == "manual":

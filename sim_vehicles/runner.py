@@ -39,7 +39,8 @@ log = logging.getLogger("sim_vehicles")
 
 MIN_SLEEP_WALL_S = 0.002  # wake at most ~500 times a second: batches positions, costs <= 2 ms of lag
 MAX_SLEEP_WALL_S = 0.25  # so a stop request is seen within a quarter second
-MAX_BATCH = 4096  # events per wake before yielding to the receive callbacks
+MAX_BATCH = 4096
+MAX_DATAGRAM_BYTES = 1200  # coalesced telemetry datagrams stay below any path MTU
 _TRUTH = -1
 
 
@@ -263,26 +264,48 @@ class SimRunner:
             ys = np.fromiter((m.y_m for m in samples), float, len(samples))
             us = np.fromiter((m.up_m for m in samples), float, len(samples))
             lat, lon, alt = (a.tolist() for a in self.fleet.frame.to_geodetic(xs, ys, us))
+        frames: dict[int, list[bytes]] = {}
         for link, item, mid in order:
             if isinstance(item, int):
                 m = samples[item]
                 msg = link.ap.finish(mid, m.t_s, m, lat[item], lon[item], alt[item])
             else:
                 msg = item
-            self._send(link, msg, None)
+            frames.setdefault(link.index, []).append(self._encode(link, msg))
+        for index, chunk in frames.items():
+            self._send_frames(links[index], chunk)
 
     # --- I/O -------------------------------------------------------------------------------------------
-    def _send(self, link: _Link, msg: MAVLinkMessage, peer: Address | None) -> None:
+    def _encode(self, link: _Link, msg: MAVLinkMessage) -> bytes:
         data = link.encoder.encode(msg)
-        ep = link.endpoint if link.endpoint is not None else self._shared
-        if ep is None:
-            return
-        ep.send(data, peer)
         s = self.stats
         s.messages_out += 1
         s.bytes_out += len(data)
         name = msg.get_type()
         s.by_type[name] = s.by_type.get(name, 0) + 1
+        return data
+
+    def _send(self, link: _Link, msg: MAVLinkMessage, peer: Address | None) -> None:
+        ep = link.endpoint if link.endpoint is not None else self._shared
+        if ep is not None:
+            ep.send(self._encode(link, msg), peer)
+
+    def _send_frames(self, link: _Link, frames: list[bytes]) -> None:
+        """Telemetry of one wake, several MAVLink frames per datagram (at most :data:`MAX_DATAGRAM_BYTES`),
+        as telemetry radios and routers do; every MAVLink parser reads all frames of a datagram."""
+        ep = link.endpoint if link.endpoint is not None else self._shared
+        if ep is None:
+            return
+        buf: list[bytes] = []
+        size = 0
+        for f in frames:
+            if size + len(f) > MAX_DATAGRAM_BYTES and buf:
+                ep.send(b"".join(buf))
+                buf, size = [], 0
+            buf.append(f)
+            size += len(f)
+        if buf:
+            ep.send(b"".join(buf))
 
     def _deliver(self, link: _Link, msg: MAVLinkMessage, peer: Address) -> None:
         outs: list[Out] = link.ap.handle(msg, self.clock.now_s())

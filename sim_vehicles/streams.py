@@ -149,8 +149,12 @@ _SENSORS = (
 
 
 def sys_status() -> MAVLinkMessage:
-    """Every sensor present, enabled and healthy, pre-arm checks passing (MAVSDK: health all OK)."""
-    return mav.MAVLink_sys_status_message(_SENSORS, _SENSORS, _SENSORS, 200, 12600, -1, 90, 0, 0, 0, 0, 0, 0)
+    """Every sensor present, enabled and healthy, pre-arm checks passing (MAVSDK: health all OK).
+
+    The geofence bit is healthy but not present (no fence), as ArduPilot reports it; MAVProxy's fence
+    module reads a missing health bit as a breach."""
+    health = _SENSORS | mav.MAV_SYS_STATUS_GEOFENCE
+    return mav.MAVLink_sys_status_message(_SENSORS, _SENSORS, health, 200, 12600, -1, 90, 0, 0, 0, 0, 0, 0)
 
 
 def extended_sys_state(airborne: bool) -> MAVLinkMessage:
@@ -176,9 +180,16 @@ def global_position_int(
     """GLOBAL_POSITION_INT of a measurement; ``relative_alt`` is the ENU up above home/ground."""
     vx, vy, vz = _ned_velocity_cms(m.vx_mps, m.vy_mps, m.vz_mps)
     return mav.MAVLink_global_position_int_message(
-        boot_ms, deg_to_e7(lat_deg), deg_to_e7(lon_deg), m_to_mm(alt_m), m_to_mm(m.up_m), vx, vy, vz,
+        boot_ms,
+        deg_to_e7(lat_deg),
+        deg_to_e7(lon_deg),
+        m_to_mm(alt_m),
+        m_to_mm(m.up_m),
+        vx,
+        vy,
+        vz,
         _heading_cdeg(yaw_enu_rad),
-    )  # fmt: skip
+    )
 
 
 def gps_raw_int(
@@ -188,9 +199,23 @@ def gps_raw_int(
     cog = _heading_cdeg(math.atan2(m.vy_mps, m.vx_mps)) if ground > 0.5 else 0
     h_acc = m_to_mm(max(sigma_m, 0.01))
     return mav.MAVLink_gps_raw_int_message(
-        time_us, mav.GPS_FIX_TYPE_3D_FIX, deg_to_e7(lat_deg), deg_to_e7(lon_deg), m_to_mm(alt_m), 80, 120,
-        mps_to_cms(ground), cog, 14, m_to_mm(alt_m), h_acc, int(h_acc * 1.5), 300, 0, 0,
-    )  # fmt: skip
+        time_us,
+        mav.GPS_FIX_TYPE_3D_FIX,
+        deg_to_e7(lat_deg),
+        deg_to_e7(lon_deg),
+        m_to_mm(alt_m),
+        80,
+        120,
+        mps_to_cms(ground),
+        cog,
+        14,
+        m_to_mm(alt_m),
+        h_acc,
+        int(h_acc * 1.5),
+        300,
+        0,
+        0,
+    )
 
 
 def attitude(boot_ms: int, t: Truth, fixed_wing: bool) -> MAVLinkMessage:
@@ -212,9 +237,18 @@ def vfr_hud(t: Truth, alt_m: float, armed: bool) -> MAVLinkMessage:
 
 def home_position(lat_deg: float, lon_deg: float, alt_m: float, time_us: int) -> MAVLinkMessage:
     return mav.MAVLink_home_position_message(
-        deg_to_e7(lat_deg), deg_to_e7(lon_deg), m_to_mm(alt_m), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-        0.0, 0.0, 0.0, time_us,
-    )  # fmt: skip
+        deg_to_e7(lat_deg),
+        deg_to_e7(lon_deg),
+        m_to_mm(alt_m),
+        0.0,
+        0.0,
+        0.0,
+        [1.0, 0.0, 0.0, 0.0],
+        0.0,
+        0.0,
+        0.0,
+        time_us,
+    )
 
 
 def position_target_global_int(

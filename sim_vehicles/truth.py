@@ -22,9 +22,21 @@ from companion.errors import InputError
 from sim_vehicles.autopilot import Autopilot
 
 COLUMNS = (
-    "t_s", "vehicle", "x_m", "y_m", "up_m", "vx_mps", "vy_mps", "vz_mps", "speed_mps", "heading_deg",
-    "sysid", "role", "mode", "armed",
-)  # fmt: skip
+    "t_s",
+    "vehicle",
+    "x_m",
+    "y_m",
+    "up_m",
+    "vx_mps",
+    "vy_mps",
+    "vz_mps",
+    "speed_mps",
+    "heading_deg",
+    "sysid",
+    "role",
+    "mode",
+    "armed",
+)
 
 
 class TruthWriter:
