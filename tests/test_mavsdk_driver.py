@@ -1,0 +1,232 @@
+"""The MAVSDK relay driver against a PX4-personality sim relay over 127.0.0.1 (real MAVSDK library).
+
+The service side is assembled from the service's own parts (UDP endpoint, router, links, ingest, fleet,
+command tracker): the sim relay sends to the service's ``udpin``, the driver bridges MAVSDK into the
+service as an ``attach`` link, and everything MAVSDK sends reaches the relay through the service's router.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+from collections.abc import AsyncIterator, Coroutine
+from contextlib import asynccontextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pytest
+
+from companion.clock import ScaledClock
+from companion.core.frames import GeoPoint, LocalFrame
+from companion.mavlink.base import Endpoint
+from companion.mavlink.codec import MavCodec
+from companion.mavlink.endpoints import create_endpoint
+from companion.mavlink.router import Router
+from companion.profiles import parse_profile
+from companion.service.acks import CommandTracker
+from companion.service.fleet import Fleet
+from companion.service.guidance import PlannedPath
+from companion.service.ingest import Ingest, IngestHooks
+from companion.service.links import Links
+from companion.service.mavsdk_driver import MavsdkDriver, MavsdkOptions
+from companion.service.relay_driver import DriverContext, DriverSettings, make_driver
+from sim_vehicles.fleet import build_fleet
+from sim_vehicles.runner import SimRunner
+
+RELAY = 4
+SPEEDUP = 4.0
+ORIGIN = (47.0, 8.0)
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class Harness:
+    runner: SimRunner
+    ctx: DriverContext
+    ingest: Ingest
+    links: Links
+    events: list[str] = field(default_factory=list)
+
+    @property
+    def relay_ap(self) -> Any:
+        return self.runner.fleet.by_sysid(RELAY)
+
+    def relay_xy(self) -> tuple[float, float]:
+        v = self.ctx.fleet.get(RELAY)
+        assert v is not None and v.fix is not None
+        return v.fix.x_m, v.fix.y_m
+
+
+@asynccontextmanager
+async def service(kind: str, driver: MavsdkDriver, *, armed: bool = True) -> AsyncIterator[Harness]:
+    limits = ({"min_speed_mps": 20.0, "cruise_speed_mps": 25.0, "max_speed_mps": 35.0} if kind == "fixed_wing"
+              else {"min_speed_mps": 0.0, "cruise_speed_mps": 10.0, "max_speed_mps": 15.0})
+    profile = parse_profile({
+        "name": "mavsdk-test", "origin": {"lat_deg": ORIGIN[0], "lon_deg": ORIGIN[1]},
+        "vehicles": [{"sysid": RELAY, "role": "relay", "kind": kind, "autopilot": "px4",
+                      "start": {"x_m": 0.0, "y_m": 0.0, "alt_m": 100.0}, **limits}],
+    })  # fmt: skip
+    port = _free_udp_port()
+    runner = SimRunner(build_fleet(profile, armed=armed, boot_spread_s=0.0), f"udpout:127.0.0.1:{port}",
+                       speedup=SPEEDUP)
+    clock = ScaledClock(SPEEDUP)
+    frame = LocalFrame(GeoPoint(*ORIGIN, 0.0))
+    links = Links(Router(), MavCodec(RELAY, 191))
+    fleet = Fleet({RELAY: "relay"})
+    acks = CommandTracker(links.send, SPEEDUP)
+    events: list[str] = []
+    hooks = IngestHooks(
+        on_event=lambda ev: None,
+        on_fix=lambda v, fix, t_in: driver.on_relay_fix(fix.t_s, t_in) if v.sysid == RELAY else None,
+        on_operator=lambda sysid, msg: driver.operator_override(),
+        on_statustext=lambda sysid, text, sev: events.append(f"{sysid}: {text}"),
+    )
+    ingest = Ingest(clock=clock, frame=frame, fleet=fleet, links=links, acks=acks, hooks=hooks,
+                    own=(RELAY, 191))
+    fleet_ep = create_endpoint(f"udpin:127.0.0.1:{port}")
+    await fleet_ep.start(ingest.sink_for(fleet_ep))
+    links.add(fleet_ep, "fleet")
+    tasks: list[asyncio.Task[None]] = []
+
+    async def attach(url_or_endpoint: str | Endpoint) -> Endpoint:
+        ep = create_endpoint(url_or_endpoint) if isinstance(url_or_endpoint, str) else url_or_endpoint
+        await ep.start(ingest.sink_for(ep))
+        links.add(ep, "attach")
+        return ep
+
+    def spawn(coro: Coroutine[Any, Any, None], name: str) -> None:
+        tasks.append(asyncio.create_task(coro, name=name))
+
+    ctx = DriverContext(
+        clock=clock, frame=frame, relay_sysid=RELAY, fleet=fleet, send=links.send, acks=acks,
+        event=lambda text, sev: events.append(text), spawn=spawn, attach=attach,
+        boot_ms=lambda: int(clock.now_s() * 1000), settings=DriverSettings(kind="mavsdk", carrot_s=30.0),
+    )  # fmt: skip
+    sim_task = asyncio.create_task(runner.run())
+    h = Harness(runner, ctx, ingest, links, events)
+    try:
+        yield h
+    finally:
+        await driver.stop()
+        for t in [*tasks, sim_task]:
+            t.cancel()
+        await asyncio.gather(*tasks, sim_task, return_exceptions=True)
+        await links.close()
+        await runner.close()
+
+
+def straight_path(t_s: float, xy: tuple[float, float], goal: tuple[float, float], speed_mps: float,
+                  up_m: float, steps: int = 5, step_s: float = 2.0) -> PlannedPath:
+    """A planned path from ``xy`` straight towards ``goal`` at ``speed_mps`` (what the engine would plan)."""
+    d = np.subtract(goal, xy)
+    u = d / max(float(np.hypot(*d)), 1e-9)
+    times = t_s + step_s * np.arange(1, steps + 1)
+    pts = np.asarray(xy) + np.outer(speed_mps * step_s * np.arange(1, steps + 1), u)
+    return PlannedPath.from_plan(t_s, xy, times, pts, up_m)
+
+
+async def _until(cond: Any, timeout_s: float) -> None:
+    async def _poll() -> None:
+        while not cond():  # noqa: ASYNC110 - polls plain state of the sim and the driver
+            await asyncio.sleep(0.02)
+    await asyncio.wait_for(_poll(), timeout_s)
+
+
+async def fly_towards(h: Harness, driver: MavsdkDriver, goal: tuple[float, float], speed_mps: float,
+                      duration_s: float) -> tuple[float, float]:
+    """Re-plan every 2 s of vehicle time from the relay's fix; returns (start distance, end distance)."""
+    await _until(lambda: getattr(h.ctx.fleet.get(RELAY), "fix", None) is not None, 20)
+    d0 = math.dist(h.relay_xy(), goal)
+    t_end = h.ctx.clock.now_s() + duration_s
+    while h.ctx.clock.now_s() < t_end:
+        now = h.ctx.clock.now_s()
+        driver.update_plan(straight_path(now, h.relay_xy(), goal, speed_mps, 100.0), now)
+        await h.ctx.clock.sleep(2.0)
+    return d0, math.dist(h.relay_xy(), goal)
+
+
+@pytest.mark.parametrize(("kind", "bridge"), [("multirotor", "raw"), ("fixed_wing", "udp")])
+async def test_relay_enters_offboard_and_flies_to_the_setpoints(kind: str, bridge: str) -> None:
+    driver = MavsdkDriver(MavsdkOptions(bridge=bridge))  # type: ignore[arg-type]
+    async with service(kind, driver) as h:
+        await driver.start(h.ctx)
+        goal = (1500.0, 1500.0)
+        speed = 10.0 if kind == "multirotor" else 25.0
+        d0, d1 = await fly_towards(h, driver, goal, speed, duration_s=60.0)
+        ap = h.relay_ap
+        assert ap.mode.name == "OFFBOARD", h.events
+        st = driver.stats()
+        assert st.state == "engaged" and st.engagements == 1 and st.mode_failures == 0
+        assert st.acks["start:SUCCESS"] == 1
+        assert st.setpoints_sent > 60 * 2  # >= stream_hz of vehicle time (4 Hz) plus fixes
+        assert ap.stats.setpoints_accepted > 0 and ap.stats.setpoints_rejected == 0
+        # 60 s at `speed` towards the goal: the relay closed most of that distance (turn-in and lag aside)
+        assert d0 - d1 > 0.6 * speed * 60.0, (d0, d1)
+        assert h.ingest.counts["from_attach"] > 0  # MAVSDK's traffic went through the service
+        if kind == "fixed_wing":
+            assert st.speed_commands >= 1
+    assert ap.mode.name == "HOLD"  # stop(): Offboard.stop puts PX4 in HOLD
+    assert driver.stats().state == "stopped"
+
+
+async def test_disarmed_relay_is_armed_then_flown() -> None:
+    driver = MavsdkDriver()
+    async with service("multirotor", driver, armed=False) as h:
+        assert not h.relay_ap.armed
+        await driver.start(h.ctx)
+        await fly_towards(h, driver, (0.0, 500.0), 8.0, duration_s=30.0)
+        assert h.relay_ap.armed and h.relay_ap.mode.name == "OFFBOARD"
+        assert driver.counts["arm_requests"] == 1 and driver.stats().acks["arm:SUCCESS"] == 1
+        assert h.relay_ap.vehicle.airborne
+
+
+async def test_no_plan_no_guidance() -> None:
+    driver = MavsdkDriver()
+    async with service("multirotor", driver) as h:
+        await driver.start(h.ctx)
+        await _until(lambda: driver.stats().state == "waiting-plan", 20)
+        await h.ctx.clock.sleep(4.0)
+        assert driver.stats().setpoints_sent == 0 and h.relay_ap.mode.name == "HOLD"
+
+
+async def test_operator_mode_change_pauses_guidance() -> None:
+    from companion.mavlink.dialect import mavlink as mav
+
+    driver = MavsdkDriver()
+    async with service("multirotor", driver) as h:
+        await driver.start(h.ctx)
+        flying = asyncio.create_task(fly_towards(h, driver, (2000.0, 0.0), 10.0, duration_s=60.0))
+        await _until(lambda: driver.stats().state == "engaged", 20)
+        p = h.relay_ap.p
+
+        def set_mode(name: str) -> None:  # what a GCS sends (the ingest calls operator_override for it)
+            p1, p2, p3 = p.set_mode_params(p.mode(h.relay_ap.kind, name))
+            h.links.send(mav.MAVLink_command_long_message(RELAY, 1, mav.MAV_CMD_DO_SET_MODE, 0,
+                                                          p1, p2, p3, 0, 0, 0, 0), RELAY)
+            driver.operator_override()
+
+        set_mode("HOLD")
+        await _until(lambda: h.relay_ap.mode.name == "HOLD", 10)
+        await h.ctx.clock.sleep(1.0)
+        sent = driver.stats().setpoints_sent
+        await h.ctx.clock.sleep(8.0)  # longer than the grace: the operator changed the mode, so stay paused
+        assert driver.stats().setpoints_sent == sent and driver.stats().state == "operator"
+        assert h.relay_ap.mode.name == "HOLD" and driver.stats().mode_requests == 1
+        set_mode("OFFBOARD")  # the operator hands back: guidance resumes
+        await _until(lambda: driver.stats().state == "engaged", 10)
+        await h.ctx.clock.sleep(2.0)
+        assert driver.stats().setpoints_sent > sent and h.relay_ap.mode.name == "OFFBOARD"
+        assert any("operator" in e for e in h.events)
+        flying.cancel()
+        await asyncio.gather(flying, return_exceptions=True)
+
+
+def test_make_driver_builds_the_mavsdk_driver() -> None:
+    assert make_driver("mavsdk").name == "mavsdk"
