@@ -46,14 +46,27 @@ def _x_minus_sin(x: FloatArray) -> FloatArray:
     return out
 
 
+def _cos_numerator(d: FloatArray, ra: FloatArray, rb: FloatArray) -> FloatArray:
+    """``d^2 + ra^2 - rb^2`` (= 2 d ra cos of the half-angle at a's centre) with the smaller rounding of
+    ``(d - rb)(d + rb) + ra^2`` (good when d ~ rb) and ``d^2 + (ra - rb)(ra + rb)`` (good when ra ~ rb)."""
+    one = (d - rb) * (d + rb) + ra * ra
+    two = d * d + (ra - rb) * (ra + rb)
+    err_one = np.abs(d - rb) * (d + rb) + ra * ra
+    err_two = d * d + np.abs(ra - rb) * (ra + rb)
+    out: FloatArray = np.where(err_one <= err_two, one, two)
+    return out
+
+
 def _lens_partial(d: FloatArray, r1: FloatArray, r2: FloatArray) -> FloatArray:
     """Lens area for strictly partial overlap ``|r1 - r2| < d < r1 + r2`` (1-D arrays)."""
-    # 4 x the area of the triangle (centre 1, centre 2, a chord end): chord = k / d.
-    k = np.sqrt((r1 + r2 - d) * (d + r1 - r2) * (d - r1 + r2) * (d + r1 + r2))
-    # d cos(theta_1) * 2 r1 = d^2 + r1^2 - r2^2, written to avoid cancellation when d ~ r2.
-    theta1 = np.arctan2(k, (d - r2) * (d + r2) + r1 * r1)
-    theta2 = np.arctan2(k, (d - r1) * (d + r1) + r2 * r2)
-    area: FloatArray = 0.5 * (r1 * r1 * _x_minus_sin(2.0 * theta1) + r2 * r2 * _x_minus_sin(2.0 * theta2))
+    ra, rb = np.maximum(r1, r2), np.minimum(r1, r2)  # fixed order: bitwise symmetric in (r1, r2)
+    diff = ra - rb  # exact when the radii are close, so the factors below keep a small d
+    # 4 x the area of the triangle (centre a, centre b, a chord end): chord = k / d.
+    # Three square roots, not one: the product of the two small factors underflows for tiny d.
+    k = np.sqrt((ra + rb - d) * (d + ra + rb)) * np.sqrt(d + diff) * np.sqrt(d - diff)
+    theta_a = np.arctan2(k, _cos_numerator(d, ra, rb))
+    theta_b = np.arctan2(k, _cos_numerator(d, rb, ra))
+    area: FloatArray = 0.5 * (ra * ra * _x_minus_sin(2.0 * theta_a) + rb * rb * _x_minus_sin(2.0 * theta_b))
     return area
 
 
@@ -84,7 +97,8 @@ def circle_chord_length(d_m: ArrayLike, r1_m: ArrayLike, r2_m: ArrayLike) -> Flo
     part = (d > np.abs(r1 - r2)) & (d < r1 + r2)
     if np.any(part):
         dd, a, b = d[part], r1[part], r2[part]
-        out[part] = np.sqrt((a + b - dd) * (dd + a - b) * (dd - a + b) * (dd + a + b)) / dd
+        diff = np.abs(a - b)
+        out[part] = np.sqrt((a + b - dd) * (dd + a + b)) * np.sqrt(dd + diff) * np.sqrt(dd - diff) / dd
     return out.reshape(shape)
 
 
@@ -98,6 +112,8 @@ def sec_3(p: ArrayLike) -> tuple[FloatArray, FloatArray]:
     pts = np.asarray(p, dtype=np.float64)
     if pts.shape[-2:] != (3, 2):
         raise ParameterError("p", f"expected shape (..., 3, 2), got {pts.shape}")
+    batch = pts.shape[:-2]
+    pts = pts.reshape(-1, 3, 2)
     a, b, c = pts[..., 0, :], pts[..., 1, :], pts[..., 2, :]
     # Side opposite each vertex, squared: s0 = |b - c|^2, s1 = |c - a|^2, s2 = |a - b|^2.
     s = np.stack([((b - c) ** 2).sum(-1), ((c - a) ** 2).sum(-1), ((a - b) ** 2).sum(-1)], axis=-1)
@@ -119,7 +135,7 @@ def sec_3(p: ArrayLike) -> tuple[FloatArray, FloatArray]:
         oy = (u[:, 0] * vv - v[:, 0] * uu) / den
         centre[acute] = a[acute] + np.stack([ox, oy], axis=-1)
         radius[acute] = np.hypot(ox, oy)
-    return centre, radius
+    return centre.reshape(*batch, 2), radius.reshape(batch)
 
 
 def sec_radius_3(p: ArrayLike) -> FloatArray:
