@@ -1,0 +1,222 @@
+"""The fleet as the service sees it: vehicles discovered by HEARTBEAT, bound to profile roles, stale/back.
+
+A :class:`FleetVehicle` appears at the first HEARTBEAT of a system id whose sender is a vehicle (not a GCS,
+not another onboard controller, autopilot not INVALID). Its role comes from the profile by system id
+(``other`` when the profile does not list it: it is shown and forwarded but never planned for).
+
+* *Stale*: no message of any kind for ``stale_after_s`` of service time. The estimate is not touched: it
+  coasts on the Kalman prediction and the engine grows its uncertainty radius with the age
+  (:class:`~companion.core.engine.RelayEngine`). A message brings it *back*.
+* *Reboot*: its :class:`~companion.service.timebase.VehicleTimebase` saw ``time_boot_ms`` jump back. The
+  caller resets its estimator; the vehicle record keeps its role and counts ``boots``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+
+from companion.mavlink.dialect import mavlink as mav
+from companion.service.guidance import Family, VehicleClass, family, vehicle_class
+from companion.service.timebase import VehicleTimebase
+
+_NOT_VEHICLES = {
+    mav.MAV_TYPE_GCS,
+    mav.MAV_TYPE_ONBOARD_CONTROLLER,
+    mav.MAV_TYPE_GIMBAL,
+    mav.MAV_TYPE_ADSB,
+    mav.MAV_TYPE_CAMERA,
+    mav.MAV_TYPE_ANTENNA_TRACKER,
+    mav.MAV_TYPE_GPS,
+    mav.MAV_TYPE_OSD,
+    mav.MAV_TYPE_IMU,
+    mav.MAV_TYPE_BATTERY,
+    mav.MAV_TYPE_SERVO,
+    mav.MAV_TYPE_LOG,
+}
+
+
+# ArduPilot mode numbers -> names (the modes a companion meets; others print as numbers). Not imported from
+# pymavlink.mavutil: that import costs ~0.4 s and would stall the loop at the first HEARTBEAT.
+_AP_PLANE = {
+    0: "MANUAL", 1: "CIRCLE", 2: "STABILIZE", 3: "TRAINING", 4: "ACRO", 5: "FBWA", 6: "FBWB", 7: "CRUISE",
+    8: "AUTOTUNE", 10: "AUTO", 11: "RTL", 12: "LOITER", 13: "TAKEOFF", 14: "AVOID_ADSB", 15: "GUIDED",
+    16: "INITIALISING", 17: "QSTABILIZE", 18: "QHOVER", 19: "QLOITER", 20: "QLAND", 21: "QRTL",
+}  # fmt: skip
+_AP_COPTER = {
+    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 7: "CIRCLE",
+    9: "LAND", 16: "POSHOLD", 17: "BRAKE", 20: "GUIDED_NOGPS", 21: "SMART_RTL",
+}  # fmt: skip
+_AP_ROVER = {
+    0: "MANUAL", 1: "ACRO", 3: "STEERING", 4: "HOLD", 5: "LOITER", 10: "AUTO", 11: "RTL", 12: "SMART_RTL",
+    15: "GUIDED", 16: "INITIALISING",
+}  # fmt: skip
+_PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
+
+
+def is_vehicle_heartbeat(mav_type: int, autopilot: int) -> bool:
+    """A HEARTBEAT from an autopilot of a vehicle (what discovery binds), not from a GCS or peripheral."""
+    return autopilot != mav.MAV_AUTOPILOT_INVALID and mav_type not in _NOT_VEHICLES
+
+
+@dataclass(slots=True)
+class Fix:
+    """A validated position report in the service frame: ENU m, ENU m/s, service time s; geodetic too."""
+
+    t_s: float
+    x_m: float
+    y_m: float
+    up_m: float
+    vx_mps: float
+    vy_mps: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    heading_rad: float = math.nan  # compass heading from GLOBAL_POSITION_INT.hdg (NaN if unknown)
+
+    @property
+    def speed_mps(self) -> float:
+        return math.hypot(self.vx_mps, self.vy_mps)
+
+
+@dataclass
+class FleetVehicle:
+    sysid: int
+    role: str
+    autopilot: int = mav.MAV_AUTOPILOT_INVALID
+    mav_type: int = mav.MAV_TYPE_GENERIC
+    base_mode: int = 0
+    custom_mode: int = 0
+    system_status: int = 0
+    discovered_s: float = math.nan
+    last_heartbeat_s: float = math.nan
+    last_msg_s: float = math.nan
+    stale: bool = False
+    boots: int = 0
+    fix: Fix | None = None
+    groundspeed_mps: float = math.nan
+    timebase: VehicleTimebase = field(default_factory=VehicleTimebase)
+    counts: Counter[str] = field(default_factory=Counter)
+
+    @property
+    def family(self) -> Family:
+        return family(self.autopilot)
+
+    @property
+    def vehicle_class(self) -> VehicleClass:
+        return vehicle_class(self.mav_type)
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def discovered(self) -> bool:
+        return math.isfinite(self.discovered_s)
+
+    def mode_name(self) -> str:
+        """A short mode label: ArduPilot/PX4 custom mode decoded by pymavlink's tables when known."""
+        if not self.discovered:
+            return "-"
+        if self.family == "px4":
+            main = (self.custom_mode >> 16) & 0xFF
+            return _PX4_MAIN.get(main, str(self.custom_mode))
+        if self.family == "ardupilot":
+            table = {"fixed_wing": _AP_PLANE, "multirotor": _AP_COPTER, "ground": _AP_ROVER}.get(
+                self.vehicle_class
+            )
+            if table is not None and self.custom_mode in table:
+                return table[self.custom_mode]
+        return str(self.custom_mode)
+
+
+@dataclass(frozen=True, slots=True)
+class FleetEvent:
+    """Something that happened to a vehicle: ``discovered``, ``stale``, ``back``, ``reboot``."""
+
+    kind: str
+    vehicle: FleetVehicle
+    t_s: float
+
+
+class Fleet:
+    """Vehicles by system id; roles from the profile (``roles``: sysid -> role)."""
+
+    def __init__(
+        self,
+        roles: dict[int, str],
+        *,
+        stale_after_s: float = 5.0,
+        timebase: Callable[[], VehicleTimebase] = VehicleTimebase,
+    ) -> None:
+        if not (math.isfinite(stale_after_s) and stale_after_s > 0):
+            raise ValueError(f"stale_after_s must be finite and > 0, got {stale_after_s!r}")
+        self.roles = dict(roles)
+        self._timebase = timebase
+        self.stale_after_s = stale_after_s
+        self._vehicles: dict[int, FleetVehicle] = {}
+        self.counts: Counter[str] = Counter()
+
+    def __iter__(self) -> Iterator[FleetVehicle]:
+        return iter(self._vehicles.values())
+
+    def __len__(self) -> int:
+        return len(self._vehicles)
+
+    def get(self, sysid: int) -> FleetVehicle | None:
+        return self._vehicles.get(sysid)
+
+    def with_role(self, role: str) -> list[FleetVehicle]:
+        return [v for v in self._vehicles.values() if v.role == role]
+
+    def heartbeat(
+        self,
+        sysid: int,
+        mav_type: int,
+        autopilot: int,
+        base_mode: int,
+        custom_mode: int,
+        system_status: int,
+        now_s: float,
+    ) -> FleetEvent | None:
+        """Record a vehicle HEARTBEAT; returns ``discovered`` for a new vehicle (or ``back`` from stale)."""
+        v = self._vehicles.get(sysid)
+        event: FleetEvent | None = None
+        if v is None:
+            v = FleetVehicle(sysid, self.roles.get(sysid, "other"), timebase=self._timebase())
+            self._vehicles[sysid] = v
+        if not v.discovered:
+            v.discovered_s = now_s
+            self.counts["discovered"] += 1
+            event = FleetEvent("discovered", v, now_s)
+        v.autopilot, v.mav_type, v.base_mode = autopilot, mav_type, base_mode
+        v.custom_mode, v.system_status = custom_mode, system_status
+        v.last_heartbeat_s = now_s
+        return self.touch(v, now_s) or event
+
+    def touch(self, v: FleetVehicle, now_s: float) -> FleetEvent | None:
+        """Any message from ``v`` at ``now_s``; ``back`` when it was stale."""
+        v.last_msg_s = now_s
+        if v.stale:
+            v.stale = False
+            self.counts["back"] += 1
+            return FleetEvent("back", v, now_s)
+        return None
+
+    def reboot(self, v: FleetVehicle, now_s: float) -> FleetEvent:
+        v.boots += 1
+        v.fix = None
+        self.counts["reboot"] += 1
+        return FleetEvent("reboot", v, now_s)
+
+    def check_stale(self, now_s: float) -> list[FleetEvent]:
+        """Mark vehicles silent for more than ``stale_after_s`` as stale; returns the new ``stale`` events."""
+        out: list[FleetEvent] = []
+        for v in self._vehicles.values():
+            if v.discovered and not v.stale and now_s - v.last_msg_s > self.stale_after_s:
+                v.stale = True
+                self.counts["stale"] += 1
+                out.append(FleetEvent("stale", v, now_s))
+        return out

@@ -1,0 +1,271 @@
+"""The receive path: bytes from an endpoint -> validated messages -> fleet, estimator hooks, ACKs, forwarding.
+
+Called synchronously by the endpoints for every datagram (no queue: the endpoint's socket buffer is the
+only buffer, and the kernel drops the newest when it is full). Per datagram: one ``clock.now_s()`` and
+``perf_counter()``; per message: parse (one :class:`~companion.mavlink.codec.MavCodec` per (link, peer)),
+tlog, router, forward, dispatch.
+
+What is rejected, each with a counter in :attr:`Ingest.counts` (and a rate-limited log line):
+
+=======================  =========================================================================
+``bad_data``...          garbage, bad CRCs, unknown ids, bad signatures: counted by the codecs
+                         (``codec_totals()``), logged by the service's supervisor once per second
+``sysid_conflict``       a second address claiming a system id heard within the router's window:
+                         the first holder keeps the id; the claimant's messages are dropped
+``undiscovered``         position from a system no HEARTBEAT announced yet (dropped)
+``bad_position``         lat/lon out of range or INT32_MAX (unknown), non-finite altitude
+``time_backwards``       ``time_boot_ms`` older than the last one (``pending`` a possible reboot)
+``reboot``               ``time_boot_ms`` jumped back and stayed: the vehicle is re-initialised
+``nonfinite``            NaN / inf in a float field used (VFR_HUD speeds, ...)
+=======================  =========================================================================
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from companion.clock import Clock
+from companion.core.frames import LocalFrame
+from companion.mavlink.base import Address, Endpoint
+from companion.mavlink.codec import CodecStats, PeerCodecs
+from companion.mavlink.dialect import MAVLinkMessage
+from companion.mavlink.dialect import mavlink as mav
+from companion.mavlink.tlog import TlogWriter
+from companion.mavlink.units import lat_lon_from_e7
+from companion.service.acks import CommandTracker
+from companion.service.fleet import Fix, Fleet, FleetEvent, FleetVehicle, is_vehicle_heartbeat
+from companion.service.links import Links
+
+log = logging.getLogger("companion.service")
+
+_GPI = mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+_HB = mav.MAVLINK_MSG_ID_HEARTBEAT
+_ACK = mav.MAVLINK_MSG_ID_COMMAND_ACK
+_MACK = mav.MAVLINK_MSG_ID_MISSION_ACK
+_TEXT = mav.MAVLINK_MSG_ID_STATUSTEXT
+_VFR = mav.MAVLINK_MSG_ID_VFR_HUD
+_STAMPED = {mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_SYSTEM_TIME}
+_OPERATOR = {mav.MAVLINK_MSG_ID_SET_MODE, mav.MAVLINK_MSG_ID_COMMAND_LONG, mav.MAVLINK_MSG_ID_COMMAND_INT}
+_MODE_COMMANDS = {
+    mav.MAV_CMD_DO_SET_MODE,
+    mav.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    mav.MAV_CMD_NAV_LAND,
+    mav.MAV_CMD_NAV_LOITER_UNLIM,
+    mav.MAV_CMD_MISSION_START,
+    mav.MAV_CMD_DO_REPOSITION,
+    mav.MAV_CMD_COMPONENT_ARM_DISARM,
+}
+_LOG_EVERY_S = 5.0  # wall seconds between log lines of one kind
+
+
+@dataclass
+class IngestHooks:
+    """What the service does with what ingest found (all called synchronously)."""
+
+    on_event: Callable[[FleetEvent], None]
+    on_fix: Callable[[FleetVehicle, Fix, float], None]  # (vehicle, fix, perf_counter at arrival)
+    on_operator: Callable[[int, MAVLinkMessage], None]  # (target system, message) from a GCS link
+    on_statustext: Callable[[int, str, int], None]  # (sysid, text, severity)
+
+
+class Ingest:
+    """See the module docstring. ``own`` = the companion's (system, component) ids."""
+
+    def __init__(
+        self,
+        *,
+        clock: Clock,
+        frame: LocalFrame,
+        fleet: Fleet,
+        links: Links,
+        acks: CommandTracker,
+        hooks: IngestHooks,
+        own: tuple[int, int],
+        tlog: TlogWriter | None = None,
+        wall_time: Callable[[], float] = time.time,
+    ) -> None:
+        self.clock = clock
+        self.frame = frame
+        self.fleet = fleet
+        self.links = links
+        self.router = links.router
+        self.acks = acks
+        self.hooks = hooks
+        self.own = own
+        self.tlog = tlog
+        self._wall = wall_time
+        self.codecs = PeerCodecs(own[0], own[1])
+        self.counts: Counter[str] = Counter()
+        self.by_type: Counter[str] = Counter()
+        self._logged: dict[str, float] = {}
+
+    # --- logging ----------------------------------------------------------------------------------------
+    def _warn(self, key: str, text: str, *args: object) -> None:
+        """Log once per ``_LOG_EVERY_S`` per ``key`` (the counter carries the total)."""
+        now = time.monotonic()
+        if now - self._logged.get(key, -math.inf) >= _LOG_EVERY_S:
+            self._logged[key] = now
+            log.warning(text + " (%d so far)", *args, self.counts[key])
+
+    def codec_totals(self) -> CodecStats:
+        return self.codecs.totals()
+
+    # --- entry point ------------------------------------------------------------------------------------
+    def sink_for(self, endpoint: Endpoint) -> Callable[[bytes, Address], None]:
+        """The endpoint sink: ``lambda data, peer`` bound to ``endpoint``."""
+
+        def sink(data: bytes, peer: Address) -> None:
+            self.receive(endpoint, data, peer)
+
+        return sink
+
+    def receive(self, endpoint: Endpoint, data: bytes, peer: Address) -> None:
+        t_in = time.perf_counter()
+        msgs = self.codecs.decode(data, (id(endpoint), peer))
+        if not msgs:
+            return
+        now = self.clock.now_s()
+        kind = self.links.kind_of(endpoint)
+        wall = self._wall()
+        for msg in msgs:
+            self.counts["messages_in"] += 1
+            if self.tlog is not None:
+                self.tlog.write(bytes(msg.get_msgbuf()), wall)
+            if self.router.observe_message(msg, endpoint, peer) is not None:
+                self.counts["sysid_conflict"] += 1
+                self._warn(
+                    "sysid_conflict",
+                    "dropped a message from %s claiming system %d, already heard elsewhere",
+                    self._where(endpoint, peer),
+                    msg.get_srcSystem(),
+                )
+                continue
+            if kind == "fleet":
+                if not self._for_companion(msg):
+                    self.links.forward_to_observers(bytes(msg.get_msgbuf()))
+                self._dispatch(msg, now, t_in)
+            else:
+                self._from_observer(msg, endpoint, peer, kind, now, t_in)
+
+    @staticmethod
+    def _where(endpoint: Endpoint, peer: Address) -> str:
+        return f"{endpoint.spec.url} {peer}"
+
+    def _for_companion(self, msg: MAVLinkMessage) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        return ts == self.own[0] and getattr(msg, "target_component", 0) == self.own[1]
+
+    def _from_observer(
+        self, msg: MAVLinkMessage, endpoint: Endpoint, peer: Address, kind: str, now: float, t_in: float
+    ) -> None:
+        self.counts[f"from_{kind}"] += 1
+        if self._for_companion(msg):
+            return  # addressed to us: nothing the companion answers yet besides HEARTBEAT
+        self.links.forward_from_observer(msg, endpoint, peer)
+        mid = msg.get_msgId()
+        operator = mid == mav.MAVLINK_MSG_ID_SET_MODE or int(getattr(msg, "command", -1)) in _MODE_COMMANDS
+        if kind == "gcs" and mid in _OPERATOR and operator:
+            self.hooks.on_operator(int(getattr(msg, "target_system", 0)), msg)
+
+    # --- dispatch ---------------------------------------------------------------------------------------
+    def _dispatch(self, msg: MAVLinkMessage, now: float, t_in: float) -> None:
+        mid = msg.get_msgId()
+        self.by_type[msg.get_type()] += 1
+        sysid = msg.get_srcSystem()
+        if mid == _HB:
+            self._heartbeat(msg, sysid, now)
+            return
+        v = self.fleet.get(sysid)
+        if v is None or not v.discovered:
+            if mid == _GPI:
+                self.counts["undiscovered"] += 1
+                self._warn("undiscovered", "position from system %d before its HEARTBEAT (dropped)", sysid)
+            return
+        ev = self.fleet.touch(v, now)
+        if ev is not None:
+            self.hooks.on_event(ev)
+        if mid == _GPI:
+            self._position(v, msg, now, t_in)
+        elif mid in _STAMPED:
+            self._stamp(v, msg.time_boot_ms, now)
+        elif mid == _ACK:
+            if msg.target_system in (0, self.own[0]):
+                self.acks.on_command_ack(sysid, int(msg.command), int(msg.result))
+        elif mid == _MACK:
+            if msg.target_system in (0, self.own[0]):
+                self.acks.on_mission_ack(sysid, int(msg.type))
+        elif mid == _VFR:
+            gs = float(msg.groundspeed)
+            if math.isfinite(gs) and math.isfinite(float(msg.airspeed)):
+                v.groundspeed_mps = gs
+            else:
+                self.counts["nonfinite"] += 1
+                self._warn("nonfinite", "system %d: VFR_HUD speed is not a number (ignored)", sysid)
+        elif mid == _TEXT:
+            text = msg.text if isinstance(msg.text, str) else str(msg.text)
+            self.hooks.on_statustext(sysid, text.rstrip("\x00"), int(msg.severity))
+
+    def _heartbeat(self, msg: MAVLinkMessage, sysid: int, now: float) -> None:
+        if not is_vehicle_heartbeat(int(msg.type), int(msg.autopilot)):
+            self.counts["heartbeat_not_vehicle"] += 1
+            return
+        ev = self.fleet.heartbeat(
+            sysid,
+            int(msg.type),
+            int(msg.autopilot),
+            int(msg.base_mode),
+            int(msg.custom_mode),
+            int(msg.system_status),
+            now,
+        )
+        if ev is not None:
+            self.hooks.on_event(ev)
+
+    def _stamp(self, v: FleetVehicle, time_boot_ms: int, now: float) -> float:
+        """Map a vehicle stamp to service time; NaN when the message's time cannot be used."""
+        st = v.timebase.observe(time_boot_ms, now)
+        if st.event == "reboot":
+            self.counts["reboot"] += 1
+            log.warning("system %d rebooted (time_boot_ms jumped back): re-initialised", v.sysid)
+            self.hooks.on_event(self.fleet.reboot(v, now))
+        elif st.event in ("backwards", "pending"):
+            self.counts["time_backwards"] += 1
+            self._warn("time_backwards", "system %d: time_boot_ms went backwards (message dropped)", v.sysid)
+        elif st.event == "jump":
+            self.counts["time_jump"] += 1
+            self._warn("time_jump", "system %d: time_boot_ms jumped ahead, timebase re-synchronised", v.sysid)
+        return st.t_s
+
+    def _position(self, v: FleetVehicle, msg: MAVLinkMessage, now: float, t_in: float) -> None:
+        t_s = self._stamp(v, msg.time_boot_ms, now)
+        if not math.isfinite(t_s):
+            return
+        try:
+            lat, lon = lat_lon_from_e7(int(msg.lat), int(msg.lon))
+        except ValueError as exc:
+            self.counts["bad_position"] += 1
+            self._warn("bad_position", "system %d: GLOBAL_POSITION_INT rejected: %s", v.sysid, exc)
+            return
+        alt = msg.alt / 1000.0
+        e, n, _ = self.frame.to_enu(lat, lon, alt)
+        hdg = int(msg.hdg)
+        fix = Fix(
+            t_s,
+            float(e),
+            float(n),
+            msg.relative_alt / 1000.0,
+            msg.vy / 100.0,
+            msg.vx / 100.0,
+            lat,
+            lon,
+            alt,
+            math.radians(hdg / 100.0) if hdg != 65535 else math.nan,
+        )
+        v.fix = fix
+        self.counts["positions"] += 1
+        self.hooks.on_fix(v, fix, t_in)

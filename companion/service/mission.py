@@ -1,0 +1,195 @@
+"""The service's flight logic, free of I/O: fixes in -> estimates, plans on a fixed period, network state.
+
+* Tracker fixes go to the :class:`~companion.core.engine.RelayEngine` (which decimates them to one per
+  ``estimator.update_period_s``, as the offline bench does); relay fixes give the relay's state; target
+  fixes are kept for tasking.
+* Planning runs on a fixed grid of service time, ``planner.step_s`` apart (2 s in the thesis): a plan is
+  due at ``next_plan_s``; it is made at the first relay fix at or after ``next_plan_s - tolerance`` (so
+  the relay state is fresh, and guidance leaves within one event-loop pass of that fix) or by the
+  service's planning timer if no fix comes. Missed slots are skipped, not made up.
+* The relay state is its last fix extrapolated to the plan time: position + velocity * age, yaw = the
+  course over ground (the thesis kinematics' yaw) or the reported heading below 1 m/s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from companion.core.engine import RelayEngine, RelayPlan
+from companion.core.estimator import UpdateResult
+from companion.core.frames import LocalFrame, heading_to_yaw_enu
+from companion.core.planner import RelayState
+from companion.core.planner.scoring import connected_series
+from companion.service.fleet import Fix, Fleet
+from companion.service.guidance import PlannedPath
+
+PLAN_TOLERANCE = 0.1  # a plan may start this fraction of a step early (to use the fix just in)
+
+
+@dataclass(frozen=True, slots=True)
+class NetworkState:
+    """The network as estimated at ``t_s``: hard-range connectivity of estimates + relay fix."""
+
+    t_s: float
+    connected: bool | None
+    probability: float
+    nodes: tuple[int, ...]
+    edges: tuple[tuple[int, int], ...]
+
+
+class Mission:
+    """See the module docstring. ``relay_sysid`` None: no relay (estimates only, no plans)."""
+
+    def __init__(
+        self,
+        engine: RelayEngine,
+        frame: LocalFrame,
+        fleet: Fleet,
+        *,
+        relay_sysid: int | None,
+        range_m: float,
+        mode: str,
+        altitude_m: float,
+    ) -> None:
+        self.engine = engine
+        self.frame = frame
+        self.fleet = fleet
+        self.relay_sysid = relay_sysid
+        self.range_m = range_m
+        self.mode = mode
+        self.altitude_m = altitude_m
+        self.step_s = engine.step_s
+        self.next_plan_s: float | None = None
+        self.last_plan: RelayPlan | None = None
+        self.path: PlannedPath | None = None
+        self.targets: dict[int, Fix] = {}
+        self.counts: Counter[str] = Counter()
+
+    # --- inputs -----------------------------------------------------------------------------------------
+    def observe_tracker(self, sysid: int, fix: Fix) -> UpdateResult:
+        res = self.engine.observe(sysid, fix.t_s, (fix.x_m, fix.y_m), (fix.vx_mps, fix.vy_mps))
+        self.counts[f"estimator_{res.reason}"] += 1
+        return res
+
+    def observe_target(self, sysid: int, fix: Fix) -> None:
+        self.targets[sysid] = fix
+
+    def reset_vehicle(self, sysid: int) -> None:
+        """A reboot: forget the estimate (the next fix initialises a fresh filter)."""
+        if sysid in self.engine.bank:
+            self.engine.bank.reset(sysid)
+            self.engine.version += 1  # invalidate the engine's cached prediction anchor
+        self.targets.pop(sysid, None)
+
+    # --- relay ------------------------------------------------------------------------------------------
+    def relay_fix(self) -> Fix | None:
+        if self.relay_sysid is None:
+            return None
+        v = self.fleet.get(self.relay_sysid)
+        return None if v is None else v.fix
+
+    def relay_state(self, t_s: float) -> RelayState | None:
+        """The relay at ``t_s`` from its last fix (None without a fix or when the relay is stale)."""
+        if self.relay_sysid is None:
+            return None
+        v = self.fleet.get(self.relay_sysid)
+        if v is None or v.fix is None or v.stale:
+            return None
+        f = v.fix
+        dt = max(0.0, t_s - f.t_s)
+        speed = f.speed_mps
+        if speed >= 1.0:
+            yaw = math.atan2(f.vy_mps, f.vx_mps)
+        elif math.isfinite(f.heading_rad):
+            yaw = heading_to_yaw_enu(f.heading_rad)
+        else:
+            yaw = 0.0
+        return RelayState(f.x_m + f.vx_mps * dt, f.y_m + f.vy_mps * dt, yaw, max(speed, 1e-3))
+
+    # --- planning ---------------------------------------------------------------------------------------
+    def plan_due(self, t_s: float) -> bool:
+        return self.next_plan_s is None or t_s >= self.next_plan_s - PLAN_TOLERANCE * self.step_s
+
+    def plan_if_due(self, t_s: float) -> PlannedPath | None:
+        """Plan when due (module docstring); the new path, or None (not due / cannot plan, counted)."""
+        if not self.plan_due(t_s):
+            return None
+        relay = self.relay_state(t_s)
+        if relay is None:
+            self.counts["plan_skipped_no_relay"] += 1
+            return None
+        if len(self.engine.bank) == 0:
+            self.counts["plan_skipped_no_trackers"] += 1
+            return None
+        if self.next_plan_s is None:
+            self.next_plan_s = t_s
+        missed = math.floor((t_s - self.next_plan_s) / self.step_s + PLAN_TOLERANCE)
+        if missed > 0:
+            self.counts["plan_slots_missed"] += missed
+        self.next_plan_s += (max(missed, 0) + 1) * self.step_s
+        plan = self.engine.plan(t_s, relay)
+        self.last_plan = plan
+        self.counts["plans"] += 1
+        self.path = PlannedPath.from_plan(
+            t_s, (relay.x_m, relay.y_m), plan.times_s, plan.positions_m, self.altitude_m
+        )
+        return self.path
+
+    # --- state ------------------------------------------------------------------------------------------
+    def estimates(self, t_s: float) -> dict[int, tuple[float, float, float, float]]:
+        """Tracker estimates at ``t_s``: sysid -> (x_m, y_m, vx_mps, vy_mps)."""
+        if len(self.engine.bank) == 0:
+            return {}
+        view = self.engine.view(t_s)
+        return {
+            int(vid): (float(p[0]), float(p[1]), float(v[0]), float(v[1]))  # type: ignore[call-overload]
+            for vid, p, v in zip(view.ids, view.pos_m, view.vel_mps, strict=True)
+        }
+
+    def network(self, t_s: float) -> NetworkState:
+        """Hard-range connectivity of the estimated trackers and the relay's current state."""
+        prob = self.last_plan.probability if self.last_plan is not None else math.nan
+        est = self.estimates(t_s)
+        relay = self.relay_state(t_s)
+        if not est or relay is None:
+            return NetworkState(t_s, None, prob, tuple(est), ())
+        ids = tuple(est)
+        pos = np.array([[est[i][0], est[i][1]] for i in ids])
+        q = np.array([relay.x_m, relay.y_m])
+        conn = bool(connected_series(pos[:, None, :], q[None, :], self.range_m, self.mode)[0])  # type: ignore[arg-type]
+        nodes = (*ids, int(self.relay_sysid or 0))
+        pts = np.vstack([pos, q[None, :]])
+        d2 = ((pts[:, None, :] - pts[None, :, :]) ** 2).sum(axis=2)
+        r2 = self.range_m**2
+        n = len(nodes)
+        edges = []
+        for a in range(n):
+            for b in range(a + 1, n):
+                relay_edge = b == n - 1
+                if d2[a, b] <= r2 and (self.mode == "multi" or relay_edge):
+                    edges.append((nodes[a], nodes[b]))
+        return NetworkState(t_s, conn, prob, nodes, tuple(edges))
+
+    def plan_payload(self) -> dict[str, Any] | None:
+        """The ``relay/plan`` bus payload of the last plan."""
+        plan, path = self.last_plan, self.path
+        if plan is None or path is None:
+            return None
+        lat, lon, _ = self.frame.to_geodetic(path.points_m[:, 0], path.points_m[:, 1], 0.0)
+        return {
+            "t_s": plan.t_s,
+            "algorithm": plan.algorithm,
+            "speed_mps": plan.speed_mps,
+            "yaw_rad": plan.yaw_rad,
+            "probability": plan.probability,
+            "latency_ms": plan.latency_s * 1e3,
+            "path": [
+                [float(a), float(b)] for a, b in zip(np.atleast_1d(lat), np.atleast_1d(lon), strict=True)
+            ],
+            "path_m": path.points_m.round(2).tolist(),
+        }

@@ -1,0 +1,340 @@
+"""The end-of-run report, shared by ``companion run`` / ``demo`` and ``companion replay``.
+
+Pieces (use them in this order):
+
+* :class:`Recorder` - bounded time series of what the service believed during the run (relay position,
+  tracker estimates, estimated connected flag, connection probability) plus plan latencies. Memory is
+  bounded: past ``max_samples`` the series is thinned by two and the sampling stride doubles.
+* :func:`load_truth` / :func:`score_truth` - scoring on TRUE positions, exactly as ``companion bench
+  relay`` scores: on the truth grid (the sim writes every ``truth_period_s``, 2 s), each step counts as
+  connected when the network is connected at its start (single-hop: every tracker within R of the relay;
+  multi-hop: the trackers + relay graph is connected); ``ideal_s`` counts the steps where some relay
+  position connects the network; ``ratio = connected_s / ideal_s``.
+* :func:`estimator_error` - RMSE of the recorded estimates against the truth (interpolated).
+* :func:`build_report` -> a JSON-ready dict with at least ``connected_s``, ``ideal_s``, ``ratio`` (None
+  without truth), ``setpoints_sent``, ``messages_in``; :func:`write_report`, :func:`save_plots`,
+  :func:`report_table`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Hashable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.core.planner.scoring import connected_series
+from companion.errors import InputError
+
+
+class _Series:
+    """Append-only samples with a bounded length (thinned by two when full)."""
+
+    def __init__(self, max_samples: int) -> None:
+        self.max_samples = max(16, int(max_samples))
+        self.rows: list[tuple[Any, ...]] = []
+        self.stride = 1
+        self._calls = 0
+
+    def add(self, row: tuple[Any, ...]) -> None:
+        self._calls += 1
+        if (self._calls - 1) % self.stride:
+            return
+        self.rows.append(row)
+        if len(self.rows) >= self.max_samples:
+            self.rows = self.rows[::2]
+            self.stride *= 2
+
+
+@dataclass
+class Recorder:
+    """What the service believed, sampled every ``record_period_s`` (see the module docstring)."""
+
+    max_samples: int = 20_000
+    samples: _Series = field(init=False)
+    estimates: _Series = field(init=False)
+    latencies_s: _Series = field(init=False)
+    connected_est_s: float = 0.0
+    recorded_s: float = 0.0
+    plans: int = 0
+
+    def __post_init__(self) -> None:
+        self.samples = _Series(self.max_samples)
+        self.estimates = _Series(self.max_samples * 4)
+        self.latencies_s = _Series(self.max_samples)
+
+    def sample(
+        self,
+        t_s: float,
+        relay_xy: tuple[float, float] | None,
+        estimates: Mapping[Hashable, tuple[float, float]],
+        connected_est: bool | None,
+        probability: float,
+        dt_s: float,
+        t_truth_s: float | None = None,
+    ) -> None:
+        """One sample at service time ``t_s`` (``t_truth_s``: the same instant on the truth's clock)."""
+        rx, ry = relay_xy if relay_xy is not None else (math.nan, math.nan)
+        self.samples.add((t_s, rx, ry, connected_est, probability))
+        tt = t_s if t_truth_s is None else t_truth_s
+        for vid, (x, y) in estimates.items():
+            self.estimates.add((tt, vid, x, y))
+        if connected_est is not None:
+            self.recorded_s += dt_s
+            if connected_est:
+                self.connected_est_s += dt_s
+
+    def plan(self, latency_s: float) -> None:
+        self.plans += 1
+        self.latencies_s.add((latency_s,))
+
+    def latency_ms(self) -> dict[str, float | None]:
+        lat = np.array([r[0] for r in self.latencies_s.rows], dtype=float) * 1e3
+        if lat.size == 0:
+            return {"p50": None, "p99": None, "max": None}
+        return {"p50": float(np.median(lat)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
+
+
+@dataclass(frozen=True)
+class Truth:
+    """True positions on a uniform grid: ``t_s (T,)``, ``pos_m`` {sysid: (T, 2)}, ``roles`` {sysid: role}."""
+
+    t_s: np.ndarray
+    pos_m: dict[int, np.ndarray]
+    roles: dict[int, str]
+
+    def with_role(self, role: str) -> list[int]:
+        return sorted(s for s, r in self.roles.items() if r == role)
+
+
+def load_truth(path: str | Path) -> Truth:
+    """Read a sim truth CSV (``t_s,vehicle,x_m,y_m,...,sysid,role,...``); rows of the last, partial time
+    step (a run stopped mid-write) are dropped so every vehicle has the same grid."""
+    p = Path(path)
+    rows: dict[int, list[tuple[float, float, float]]] = {}
+    roles: dict[int, str] = {}
+    try:
+        with p.open(newline="", encoding="utf-8") as fh:
+            for line, rec in enumerate(csv.DictReader(fh), start=2):
+                try:
+                    sysid = int(rec["sysid"])
+                    rows.setdefault(sysid, []).append(
+                        (float(rec["t_s"]), float(rec["x_m"]), float(rec["y_m"]))
+                    )
+                except (KeyError, TypeError, ValueError) as exc:
+                    raise InputError(f"{p}:{line}: not a truth row ({exc})") from exc
+                roles[sysid] = rec.get("role") or "unknown"
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read truth CSV: {exc.strerror or exc}") from exc
+    if not rows:
+        return Truth(np.zeros(0), {}, {})
+    n = min(len(r) for r in rows.values())
+    first = next(iter(rows.values()))
+    t = np.array([r[0] for r in first[:n]])
+    pos = {s: np.array([(r[1], r[2]) for r in rs[:n]]) for s, rs in rows.items()}
+    return Truth(t, pos, roles)
+
+
+def score_truth(
+    truth: Truth,
+    range_m: float,
+    mode: str,
+    *,
+    trackers: Sequence[int] | None = None,
+    relay: int | None = None,
+    t_from_s: float = -math.inf,
+    t_to_s: float = math.inf,
+) -> dict[str, Any]:
+    """Connected / ideal seconds on the truth grid (bench rules, module docstring)."""
+    trk = list(trackers) if trackers is not None else truth.with_role("tracker")
+    rel = relay if relay is not None else next(iter(truth.with_role("relay")), None)
+    sel = (truth.t_s >= t_from_s) & (truth.t_s <= t_to_s)
+    t = truth.t_s[sel]
+    out: dict[str, Any] = {"connected_s": None, "ideal_s": None, "ratio": None, "scored_steps": 0}
+    if t.size < 2 or not trk or rel is None or any(s not in truth.pos_m for s in [*trk, rel]):
+        return out
+    dt = float(np.median(np.diff(t)))
+    pos = np.stack([truth.pos_m[s][sel] for s in trk])  # (N, T, 2)
+    relay_xy = truth.pos_m[rel][sel]
+    scored = slice(0, t.size - 1)
+    conn = connected_series(pos, relay_xy, range_m, mode)  # type: ignore[arg-type]
+    out["connected_s"] = float(np.count_nonzero(conn[scored])) * dt
+    out["scored_steps"] = t.size - 1
+    out["step_s"] = dt
+    try:
+        from companion.core.ideal import ideal_series  # type: ignore[import-not-found,unused-ignore]
+    except ImportError:  # pragma: no cover - the ideal bound ships with the relay core
+        return out
+    ideal = np.asarray(ideal_series(pos, range_m, mode), dtype=bool)
+    out["ideal_s"] = float(np.count_nonzero(ideal[scored])) * dt
+    out["ratio"] = out["connected_s"] / out["ideal_s"] if out["ideal_s"] > 0 else None
+    return out
+
+
+def estimator_error(recorder: Recorder, truth: Truth) -> dict[str, Any]:
+    """Position RMSE (m) of the recorded estimates against the interpolated truth, per vehicle and overall."""
+    per: dict[str, list[float]] = {}
+    for t, vid, x, y in recorder.estimates.rows:
+        tr = truth.pos_m.get(int(vid)) if isinstance(vid, int | str) and str(vid).isdigit() else None
+        if tr is None or truth.t_s.size < 2 or not truth.t_s[0] <= t <= truth.t_s[-1]:
+            continue
+        tx = float(np.interp(t, truth.t_s, tr[:, 0]))
+        ty = float(np.interp(t, truth.t_s, tr[:, 1]))
+        per.setdefault(str(vid), []).append((x - tx) ** 2 + (y - ty) ** 2)
+    rmse = {k: math.sqrt(sum(v) / len(v)) for k, v in per.items() if v}
+    every = [e for v in per.values() for e in v]
+    return {"rmse_m": math.sqrt(sum(every) / len(every)) if every else None, "per_vehicle_rmse_m": rmse}
+
+
+def build_report(
+    *,
+    profile: str,
+    settings: Mapping[str, Any],
+    duration_s: float,
+    wall_s: float,
+    recorder: Recorder,
+    setpoints_sent: int,
+    messages_in: int,
+    messages_out: int,
+    score: Mapping[str, Any] | None = None,
+    estimator: Mapping[str, Any] | None = None,
+    counters: Mapping[str, Any] | None = None,
+    files: Mapping[str, str] | None = None,
+) -> dict[str, Any]:
+    """The report dict (``connected_s``/``ideal_s``/``ratio`` None when no truth was available)."""
+    sc = dict(score or {})
+    return {
+        "profile": profile,
+        **dict(settings),
+        "duration_s": duration_s,
+        "wall_s": wall_s,
+        "connected_s": sc.get("connected_s"),
+        "ideal_s": sc.get("ideal_s"),
+        "ratio": sc.get("ratio"),
+        "truth_known": sc.get("connected_s") is not None,
+        "connected_estimated_s": recorder.connected_est_s,
+        "recorded_s": recorder.recorded_s,
+        "setpoints_sent": setpoints_sent,
+        "messages_in": messages_in,
+        "messages_out": messages_out,
+        "plans": recorder.plans,
+        "plan_latency_ms": recorder.latency_ms(),
+        "estimator": dict(estimator or {}),
+        "counters": dict(counters or {}),
+        "files": dict(files or {}),
+    }
+
+
+def _json_default(o: object) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def write_report(report: Mapping[str, Any], path: str | Path) -> Path:
+    p = Path(path)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(json.dumps(report, indent=2, default=_json_default) + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"{p}: cannot write report: {exc.strerror or exc}") from exc
+    return p
+
+
+def save_plots(recorder: Recorder, truth: Truth | None, stem: str | Path, *, title: str = "") -> list[str]:
+    """Trajectory plot (truth when known, else the service's estimates) and a connectivity timeline."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    stem = Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    out = []
+    fig, ax = plt.subplots(figsize=(7, 7))
+    if truth is not None and truth.t_s.size:
+        for sysid, xy in sorted(truth.pos_m.items()):
+            role = truth.roles.get(sysid, "?")
+            style = {"relay": "k-", "tracker": "-", "target": ":"}.get(role, "-")
+            ax.plot(
+                xy[:, 0] / 1e3,
+                xy[:, 1] / 1e3,
+                style,
+                lw=1.5 if role == "relay" else 1,
+                label=f"{role} {sysid} (truth)",
+            )
+    est: dict[Any, list[tuple[float, float]]] = {}
+    for _, vid, x, y in recorder.estimates.rows:
+        est.setdefault(vid, []).append((x, y))
+    for vid, pts in est.items():
+        a = np.array(pts)
+        ax.plot(a[::5, 0] / 1e3, a[::5, 1] / 1e3, ".", ms=2, label=f"tracker {vid} (estimate)")
+    rows = recorder.samples.rows
+    if rows and (truth is None or not truth.with_role("relay")):
+        a = np.array([(r[1], r[2]) for r in rows], dtype=float)
+        ax.plot(a[:, 0] / 1e3, a[:, 1] / 1e3, "k-", lw=1.5, label="relay (reported)")
+    ax.set_xlabel("east (km)")
+    ax.set_ylabel("north (km)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(title or "trajectories")
+    ax.legend(fontsize=7, loc="best")
+    path = stem.with_name(stem.name + "_trajectory.png")
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    out.append(str(path))
+    if rows:
+        fig, ax = plt.subplots(figsize=(8, 2.5))
+        t = np.array([r[0] for r in rows]) / 60.0
+        ax.plot(t, [r[4] for r in rows], lw=0.8, label="connection probability (planner)")
+        ax.plot(t, [1.0 if r[3] else 0.0 for r in rows], lw=0.8, label="connected (estimated)")
+        ax.set_xlabel("time (min)")
+        ax.set_ylim(-0.05, 1.05)
+        ax.legend(fontsize=7, loc="lower left")
+        path = stem.with_name(stem.name + "_connectivity.png")
+        fig.savefig(path, dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        out.append(str(path))
+    return out
+
+
+def report_table(report: Mapping[str, Any]) -> Any:
+    """A rich table of the headline figures."""
+    from rich.table import Table
+
+    def fmt(v: Any, unit: str = "") -> str:
+        if v is None:
+            return "-"
+        if isinstance(v, float):
+            return f"{v:,.1f}{unit}"
+        return f"{v}{unit}"
+
+    t = Table(title=f"companion run report: {report.get('profile', '')}", show_header=False)
+    ratio = report.get("ratio")
+    rows = [
+        ("connected (truth)", fmt(report.get("connected_s"), " s")),
+        ("ideal relay (truth)", fmt(report.get("ideal_s"), " s")),
+        ("ratio", f"{100 * ratio:.2f} %" if isinstance(ratio, float) else "-"),
+        ("connected (estimated)", fmt(report.get("connected_estimated_s"), " s")),
+        (
+            "duration (vehicle) / wall",
+            f"{fmt(report.get('duration_s'), ' s')} / {fmt(report.get('wall_s'), ' s')}",
+        ),
+        ("setpoints sent", fmt(report.get("setpoints_sent"))),
+        ("messages in / out", f"{report.get('messages_in')} / {report.get('messages_out')}"),
+        (
+            "plans, latency p50/p99",
+            f"{report.get('plans')}, {fmt((report.get('plan_latency_ms') or {}).get('p50'))}"
+            f" / {fmt((report.get('plan_latency_ms') or {}).get('p99'))} ms",
+        ),
+        ("estimator RMSE", fmt((report.get("estimator") or {}).get("rmse_m"), " m")),
+    ]
+    for k, v in rows:
+        t.add_row(k, v)
+    return t

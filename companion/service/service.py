@@ -1,0 +1,434 @@
+"""The live service: one owner (an ``asyncio.TaskGroup``) for every task, wired from a profile.
+
+Tasks (all periods in *service time* = vehicle seconds, ``ScaledClock(speedup)``):
+
+==================  ==============================================================================
+receive path        no task: endpoints call :class:`~companion.service.ingest.Ingest` synchronously
+heartbeat           the companion's HEARTBEAT every ``service.heartbeat_period_s``
+status              NAMED_VALUE_FLOATs, ``network`` / estimates / ``service/status`` on the bus
+supervisor          stale checks, codec error log lines, every ``service.stale_check_period_s``
+planning timer      plans every ``planner.step_s`` when no relay fix triggered one (mission.py)
+recorder            report samples every ``service.record_period_s``
+relay driver        its own tasks via ``ctx.spawn`` (engagement, setpoint stream)
+tasking             the ILP every ``ilp.update_period_s`` (when ``ilp.enabled``)
+sim                 the profile's sim vehicles (``--sim``), on the same loop and speed-up
+mqtt                the MQTT publisher (``--mqtt``), a Bus subscriber
+console             rich Live view, in wall time
+stopper             ends the group at ``--duration`` (vehicle time), SIGINT/SIGTERM or :meth:`stop`
+==================  ==============================================================================
+
+Queues: none in the flight path. The Bus gives each subscriber a bounded drop-oldest queue; endpoints drop
+the newest datagram when their send buffer is full (counted in ``tx_dropped``); the tlog buffers at most
+1 s of wall time. Stopping cancels the group at once (within one loop pass), then closes links, the tlog
+and the sim, and writes the report.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import signal
+import time
+from collections import Counter
+from collections.abc import Coroutine
+from typing import Any
+
+from companion.clock import ScaledClock
+from companion.core.engine import EngineConfig, RelayEngine
+from companion.core.frames import GeoPoint, LocalFrame
+from companion.errors import EndpointError
+from companion.mavlink.base import Endpoint
+from companion.mavlink.codec import MavCodec
+from companion.mavlink.dialect import MAVLinkMessage
+from companion.mavlink.dialect import mavlink as mav
+from companion.mavlink.endpoints import create_endpoint
+from companion.mavlink.router import Router
+from companion.mavlink.tlog import TlogWriter
+from companion.service.acks import CommandTracker
+from companion.service.bus import Bus
+from companion.service.fleet import Fix, Fleet, FleetEvent, FleetVehicle
+from companion.service.gcs import Announcer, severity_name
+from companion.service.ingest import Ingest, IngestHooks
+from companion.service.links import Links
+from companion.service.mission import Mission, NetworkState
+from companion.service.options import RunOptions
+from companion.service.relay_driver import DriverContext, DriverSettings, RelayDriver, make_driver
+from companion.service.report import Recorder
+from companion.service.telemetry import estimate_payloads, network_payload
+from companion.service.timebase import VehicleTimebase
+
+log = logging.getLogger("companion.service")
+
+TIMEBASE_MIN_WALL_S = 10.0
+
+
+class _Stop(Exception):
+    """Raised by the stopper task to end the TaskGroup."""
+
+
+class Service:
+    """``await Service(options).run()`` -> the report dict. See the module docstring."""
+
+    def __init__(self, options: RunOptions) -> None:
+        self.opt = options
+        p = options.profile
+        self.profile = p
+        self.clock = ScaledClock(options.speedup)
+        o = p.origin
+        self.frame = LocalFrame(GeoPoint(o.lat_deg, o.lon_deg, o.alt_m))
+        self.bus = Bus()
+        relay = p.relay
+        self.relay_sysid = relay.sysid if relay is not None else None
+        sysid = p.service.system_id or self.relay_sysid or 1
+        self.own = (sysid, p.service.component_id)
+        self.router = Router(now=self.clock.now_s, on_conflict="keep")
+        self.tlog = TlogWriter(options.tlog) if options.tlog else None
+        self.links = Links(self.router, MavCodec(*self.own), self.tlog)
+        s = p.service
+        # the offset window: timebase_window_s of vehicle time, but never under 10 s of wall time (a wall
+        # hiccup at a large speed-up must not leave only delayed samples in the window)
+        window = max(s.timebase_window_s, TIMEBASE_MIN_WALL_S * options.speedup)
+        self.fleet = Fleet(
+            {v.sysid: v.role for v in p.vehicles},
+            stale_after_s=p.estimator.stale_after_s,
+            timebase=lambda: VehicleTimebase(window_s=window, reboot_backstep_s=s.reboot_backstep_s),
+        )
+        self.acks = CommandTracker(self.links.send, options.speedup)
+        self.announcer = Announcer(self.links.broadcast, self.boot_ms, self._publish_event)
+        self.engine = RelayEngine(EngineConfig.from_profile(p))
+        self.mission = Mission(
+            self.engine,
+            self.frame,
+            self.fleet,
+            relay_sysid=self.relay_sysid,
+            range_m=p.radio.range_km * 1000.0,
+            mode=p.radio.mode,
+            altitude_m=p.planner.altitude_m,
+        )
+        hooks = IngestHooks(self._on_event, self._on_fix, self._on_operator, self._on_statustext)
+        self.ingest = Ingest(
+            clock=self.clock,
+            frame=self.frame,
+            fleet=self.fleet,
+            links=self.links,
+            acks=self.acks,
+            hooks=hooks,
+            own=self.own,
+            tlog=self.tlog,
+        )
+        self.recorder = Recorder()
+        self.driver: RelayDriver = make_driver(options.relay_driver or p.relay_driver.kind)
+        self.counts: Counter[str] = Counter()
+        self.sim: Any = None  # sim_vehicles.runner.SimRunner with --sim
+        self.tasking: Any = None  # companion.service.tasking.TrackerTasking with ilp.enabled
+        self.mqtt: Any = None  # companion.service.mqtt.MqttPublisher with --mqtt
+        self.mqtt_task: asyncio.Task[None] | None = None
+        self.truth_path: str | None = options.truth
+        self.truth_offset_s: float | None = None  # sim clock - service clock (in-process sim only)
+        self._stop = asyncio.Event()
+        self._tg: asyncio.TaskGroup | None = None
+        self._codec_seen = (0, 0, 0)
+        self.wall_s = 0.0
+        self._net: NetworkState | None = None  # the network as of the last status tick
+        self.t0_s = 0.0  # service time when the run (and the sim) started; --duration counts from here
+        self.started = False
+
+    # --- small helpers ----------------------------------------------------------------------------------
+    def boot_ms(self) -> int:
+        return int(max(0.0, self.clock.now_s()) * 1000.0)
+
+    def stop(self) -> None:
+        """Ask the service to stop (thread-unsafe; from the loop)."""
+        self._stop.set()
+
+    def spawn(self, coro: Coroutine[Any, Any, None], name: str) -> None:
+        assert self._tg is not None, "spawn() is only valid while the service runs"
+        self._tg.create_task(coro, name=name)
+
+    def _publish_event(self, text: str, severity: int) -> None:
+        self.bus.publish(
+            "service/event", {"t_s": self.clock.now_s(), "severity": severity_name(severity), "text": text}
+        )
+
+    # --- links ------------------------------------------------------------------------------------------
+    async def open_link(self, url: str | Endpoint, kind: str) -> Endpoint:
+        """Open (or start) an endpoint and register it; EndpointError naming the URL if it cannot."""
+        ep = create_endpoint(url) if isinstance(url, str) else url
+        await ep.start(self.ingest.sink_for(ep))
+        self.links.add(ep, kind)
+        return ep
+
+    async def attach(self, url: str) -> Endpoint:
+        """For relay drivers: an extra link bridged to the fleet (like a GCS, but not an operator)."""
+        return await self.open_link(url, "attach")
+
+    async def _open_all(self) -> None:
+        try:
+            for url in self.opt.mavlink:
+                await self.open_link(url, "fleet")
+            for ep in self.opt.endpoints:
+                await self.open_link(ep, "fleet")
+            for url in self.opt.gcs:
+                await self.open_link(url, "gcs")
+        except EndpointError:
+            await self.links.close()
+            raise
+
+    # --- ingest hooks -----------------------------------------------------------------------------------
+    def _on_event(self, ev: FleetEvent) -> None:
+        v = ev.vehicle
+        label = f"{v.role.capitalize()} {v.sysid}"
+        if ev.kind == "discovered":
+            self.announcer.event(f"{label} discovered: {v.family} {v.vehicle_class}", mav.MAV_SEVERITY_INFO)
+        elif ev.kind == "stale":
+            self.announcer.event(
+                f"{label} stale: silent {self.fleet.stale_after_s:g}s, estimate coasts",
+                mav.MAV_SEVERITY_WARNING,
+            )
+        elif ev.kind == "back":
+            self.announcer.event(f"{label} back", mav.MAV_SEVERITY_INFO)
+        elif ev.kind == "reboot":
+            self.mission.reset_vehicle(v.sysid)
+            self.announcer.event(f"{label} rebooted: estimate re-initialised", mav.MAV_SEVERITY_WARNING)
+        self.bus.publish(f"vehicle/{v.sysid}/state", self._vehicle_state(v), retain=True)
+
+    def _on_fix(self, v: FleetVehicle, fix: Fix, t_in: float) -> None:
+        if v.role == "tracker":
+            res = self.mission.observe_tracker(v.sysid, fix)
+            if res.reason == "reinitialised":
+                self.announcer.event(
+                    f"Tracker {v.sysid}: estimate re-initialised (jump)", mav.MAV_SEVERITY_NOTICE
+                )
+        elif v.role == "target":
+            self.mission.observe_target(v.sysid, fix)
+        elif v.sysid == self.relay_sysid:
+            now = self.clock.now_s()
+            self._plan(now)
+            self.driver.on_relay_fix(now, t_in)
+
+    def _on_operator(self, target: int, msg: MAVLinkMessage) -> None:
+        self.counts["operator_commands"] += 1
+        if self.relay_sysid is not None and target in (0, self.relay_sysid):
+            self.driver.operator_override()
+
+    def _on_statustext(self, sysid: int, text: str, severity: int) -> None:
+        log.info("system %d says [%s] %s", sysid, severity_name(severity), text)
+        self.bus.publish(
+            "service/event",
+            {"t_s": self.clock.now_s(), "sysid": sysid, "severity": severity_name(severity), "text": text},
+        )
+
+    # --- planning ---------------------------------------------------------------------------------------
+    def _plan(self, now: float) -> None:
+        path = self.mission.plan_if_due(now)
+        if path is None:
+            return
+        plan = self.mission.last_plan
+        assert plan is not None
+        self.recorder.plan(plan.latency_s)
+        self.driver.update_plan(path, now)
+        if self.bus.wants("relay/plan"):
+            payload = self.mission.plan_payload()
+            if payload is not None:
+                self.bus.publish("relay/plan", payload)
+
+    # --- periodic tasks ---------------------------------------------------------------------------------
+    async def _every(self, period_s: float, fn: Any) -> None:
+        """Call ``fn(now)`` on a fixed grid of service time (missed slots skipped)."""
+        t = self.clock.now_s()
+        while True:
+            fn(self.clock.now_s())
+            t += period_s
+            now = self.clock.now_s()
+            if now > t + period_s:
+                t = now
+            await self.clock.sleep_until(t)
+
+    def _status(self, now: float) -> None:
+        net = self.mission.network(now)
+        plan = self.mission.last_plan
+        values = {"trackers": float(sum(1 for v in self.fleet.with_role("tracker") if not v.stale))}
+        if plan is not None:
+            values["conn_prob"] = plan.probability
+            values["plan_ms"] = plan.latency_s * 1e3
+        if net.connected is not None:
+            values["connected"] = 1.0 if net.connected else 0.0
+        self.announcer.values(values)
+        self._net = net
+        if self.bus.wants("network"):
+            self.bus.publish("network", network_payload(net, self.mission))
+        if self.bus.wants("vehicle/0/estimate"):
+            for topic, payload in estimate_payloads(self.mission, self.fleet, self.frame, now):
+                self.bus.publish(topic, payload)
+        self.bus.publish("service/status", self.status_payload("online"), retain=True)
+
+    def _supervise(self, now: float) -> None:
+        for ev in self.fleet.check_stale(now):
+            self._on_event(ev)
+        tot = self.ingest.codec_totals()
+        seen = (tot.bad_data, tot.unknown_id, tot.bad_signature)
+        if seen != self._codec_seen:
+            d = [a - b for a, b in zip(seen, self._codec_seen, strict=True)]
+            log.warning(
+                "MAVLink input: %d bad frames, %d unknown message ids, %d bad signatures dropped (last: %s)",
+                d[0],
+                d[1],
+                d[2],
+                tot.last_error,
+            )
+            self._codec_seen = seen
+
+    def _record(self, now: float) -> None:
+        est = self.mission.estimates(now)
+        relay = self.mission.relay_state(now)
+        net = self.mission.network(now)
+        t_truth = now + self.truth_offset_s if self.truth_offset_s is not None else None
+        self.recorder.sample(
+            now,
+            (relay.x_m, relay.y_m) if relay is not None else None,
+            {s: (e[0], e[1]) for s, e in est.items()},
+            net.connected,
+            net.probability,
+            self.profile.service.record_period_s,
+            t_truth,
+        )
+
+    def status_payload(self, state: str) -> dict[str, Any]:
+        d = self.driver.stats()
+        tot = self.ingest.codec_totals()
+        net_plan = self.mission.last_plan
+        return {
+            "state": state,
+            "profile": self.profile.name,
+            "t_s": self.clock.now_s(),
+            "speedup": self.clock.speedup,
+            "plans": self.mission.counts["plans"],
+            "driver_state": d.state,
+            "setpoints_sent": d.setpoints_sent,
+            "messages_in": self.ingest.counts["messages_in"],
+            "messages_out": self.links.counts["messages_out"],
+            "bad_data": tot.bad_data + tot.unknown_id + tot.bad_signature,
+            "probability": net_plan.probability if net_plan is not None else None,
+            "connected": self._net.connected if self._net is not None else None,
+            "vehicles": len(self.fleet),
+        }
+
+    @staticmethod
+    def _vehicle_state(v: FleetVehicle) -> dict[str, Any]:
+        return {
+            "sysid": v.sysid,
+            "role": v.role,
+            "autopilot": v.family,
+            "mav_type": v.vehicle_class,
+            "mode": v.mode_name(),
+            "armed": v.armed,
+            "stale": v.stale,
+            "boots": v.boots,
+        }
+
+    # --- run --------------------------------------------------------------------------------------------
+    def _driver_context(self) -> DriverContext:
+        rd = self.profile.relay_driver
+        relay = self.profile.relay
+        override = relay.guidance if relay is not None and relay.guidance != "auto" else rd.guidance
+        settings = DriverSettings(
+            kind=rd.kind,
+            guidance=override,
+            stream_hz=rd.stream_hz,
+            max_hz=rd.max_hz,
+            carrot_s=rd.carrot_s,
+            ack_timeout_s=rd.ack_timeout_s,
+            mode_retries=rd.mode_retries,
+            retry_interval_s=rd.retry_interval_s,
+            prime_s=rd.prime_s,
+            reengage=rd.reengage,
+            altitude_m=self.profile.planner.altitude_m,
+        )
+        assert self.relay_sysid is not None
+        return DriverContext(
+            clock=self.clock,
+            frame=self.frame,
+            relay_sysid=self.relay_sysid,
+            fleet=self.fleet,
+            send=self.links.send,
+            acks=self.acks,
+            event=self.announcer.event,
+            spawn=self.spawn,
+            attach=self.attach,
+            boot_ms=self.boot_ms,
+            settings=settings,
+        )
+
+    async def _stopper(self) -> None:
+        """Return (ending the group) at ``--duration`` of service time or when :meth:`stop` is called."""
+        from companion.service import runtime
+
+        waits: list[asyncio.Future[Any]] = [asyncio.ensure_future(self._stop.wait())]
+        if self.opt.duration_s is not None:
+            waits.append(asyncio.ensure_future(self.clock.sleep_until(self.t0_s + self.opt.duration_s)))
+        try:
+            await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for w in waits:
+                w.cancel()
+        await runtime.before_stop(self)
+        raise _Stop
+
+    def _install_signals(self) -> list[signal.Signals]:
+        loop = asyncio.get_running_loop()
+        installed: list[signal.Signals] = []
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, self._stop.set)
+                installed.append(sig)
+            except (NotImplementedError, RuntimeError, ValueError):  # not the main thread / platform
+                pass
+        return installed
+
+    async def run(self) -> dict[str, Any]:
+        """Open links, run every task until stopped, close everything, return the report."""
+        from companion.service import runtime  # sim, MQTT, tasking and report wiring
+
+        await self._open_all()
+        sigs = self._install_signals()
+        wall0 = time.monotonic()
+        self.bus.publish("service/status", self.status_payload("starting"), retain=True)
+        try:
+            await runtime.before_run(self)
+            self.t0_s = self.clock.now_s()
+            self.started = True
+            try:
+                async with asyncio.TaskGroup() as tg:
+                    self._tg = tg
+                    s = self.profile.service
+                    tg.create_task(
+                        self._every(s.heartbeat_period_s, lambda _t: self.announcer.heartbeat()),
+                        name="heartbeat",
+                    )
+                    tg.create_task(self._every(s.status_period_s, self._status), name="status")
+                    tg.create_task(self._every(s.stale_check_period_s, self._supervise), name="supervisor")
+                    tg.create_task(self._every(self.mission.step_s, self._plan), name="planning")
+                    tg.create_task(self._every(s.record_period_s, self._record), name="recorder")
+                    if self.relay_sysid is not None:
+                        await self.driver.start(self._driver_context())
+                    runtime.spawn_optional(self, tg)
+                    tg.create_task(self._stopper(), name="stopper")
+            except* _Stop:
+                pass
+        finally:
+            self._tg = None
+            self.wall_s = time.monotonic() - wall0
+            loop = asyncio.get_running_loop()
+            for sig in sigs:
+                loop.remove_signal_handler(sig)
+            await self.driver.stop()
+            self.acks.cancel_all()
+            await runtime.after_run(self)
+            self.bus.publish("service/status", self.status_payload("offline"), retain=True)
+            await self.links.close()
+            if self.tlog is not None:
+                self.tlog.close()
+        report = runtime.make_report(self)
+        self.bus.close()
+        return report

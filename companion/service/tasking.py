@@ -1,0 +1,170 @@
+"""Tracker tasking: the target-coverage ILP every ``ilp.update_period_s``, each tracker sent its waypoint.
+
+Every update period (vehicle time) the latest target fixes and tracker positions go to the ILP tasker
+(``companion.ilp`` - thesis (3.12): place N connected trackers to cover the most targets); the solve runs
+in a worker thread (``asyncio.to_thread``: CBC/HiGHS can take seconds and the flight loop must not wait);
+then each tracker is sent its waypoint:
+
+* ``DO_REPOSITION`` (COMMAND_INT, ``MAV_DO_REPOSITION_FLAGS_CHANGE_MODE``): ArduPilot switches to GUIDED,
+  PX4 to HOLD at the point; or ``MISSION_ITEM_INT`` current = 2 (ArduPilot guided "goto") when the
+  vehicle's ``guidance`` is ``mission_item``.
+* The ACK is checked; silence is retried ``tasking_retries`` times. A tracker that *denies* its waypoint
+  (or never answers) gets a STATUSTEXT, a counter (``waypoint_denied`` / ``waypoint_no_ack``), and is sent
+  its next waypoint at the next period; meanwhile the relay planner keeps whatever it does connected.
+
+Seam to the ILP: :class:`Tasker` - ``assign(t_s, target_positions_m (T, 2), tracker_positions_m (N, 2))``
+returning an object with ``waypoints_m`` (N, 2) in the trackers' order (ENU metres of the profile frame).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from companion.clock import Clock
+from companion.core.frames import LocalFrame
+from companion.errors import CompanionError, ParameterError
+from companion.mavlink.dialect import mavlink as mav
+from companion.service.acks import CommandTracker, mission_result_name, result_name
+from companion.service.bus import Bus
+from companion.service.fleet import Fleet
+from companion.service.guidance import GuidanceEncoder, Target
+
+log = logging.getLogger("companion.service")
+
+
+class Tasker(Protocol):
+    def assign(self, t_s: float, target_positions_m: np.ndarray, tracker_positions_m: np.ndarray) -> Any: ...
+
+
+def make_tasker(profile: Any) -> Tasker:
+    """The ILP tasker for a profile's ``ilp`` section (``companion.ilp.tasking.TargetTasker``)."""
+    try:
+        from companion.ilp.tasking import TargetTasker  # type: ignore[import-not-found,unused-ignore]
+    except ImportError as exc:
+        raise ParameterError("ilp.enabled", f"the target-tasking ILP is not available: {exc}") from exc
+    factory = getattr(TargetTasker, "from_profile", None)
+    tasker: Tasker = factory(profile) if callable(factory) else TargetTasker(profile.ilp)
+    return tasker
+
+
+def waypoints_of(assignment: Any, n: int) -> np.ndarray:
+    """(N, 2) waypoints from an assignment (``waypoints_m``); ParameterError if it has none of that shape."""
+    wp = getattr(assignment, "waypoints_m", None)
+    arr = np.asarray(wp, dtype=float) if wp is not None else np.zeros((0, 2))
+    if arr.shape != (n, 2):
+        raise ParameterError("ilp", f"assignment has no (N={n}, 2) waypoints_m (got shape {arr.shape})")
+    return arr
+
+
+@dataclass
+class TaskingSettings:
+    period_s: float
+    altitude_m: float
+    ack_timeout_s: float = 2.0
+    retries: int = 2
+
+
+class TrackerTasking:
+    """The tasking loop (module docstring). ``guidance``: sysid -> 'auto' | 'mission_item' | ..."""
+
+    def __init__(
+        self,
+        tasker: Tasker,
+        *,
+        clock: Clock,
+        frame: LocalFrame,
+        fleet: Fleet,
+        targets: Callable[[], dict[int, Any]],
+        acks: CommandTracker,
+        event: Callable[[str, int], None],
+        bus: Bus,
+        settings: TaskingSettings,
+        guidance: dict[int, str] | None = None,
+    ) -> None:
+        self.tasker = tasker
+        self.clock = clock
+        self.frame = frame
+        self.fleet = fleet
+        self.targets = targets
+        self.acks = acks
+        self.event = event
+        self.bus = bus
+        self.settings = settings
+        self.guidance = guidance or {}
+        self.counts: Counter[str] = Counter()
+        self.last_waypoints: dict[int, tuple[float, float]] = {}
+
+    async def run(self) -> None:
+        while True:
+            t0 = self.clock.now_s()
+            try:
+                await self.update(t0)
+            except CompanionError as exc:
+                self.counts["errors"] += 1
+                self.event(f"Tasking failed: {exc}", mav.MAV_SEVERITY_ERROR)
+            await self.clock.sleep_until(t0 + self.settings.period_s)
+
+    async def update(self, t_s: float) -> None:
+        trackers = [v for v in self.fleet.with_role("tracker") if v.fix is not None and not v.stale]
+        targets = {s: f for s, f in self.targets().items()}
+        if not trackers or not targets:
+            self.counts["skipped"] += 1
+            return
+        ids = [v.sysid for v in trackers]
+        tpos = np.array([[f.x_m, f.y_m] for f in targets.values()])
+        kpos = np.array([[v.fix.x_m, v.fix.y_m] for v in trackers if v.fix is not None])
+        w0 = time.perf_counter()
+        assignment = await asyncio.to_thread(self.tasker.assign, t_s, tpos, kpos)
+        solve_s = time.perf_counter() - w0
+        wps = waypoints_of(assignment, len(ids))
+        self.counts["solves"] += 1
+        self.bus.publish(
+            "ilp/assignment",
+            {
+                "t_s": t_s,
+                "solve_s": solve_s,
+                "status": str(getattr(assignment, "status", "")),
+                "covered_targets": getattr(assignment, "covered_targets", None),
+                "waypoints": {str(s): self._geo(x, y) for s, (x, y) in zip(ids, wps.tolist(), strict=True)},
+                "waypoints_m": {str(s): [x, y] for s, (x, y) in zip(ids, wps.tolist(), strict=True)},
+            },
+        )
+        await asyncio.gather(*(self._send(s, float(x), float(y)) for s, (x, y) in zip(ids, wps, strict=True)))
+
+    def _geo(self, x: float, y: float) -> list[float]:
+        lat, lon, _ = self.frame.to_geodetic(x, y, 0.0)
+        return [float(lat), float(lon)]
+
+    async def _send(self, sysid: int, x_m: float, y_m: float) -> None:
+        enc = GuidanceEncoder(self.frame, sysid, 1)
+        target = Target(x_m, y_m, self.settings.altitude_m, 0.0, 0.0)
+        s = self.settings
+        if self.guidance.get(sysid) == "mission_item":
+            res = await self.acks.mission_item(
+                enc.mission_item(target), sysid, timeout_s=s.ack_timeout_s, retries=s.retries
+            )
+            name = mission_result_name(res.result)
+        else:
+            res = await self.acks.command(
+                enc.reposition(target, change_mode=True), sysid, timeout_s=s.ack_timeout_s, retries=s.retries
+            )
+            name = result_name(res.result)
+        if res.accepted:
+            self.counts["waypoints_accepted"] += 1
+            self.last_waypoints[sysid] = (x_m, y_m)
+            return
+        key = "waypoint_no_ack" if res.result is None else "waypoint_denied"
+        self.counts[key] += 1
+        self.event(f"Tracker {sysid} waypoint {name}; retry next period", mav.MAV_SEVERITY_WARNING)
+
+
+def tracker_guidance(vehicles: Sequence[Any]) -> dict[int, str]:
+    return {int(v.sysid): str(v.guidance) for v in vehicles if v.role == "tracker"}
