@@ -38,10 +38,11 @@ def _prob_matrix(name: str, p: ArrayLike) -> FloatArray:
     a = np.asarray(p, dtype=np.float64)
     if a.ndim != 2 or a.shape[0] != a.shape[1]:
         raise ParameterError(name, f"expected a square (N, N) matrix, got shape {a.shape}")
-    upper = a[np.triu_indices(a.shape[0], k=1)]
-    if not np.all((upper >= 0.0) & (upper <= 1.0)):
+    upper = np.triu(a, 1)
+    if not (upper.min(initial=0.0) >= 0.0 and upper.max(initial=0.0) <= 1.0):  # NaN fails both
         raise ParameterError(name, "edge probabilities must lie in [0, 1] (NaN is not allowed)")
-    return a
+    out: FloatArray = upper + upper.T  # symmetric from the upper triangle, zero diagonal
+    return out
 
 
 def component_labels(adjacency: ArrayLike) -> IntArray:
