@@ -145,7 +145,7 @@ class SimRunner:
         for link in self.links:
             for mid, interval in link.ap.streams.intervals.items():
                 if interval is not None:
-                    self._push(st.next_due(interval, -1e-9), link.index, mid, link.ap.streams.generation[mid])
+                    self._push(st.first_due(interval, 0.0), link.index, mid, link.ap.streams.generation[mid])
             link.ap.streams.changed.clear()
         if self.truth is not None:
             self._push(0.0, _TRUTH, 0, 0)

@@ -127,6 +127,11 @@ def next_due(interval_s: float, after_s: float) -> float:
     return (math.floor(after_s / interval_s + 1e-9) + 1) * interval_s
 
 
+def first_due(interval_s: float, from_s: float) -> float:
+    """First grid time ``k * interval_s`` at or after ``from_s``."""
+    return math.ceil(from_s / interval_s - 1e-9) * interval_s
+
+
 # --- builders --------------------------------------------------------------------------------------------
 
 _SENSORS = (
