@@ -5,9 +5,9 @@ Each wake pops everything due, advances the vehicles, draws the noisy fixes, con
 geodetic in one vectorised ``LocalFrame.to_geodetic`` call, encodes and sends. Received datagrams are
 handled synchronously in the endpoint's sink (parse -> ``Autopilot.handle`` -> replies).
 
-Endpoints: with a client URL (``udpout:``, ``tcp:``, ``serial:``) every vehicle opens its own endpoint,
-so each system id has its own source address (what a router expects); with a server URL (``udpin:``,
-``tcpin:``) all vehicles share one and incoming messages are routed by ``target_system`` (0 = all).
+Endpoints: with a client URL (``udpout:``, ``tcp:``) every vehicle opens its own endpoint, so each
+system id has its own source address (what a router expects); with a server URL (``udpin:``, ``tcpin:``)
+or a serial device all vehicles share one and incoming messages are routed by ``target_system`` (0 = all).
 Tests can pass ready-made endpoints (``MemoryEndpoint``) instead of a URL.
 """
 
@@ -131,7 +131,7 @@ class SimRunner:
         else:
             assert self.connect is not None
             spec = parse_endpoint(self.connect)
-            if spec.kind in ("udpin", "tcpin"):
+            if spec.kind in ("udpin", "tcpin", "serial"):
                 self._shared = await open_endpoint(spec, self._on_shared)
             else:
                 try:

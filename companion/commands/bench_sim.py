@@ -6,6 +6,12 @@ time per trial into a real UDP socket on 127.0.0.1 (bound, never read: the kerne
 fit, as a slow consumer would). A trial *keeps up* when the vehicle time processed per wall second is at
 least 98 % of K and the backlog at the end is under 50 ms of wall time. The ceiling is the largest K
 whose median over ``--repeats`` trials keeps up; the search stops at the first K that does not.
+
+On a shared machine a trial can fall behind only because the process was not scheduled; the CPU time it
+used says what it *needed*. So every step also reports ``cpu_ceiling`` = K / (CPU seconds per wall
+second): the speed-up at which this process would use one whole core. The fleet's ``cpu_ceiling_speedup``
+is taken from the fastest step that kept up (fixed per-wake costs make slower steps underestimate it).
+On a quiet machine the two ceilings agree within a step.
 Results (medians and every trial) are printed and saved as JSON.
 """
 
@@ -110,6 +116,7 @@ async def _trial(n: int, speedup: float, seconds: float, rate_hz: float) -> dict
         "messages_per_wall_s": stats.messages_out / stats.wall_s,
         "gpi_per_wall_s": gpi / stats.wall_s,
         "cpu_fraction": cpu / stats.wall_s,
+        "cpu_ceiling": speedup * stats.wall_s / cpu if cpu > 0 else float("inf"),
         "wall_s": stats.wall_s,
     }
 
@@ -131,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
     }
     print(
         f"{'vehicles':>8} {'speedup':>8} {'achieved':>9} {'ratio':>6} {'lag ms':>7} {'msg/s':>8} "
-        f"{'GPI/s':>7} {'cpu':>5}  keeps up"
+        f"{'GPI/s':>7} {'cpu':>5} {'cpu ceil':>8}  keeps up"
     )
     for n in args.vehicles:
         ceiling = 0.0
@@ -144,15 +151,21 @@ def run(args: argparse.Namespace) -> int:
             print(
                 f"{n:>8} {k:>8g} {med['achieved_speedup']:>9.1f} {med['ratio']:>6.3f} "
                 f"{1000 * med['final_lag_wall_s']:>7.1f} {med['messages_per_wall_s']:>8.0f} "
-                f"{med['gpi_per_wall_s']:>7.0f} {med['cpu_fraction']:>5.2f}  {'yes' if ok else 'NO'}"
+                f"{med['gpi_per_wall_s']:>7.0f} {med['cpu_fraction']:>5.2f} {med['cpu_ceiling']:>8.0f}"
+                f"  {'yes' if ok else 'NO'}"
             )
             if not ok:
                 break
             ceiling = k
-        results["fleets"].append({"vehicles": n, "ceiling_speedup": ceiling, "steps": rows})
+        basis = ([r for r in rows if r["keeps_up"]] or rows)[-1]  # fixed costs weigh least at the top
+        cpu_ceiling = basis["median"]["cpu_ceiling"]
+        results["fleets"].append(
+            {"vehicles": n, "ceiling_speedup": ceiling, "cpu_ceiling_speedup": cpu_ceiling, "steps": rows}
+        )
         print(
             f"ceiling for {n} vehicles: x{ceiling:g}"
             + ("" if ceiling else " (none of the speed-ups kept up)")
+            + f"; CPU-bound estimate x{cpu_ceiling:.0f} (from the x{basis['speedup']:g} step)"
         )
     out = Path(args.out)
     try:
