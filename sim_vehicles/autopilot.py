@@ -206,10 +206,19 @@ class Autopilot:
         return []
 
     # --- STATUSTEXT ------------------------------------------------------------------------------------
-    def say(self, text: str, key: str, now_s: float, severity: int = mav.MAV_SEVERITY_WARNING) -> list[Out]:
-        """STATUSTEXT to every peer, at most one per ``key`` per :data:`STATUSTEXT_MIN_INTERVAL_S`."""
+    def say(
+        self,
+        text: str,
+        key: str,
+        now_s: float,
+        severity: int = mav.MAV_SEVERITY_WARNING,
+        *,
+        interval_s: float = STATUSTEXT_MIN_INTERVAL_S,
+    ) -> list[Out]:
+        """STATUSTEXT to every peer, at most one per ``key`` per ``interval_s`` of vehicle time (the count
+        of suppressed ones is kept in :attr:`stats`)."""
         last = self._text_last.get(key)
-        if last is not None and now_s - last < STATUSTEXT_MIN_INTERVAL_S:
+        if last is not None and now_s - last < interval_s:
             self.stats.statustext_suppressed += 1
             return []
         self._text_last[key] = now_s

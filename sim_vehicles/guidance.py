@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.units import lat_lon_from_e7
-from sim_vehicles.protocol import Out, Setpoint
+from sim_vehicles.protocol import STATUSTEXT_INFO_INTERVAL_S, Out, Setpoint
 
 if TYPE_CHECKING:
     from sim_vehicles.autopilot import Autopilot
@@ -191,7 +191,11 @@ def handle_setpoint(ap: Autopilot, msg: MAVLinkMessage, now_s: float) -> list[Ou
         ap.stats.setpoints_rejected += 1
         ap.stats.reject("setpoint outside GUIDED")
         return ap.say(
-            f"Setpoint ignored in {ap.mode.name} (needs GUIDED)", "not guided", now_s, mav.MAV_SEVERITY_INFO
+            f"Setpoint ignored in {ap.mode.name} (needs GUIDED)",
+            "not guided",
+            now_s,
+            mav.MAV_SEVERITY_INFO,
+            interval_s=STATUSTEXT_INFO_INTERVAL_S,
         )
     out: list[Out] = []
     if ap.kind == "fixed_wing":
@@ -203,6 +207,7 @@ def handle_setpoint(ap: Autopilot, msg: MAVLinkMessage, now_s: float) -> list[Ou
                 "plane setpoint",
                 now_s,
                 mav.MAV_SEVERITY_INFO,
+                interval_s=STATUSTEXT_INFO_INTERVAL_S,
             )
         if sp.x_m is not None or sp.vx_mps is not None:
             ap.stats.reject("ArduPlane ignores setpoint position")
@@ -211,6 +216,7 @@ def handle_setpoint(ap: Autopilot, msg: MAVLinkMessage, now_s: float) -> list[Ou
                 "plane setpoint",
                 now_s,
                 mav.MAV_SEVERITY_INFO,
+                interval_s=STATUSTEXT_INFO_INTERVAL_S,
             )
     apply_setpoint(ap, sp, now_s)
     ap.stats.setpoints_accepted += 1

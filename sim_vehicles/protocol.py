@@ -9,6 +9,7 @@ from companion.mavlink.dialect import mavlink as mav
 
 COMPONENT_ID = mav.MAV_COMP_ID_AUTOPILOT1
 STATUSTEXT_MIN_INTERVAL_S = 2.0  # per reason, vehicle time
+STATUSTEXT_INFO_INTERVAL_S = 60.0  # for expected, informational repeats (setpoint fields a mode ignores)
 STATUSTEXT_CHUNK = 50
 
 #: Messages that must be signed when the vehicle has a signing key (commands and guidance).
