@@ -1,0 +1,358 @@
+"""``companion replay PROFILE``: the whole profile flown offline through the live service's logic.
+
+No sockets, no event loop, no clock: a fixed-step loop at the sim's position rate (``sim.stream_hz``, 5 Hz:
+every vehicle reports at the same vehicle instants ``k / stream_hz``, as the sim does on the wire) drives
+
+* the sim vehicles' steppable models (:func:`sim_vehicles.fleet.build_fleet`: the same scripted tracks,
+  Random Waypoint targets, seeded GPS noise and autopilot personalities as ``--sim``),
+* the service's flight logic (:class:`~companion.service.mission.Mission` around the
+  :class:`~companion.core.engine.RelayEngine`: estimator decimation, planning on the ``planner.step_s``
+  grid at relay fixes, relay state from its fix) and its fleet records (HEARTBEAT every 1 s, stale checks),
+* the relay driver's rules (:class:`~companion.service.replay_relay.ReplayRelayDriver`): MAVLink guidance
+  messages built by the service's encoder and handed to the sim autopilot (packed by the companion's codec,
+  so they carry a real header; then ``Autopilot.handle`` - the same code that answers them on the wire),
+* the ILP tasker (``ilp.enabled``): every ``ilp.update_period_s`` the target-coverage ILP on the target
+  fixes, each tracker sent DO_REPOSITION (or MISSION_ITEM_INT) and its ACK checked,
+* the report writer of the live run (:mod:`companion.service.report`): recorder samples every
+  ``service.record_period_s``, truth every ``sim.truth_period_s``, scored like ``companion bench relay``.
+
+What is not replayed: the wire encoding of positions (degE7 / cm/s: < 1 cm, far below the 3 m GPS noise -
+fixes go to the service in ENU directly) and per-vehicle boot times (the live timebase maps them away);
+service time = vehicle time.
+
+Determinism: a report depends only on the profile, the flags and the seed (noise streams per system id,
+Random Waypoint seeds, Chapter 5 tracks); the only fields that differ between two runs are the wall-clock
+ones listed in :data:`WALL_CLOCK_FIELDS`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from collections.abc import Hashable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.core.engine import EngineConfig, RelayEngine
+from companion.core.frames import LocalFrame
+from companion.errors import CompanionError, ProfileError
+from companion.mavlink.codec import MavCodec
+from companion.mavlink.dialect import MAVLinkMessage
+from companion.mavlink.dialect import mavlink as mav
+from companion.profiles import Profile
+from companion.service.acks import mission_result_name, result_name
+from companion.service.fleet import Fix, Fleet
+from companion.service.gcs import severity_name
+from companion.service.guidance import GuidanceEncoder, Target
+from companion.service.mission import Mission
+from companion.service.relay_driver import DriverSettings
+from companion.service.replay_geo import FastLocalFrame
+from companion.service.replay_relay import ReplayRelayDriver
+from companion.service.report import (
+    Recorder,
+    Truth,
+    build_report,
+    estimator_error,
+    save_plots,
+    score_truth,
+    write_report,
+)
+
+#: Report fields measured on the wall clock (everything else is a function of profile, flags and seed).
+WALL_CLOCK_FIELDS = ("wall_s", "plan_latency_ms", "vehicle_s_per_wall_s", "files")
+MAX_EVENTS = 200
+
+
+def driver_settings(profile: Profile) -> DriverSettings:
+    """The relay driver settings of a live run of ``profile`` (as ``Service`` builds them)."""
+    rd = profile.relay_driver
+    relay = profile.relay
+    override = relay.guidance if relay is not None and relay.guidance != "auto" else rd.guidance
+    return DriverSettings(
+        kind=rd.kind, guidance=override, stream_hz=rd.stream_hz, max_hz=rd.max_hz, carrot_s=rd.carrot_s,
+        ack_timeout_s=rd.ack_timeout_s, mode_retries=rd.mode_retries, retry_interval_s=rd.retry_interval_s,
+        prime_s=rd.prime_s, reengage=rd.reengage, altitude_m=profile.planner.altitude_m,
+    )  # fmt: skip
+
+
+def make_mission(profile: Profile, frame: LocalFrame, fleet: Fleet) -> Mission:
+    relay = profile.relay
+    return Mission(
+        RelayEngine(EngineConfig.from_profile(profile)), frame, fleet,
+        relay_sysid=relay.sysid if relay is not None else None, range_m=profile.radio.range_km * 1000.0,
+        mode=profile.radio.mode, altitude_m=profile.planner.altitude_m,
+    )  # fmt: skip
+
+
+def record(recorder: Recorder, mission: Mission, t_s: float, dt_s: float) -> None:
+    """One recorder sample, as the live service's recorder task takes it."""
+    est = mission.estimates(t_s)
+    relay = mission.relay_state(t_s)
+    net = mission.network(t_s)
+    xy = (relay.x_m, relay.y_m) if relay is not None else None
+    estimates: dict[Hashable, tuple[float, float]] = {s: (e[0], e[1]) for s, e in est.items()}
+    recorder.sample(t_s, xy, estimates, net.connected, net.probability, dt_s)
+
+
+class _Every:
+    """A period on the replay's tick grid (an integer number of ticks, at least one)."""
+
+    def __init__(self, period_s: float, tick_s: float) -> None:
+        self.ticks = max(1, round(period_s / tick_s))
+
+    def due(self, k: int) -> bool:
+        return k % self.ticks == 0
+
+
+class ProfileReplay:
+    """One offline flight of a profile (module docstring). ``run()`` then ``report()``."""
+
+    def __init__(self, profile: Profile, *, profile_path: str | None = None, seed: int | None = None,
+                 duration_s: float | None = None, tasker: Any = None) -> None:  # fmt: skip
+        """``tasker``: the ILP tasker to use (default: ``make_tasker(profile)`` when ``ilp.enabled``)."""
+        from sim_vehicles.fleet import build_fleet
+
+        self.profile = p = profile
+        self.seed = p.seed if seed is None else int(seed)
+        self.duration_s = float(duration_s if duration_s is not None else p.sim.duration_s)
+        try:
+            self.sim = build_fleet(p, profile_path=profile_path, seed=self.seed, armed=p.sim.armed,
+                                   boot_spread_s=0.0, unix0_s=0.0, duration_s=self.duration_s)  # fmt: skip
+        except CompanionError:
+            raise
+        except ValueError as exc:  # a vehicle envelope the sim cannot fly
+            raise ProfileError(f"{profile_path or p.name}: vehicles: {exc}") from exc
+        self.frame = FastLocalFrame(self.sim.frame.origin)
+        self.aps = list(self.sim.autopilots)
+        for ap in self.aps:
+            ap.frame = self.frame  # same WGS-84 frame, scalar conversions without numpy (replay_geo)
+        self.fleet = Fleet({v.sysid: v.role for v in p.vehicles}, stale_after_s=p.estimator.stale_after_s)
+        self.mission = make_mission(p, self.frame, self.fleet)
+        relay = p.relay
+        self.relay_sysid = relay.sysid if relay is not None else None
+        own = (p.service.system_id or self.relay_sysid or 1, p.service.component_id)
+        self.codec = MavCodec(*own)
+        self.recorder = Recorder()
+        self.events: list[dict[str, Any]] = []
+        self.counts: Counter[str] = Counter()
+        self.tasking: Counter[str] = Counter()
+        self.t_s = 0.0
+        self.driver: ReplayRelayDriver | None = None
+        if self.relay_sysid is not None:
+            relay_ap = self.sim.by_sysid(self.relay_sysid)
+            self.driver = ReplayRelayDriver(
+                driver_settings(p), self.frame, self.fleet, self.relay_sysid,
+                lambda msg: self.deliver(relay_ap, msg), self.event,
+            )  # fmt: skip
+        self.tasker: Any = tasker
+        if p.ilp.enabled and tasker is None:
+            from companion.service.tasking import make_tasker
+
+            self.tasker = make_tasker(p)
+        self.truth_t: list[float] = []
+        self.truth_xy: dict[int, list[tuple[float, float]]] = {ap.sysid: [] for ap in self.aps}
+        self.wall_s = 0.0
+
+    # --- messages ---------------------------------------------------------------------------------------
+    def event(self, text: str, severity: int) -> None:
+        self.counts["events"] += 1
+        if len(self.events) < MAX_EVENTS:
+            self.events.append({"t_s": round(self.t_s, 3), "severity": severity_name(severity), "text": text})
+
+    def deliver(self, ap: Any, msg: MAVLinkMessage) -> list[MAVLinkMessage]:
+        """Pack ``msg`` with the companion's codec (header, sequence) and hand it to ``ap``; its replies."""
+        self.codec.encode(msg)
+        self.counts["messages_out"] += 1
+        return self._replies(ap, [o.msg for o in ap.handle(msg, self.t_s)])
+
+    def _replies(self, ap: Any, msgs: list[MAVLinkMessage]) -> list[MAVLinkMessage]:
+        for m in msgs:
+            self.counts["messages_in"] += 1
+            if m.get_msgId() == mav.MAVLINK_MSG_ID_STATUSTEXT:
+                text = m.text if isinstance(m.text, str) else bytes(m.text).decode("ascii", "replace")
+                self.event(f"{ap.sysid}: {text.rstrip(chr(0))}", int(m.severity))
+        return msgs
+
+    # --- the loop ---------------------------------------------------------------------------------------
+    def run(self) -> None:
+        p = self.profile
+        tick = 1.0 / p.sim.stream_hz
+        heartbeat, stale = _Every(1.0, tick), _Every(p.service.stale_check_period_s, tick)
+        rec, truth = _Every(p.service.record_period_s, tick), _Every(p.sim.truth_period_s, tick)
+        task = _Every(p.ilp.update_period_s, tick)
+        steps = math.floor(self.duration_s / tick + 1e-9)
+        origin_alt = p.origin.alt_m
+        wall0 = time.perf_counter()
+        for k in range(steps + 1):
+            t = self.t_s = k * tick
+            for ap in self.aps:
+                ap.vehicle.advance_to(t)
+                self._replies(ap, [o.msg for o in ap.poll(t)])
+            if heartbeat.due(k):
+                self._heartbeats(t)
+            if stale.due(k):
+                for ev in self.fleet.check_stale(t):
+                    self.event(f"{ev.vehicle.role} {ev.vehicle.sysid} {ev.kind}", mav.MAV_SEVERITY_WARNING)
+            if truth.due(k):
+                self._truth(t)
+            for ap in self.aps:
+                self._fix(ap, t, origin_alt)
+            if self.driver is not None:
+                self._plan(t)
+                self.driver.tick(t)
+            if self.tasker is not None and task.due(k):
+                self._task(t)
+            if rec.due(k):
+                record(self.recorder, self.mission, t, p.service.record_period_s)
+        self.wall_s = time.perf_counter() - wall0
+
+    def _heartbeats(self, t: float) -> None:
+        for ap in self.aps:
+            hb = ap.heartbeat()
+            self.counts["messages_in"] += 1
+            ev = self.fleet.heartbeat(ap.sysid, hb.type, hb.autopilot, hb.base_mode, hb.custom_mode,
+                                      hb.system_status, t)  # fmt: skip
+            if ev is not None:
+                self.event(f"{ev.vehicle.role.capitalize()} {ap.sysid} {ev.kind}", mav.MAV_SEVERITY_INFO)
+
+    def _fix(self, ap: Any, t: float, origin_alt: float) -> None:
+        v = self.fleet.get(ap.sysid)
+        if v is None or not v.discovered:
+            return
+        m = ap.sample(t)
+        self.counts["messages_in"] += 1
+        self.counts["positions"] += 1
+        ev = self.fleet.touch(v, t)
+        if ev is not None:
+            self.event(f"{v.role} {v.sysid} {ev.kind}", mav.MAV_SEVERITY_INFO)
+        heading = math.pi / 2.0 - ap.vehicle.yaw_rad
+        fix = Fix(
+            t, m.x_m, m.y_m, m.up_m, m.vx_mps, m.vy_mps, math.nan, math.nan, origin_alt + m.up_m, heading
+        )
+        v.fix = fix
+        if v.role == "tracker":
+            self.mission.observe_tracker(v.sysid, fix)
+        elif v.role == "target":
+            self.mission.observe_target(v.sysid, fix)
+        elif v.sysid == self.relay_sysid and self.driver is not None:
+            self._plan(t)
+            self.driver.on_fix(t)
+
+    def _plan(self, t: float) -> None:
+        path = self.mission.plan_if_due(t)
+        if path is None or self.driver is None:
+            return
+        plan = self.mission.last_plan
+        assert plan is not None
+        self.recorder.plan(plan.latency_s)
+        self.driver.update_plan(path, t)
+
+    def _truth(self, t: float) -> None:
+        self.truth_t.append(t)
+        for ap in self.aps:
+            tr = ap.vehicle.truth()
+            self.truth_xy[ap.sysid].append((tr.x_m, tr.y_m))
+
+    # --- tasking (TrackerTasking.update, synchronous) ---------------------------------------------------
+    def _task(self, t: float) -> None:
+        from companion.service.tasking import waypoints_of
+
+        trackers = [v for v in self.fleet.with_role("tracker") if v.fix is not None and not v.stale]
+        targets = self.mission.targets
+        if not trackers or not targets:
+            self.tasking["skipped"] += 1
+            return
+        tpos = np.array([[f.x_m, f.y_m] for f in targets.values()])
+        kpos = np.array([[v.fix.x_m, v.fix.y_m] for v in trackers if v.fix is not None])
+        try:
+            wps = waypoints_of(self.tasker.assign(t, tpos, kpos), len(trackers))
+        except CompanionError as exc:
+            self.tasking["errors"] += 1
+            self.event(f"Tasking failed: {exc}", mav.MAV_SEVERITY_ERROR)
+            return
+        self.tasking["solves"] += 1
+        alt = self.profile.planner.altitude_m
+        guidance = {v.sysid: v.guidance for v in self.profile.vehicles}
+        for v, (x, y) in zip(trackers, wps.tolist(), strict=True):
+            enc = GuidanceEncoder(self.frame, v.sysid, 1)
+            target = Target(float(x), float(y), alt, 0.0, 0.0)
+            ap = self.sim.by_sysid(v.sysid)
+            if guidance.get(v.sysid) == "mission_item":
+                replies = self.deliver(ap, enc.mission_item(target))
+                acks = [int(r.type) for r in replies if r.get_msgId() == mav.MAVLINK_MSG_ID_MISSION_ACK]
+                name = mission_result_name(acks[0] if acks else None)
+            else:
+                replies = self.deliver(ap, enc.reposition(target, change_mode=True))
+                acks = [int(r.result) for r in replies if r.get_msgId() == mav.MAVLINK_MSG_ID_COMMAND_ACK]
+                name = result_name(acks[0] if acks else None)
+            if acks and acks[0] == 0:
+                self.tasking["waypoints_accepted"] += 1
+                continue
+            self.tasking["waypoint_no_ack" if not acks else "waypoint_denied"] += 1
+            self.event(f"Tracker {v.sysid} waypoint {name}; retry next period", mav.MAV_SEVERITY_WARNING)
+
+    # --- report -----------------------------------------------------------------------------------------
+    def truth(self) -> Truth:
+        roles: dict[int, str] = {v.sysid: v.role for v in self.profile.vehicles}
+        pos = {s: np.asarray(xy).reshape(-1, 2) for s, xy in self.truth_xy.items()}
+        return Truth(np.asarray(self.truth_t), pos, roles)
+
+    def report(self, report_path: str | None = None, *, plots: bool = True) -> dict[str, Any]:
+        p = self.profile
+        truth = self.truth()
+        trackers = [v.sysid for v in p.by_role("tracker")]
+        score = score_truth(truth, p.radio.range_km * 1000.0, p.radio.mode, trackers=trackers,
+                            relay=self.relay_sysid)  # fmt: skip
+        d = self.driver.stats() if self.driver is not None else None
+        counters = {
+            "replay": dict(self.counts), "fleet": dict(self.fleet.counts),
+            "mission": dict(self.mission.counts), "driver": d.as_dict() if d is not None else {},
+            "tasking": dict(self.tasking),
+            "vehicles": {str(ap.sysid): {"rejected": dict(ap.stats.rejected), "acks": dict(ap.stats.acks),
+                                          "failsafes": ap.stats.failsafes} for ap in self.aps},
+            "events": self.events,
+        }  # fmt: skip
+        settings = run_settings(p, self.seed, d.guidance if d is not None else "-")
+        report = build_report(
+            profile=p.name, settings=settings, duration_s=self.t_s, wall_s=self.wall_s,
+            recorder=self.recorder, setpoints_sent=d.setpoints_sent if d is not None else 0,
+            messages_in=self.counts["messages_in"], messages_out=self.counts["messages_out"], score=score,
+            estimator=estimator_error(self.recorder, truth), counters=counters,
+        )  # fmt: skip
+        report["vehicle_s_per_wall_s"] = self.t_s / self.wall_s if self.wall_s > 0 else None
+        return finish(report, report_path, self.recorder, truth, plots=plots, profile=p)
+
+
+def run_settings(p: Profile, seed: int, guidance: str) -> dict[str, Any]:
+    return {"run": "replay", "algorithm": p.planner.algorithm, "horizon_steps": p.planner.horizon_steps,
+            "mode": p.radio.mode, "range_km": p.radio.range_km, "speedup": None, "relay_driver": "replay",
+            "guidance": guidance, "seed": seed}  # fmt: skip
+
+
+def finish(report: dict[str, Any], report_path: str | None, recorder: Recorder, truth: Truth | None, *,
+           plots: bool, profile: Profile) -> dict[str, Any]:  # fmt: skip
+    """Plots beside ``report_path`` and the JSON (like the live run's report)."""
+    if report_path:
+        out = Path(report_path)
+        if plots:
+            try:
+                title = f"{profile.name}: {profile.planner.algorithm}, {profile.radio.mode}-hop, " \
+                        f"{profile.radio.range_km:g} km (replay)"  # fmt: skip
+                report["files"]["plots"] = save_plots(recorder, truth, out.with_suffix(""), title=title)
+            except (OSError, ValueError) as exc:  # a plot must never lose the report
+                report["files"]["plots_error"] = str(exc)
+        report["files"]["report"] = str(out)
+        write_report(report, out)
+    return report
+
+
+def replay_profile(profile: Profile, *, profile_path: str | None = None, seed: int | None = None,
+                   duration_s: float | None = None, report_path: str | None = None,
+                   plots: bool = True) -> dict[str, Any]:  # fmt: skip
+    """Fly ``profile`` offline and return (and write) its report."""
+    r = ProfileReplay(profile, profile_path=profile_path, seed=seed, duration_s=duration_s)
+    r.run()
+    return r.report(report_path, plots=plots)

@@ -1,0 +1,316 @@
+"""``companion replay PROFILE --tlog FILE``: a recorded log through the estimator and planner, offline.
+
+Every record of the log (:func:`companion.mavlink.tlog.read_tlog`) that a vehicle sent goes through the
+live service's receive path (:class:`~companion.service.ingest.Ingest`: timebase, fleet discovery, position
+validation, stale/reboot handling) on a replay clock, into the service's flight logic
+(:class:`~companion.service.mission.Mission`: estimator, planning on the ``planner.step_s`` grid) and a
+*dry* relay driver (:class:`~companion.service.replay_relay.ReplayRelayDriver` with ``send=None``) that
+counts the guidance it would have sent. What the companion itself sent (its own system id with component
+191, or 192 for its MAVSDK bridge) is not fed back; it is counted as ``recorded`` and its guidance targets
+are compared with the replayed ones (``guidance_agreement``: distance between the recorded target and the
+replayed target nearest in time).
+
+Time: a tlog is stamped in wall time, the vehicles count vehicle time. The recording's speed-up is
+inferred from the position reports (``Δtime_boot_ms / Δwall``, median over vehicles) unless given
+(``speedup``); service time is ``(t_unix - t_first) * speedup``, which is what the live service's
+``ScaledClock`` was.
+
+Connectivity is scored on the *reported* positions (no truth in a log): the fixes of the trackers and of
+the relay, interpolated to a 2 s grid where all are known, with the bench's rules
+(:func:`companion.service.report.score_truth`); ``scored_on`` says so. A truncated last record (a crash
+mid-write) ends the log cleanly and is reported (``tlog.truncated``); a log with no usable record, or no
+position of the profile's vehicles, is an :class:`~companion.errors.InputError`.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.core.frames import GeoPoint
+from companion.errors import InputError
+from companion.mavlink.codec import MavCodec
+from companion.mavlink.dialect import MAVLinkMessage
+from companion.mavlink.dialect import mavlink as mav
+from companion.mavlink.memory import MemoryEndpoint
+from companion.mavlink.router import Router
+from companion.mavlink.tlog import TlogReadStats, read_tlog
+from companion.profiles import Profile
+from companion.service.acks import CommandTracker
+from companion.service.fleet import Fix, FleetEvent, FleetVehicle
+from companion.service.ingest import Ingest, IngestHooks
+from companion.service.links import Links
+from companion.service.replay import driver_settings, finish, make_mission, record, run_settings
+from companion.service.replay_geo import FastLocalFrame
+from companion.service.replay_relay import ReplayRelayDriver
+from companion.service.report import Recorder, Truth, build_report, score_truth
+
+_GPI = mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+MAVSDK_COMPONENT = 192
+SCORE_STEP_S = 2.0
+
+
+class _Clock:
+    """The replay's service time (what ``Ingest`` and the fleet read)."""
+
+    speedup = 1.0
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now_s(self) -> float:
+        return self.t
+
+    async def sleep(self, dt_s: float) -> None:  # pragma: no cover - the replay never sleeps
+        raise RuntimeError("the replay clock does not sleep")
+
+    async def sleep_until(self, t_s: float) -> None:  # pragma: no cover
+        raise RuntimeError("the replay clock does not sleep")
+
+
+class _Grid:
+    """Calls ``fn(t)`` at every ``k * period_s`` up to the time given to :meth:`until`."""
+
+    def __init__(self, period_s: float, fn: Any) -> None:
+        self.period_s, self.fn, self.k = period_s, fn, 0
+
+    def until(self, t: float) -> None:
+        while self.k * self.period_s <= t:
+            self.fn(self.k * self.period_s)
+            self.k += 1
+
+
+def infer_speedup(path: str | Path) -> float | None:
+    """The recording's vehicle-time / wall-time ratio from GLOBAL_POSITION_INT (median over vehicles)."""
+    first: dict[int, tuple[float, float]] = {}
+    last: dict[int, tuple[float, float]] = {}
+    for t_unix, msg in read_tlog(path):
+        if msg.get_msgId() == _GPI:
+            s = msg.get_srcSystem()
+            first.setdefault(s, (t_unix, msg.time_boot_ms / 1000.0))
+            last[s] = (t_unix, msg.time_boot_ms / 1000.0)
+    ratios = []
+    for s, (w0, b0) in first.items():
+        w1, b1 = last[s]
+        if w1 - w0 > 0.2 and b1 - b0 > 1.0:
+            ratios.append((b1 - b0) / (w1 - w0))
+    return statistics.median(ratios) if ratios else None
+
+
+class TlogReplay:
+    """One pass of a log through the service's logic (module docstring)."""
+
+    def __init__(self, profile: Profile, path: str | Path, *, speedup: float | None = None,
+                 duration_s: float | None = None) -> None:  # fmt: skip
+        self.profile = p = profile
+        self.path = Path(path)
+        self.duration_s = duration_s
+        inferred = infer_speedup(self.path) if speedup is None else None
+        self.speedup = float(speedup if speedup is not None else inferred or 1.0)
+        self.speedup_source = "given" if speedup is not None else ("inferred" if inferred else "default")
+        o = p.origin
+        self.frame = FastLocalFrame(GeoPoint(o.lat_deg, o.lon_deg, o.alt_m))
+        from companion.service.fleet import Fleet
+
+        self.fleet = Fleet({v.sysid: v.role for v in p.vehicles}, stale_after_s=p.estimator.stale_after_s)
+        self.mission = make_mission(p, self.frame, self.fleet)
+        relay = p.relay
+        self.relay_sysid = relay.sysid if relay is not None else None
+        self.own = (p.service.system_id or self.relay_sysid or 1, p.service.component_id)
+        self.clock = _Clock()
+        self.links = Links(Router(now=self.clock.now_s), MavCodec(*self.own))
+        self.endpoint = MemoryEndpoint("tlog")
+        self.recorder = Recorder()
+        self.events: list[dict[str, Any]] = []
+        self.counts: Counter[str] = Counter()
+        self.recorded: Counter[str] = Counter()
+        self.recorded_targets: list[tuple[float, float, float]] = []
+        self.fixes: dict[int, list[tuple[float, float, float]]] = {}
+        hooks = IngestHooks(self._on_event, self._on_fix, lambda _t, _m: None, self._on_text)
+        self.ingest = Ingest(clock=self.clock, frame=self.frame, fleet=self.fleet, links=self.links,
+                             acks=CommandTracker(self.links.send), hooks=hooks, own=self.own)  # fmt: skip
+        self.driver: ReplayRelayDriver | None = None
+        if self.relay_sysid is not None:
+            self.driver = ReplayRelayDriver(driver_settings(p), self.frame, self.fleet, self.relay_sysid,
+                                            None, self._event, keep_targets=True)  # fmt: skip
+        self.read_stats = TlogReadStats()
+        self.wall_s = 0.0
+
+    # --- hooks ------------------------------------------------------------------------------------------
+    def _event(self, text: str, severity: int) -> None:
+        self.counts["events"] += 1
+        if len(self.events) < 200:
+            self.events.append({"t_s": round(self.clock.t, 3), "severity": int(severity), "text": text})
+
+    def _on_event(self, ev: FleetEvent) -> None:
+        if ev.kind == "reboot":
+            self.mission.reset_vehicle(ev.vehicle.sysid)
+        self._event(f"{ev.vehicle.role} {ev.vehicle.sysid} {ev.kind}", mav.MAV_SEVERITY_INFO)
+
+    def _on_text(self, sysid: int, text: str, severity: int) -> None:
+        self._event(f"{sysid}: {text}", severity)
+
+    def _on_fix(self, v: FleetVehicle, fix: Fix, _t_in: float) -> None:
+        self.fixes.setdefault(v.sysid, []).append((fix.t_s, fix.x_m, fix.y_m))
+        if v.role == "tracker":
+            self.mission.observe_tracker(v.sysid, fix)
+        elif v.role == "target":
+            self.mission.observe_target(v.sysid, fix)
+        elif v.sysid == self.relay_sysid and self.driver is not None:
+            self._plan(self.clock.t)
+            self.driver.on_fix(self.clock.t)
+
+    def _plan(self, t: float) -> None:
+        path = self.mission.plan_if_due(t)
+        if path is not None and self.driver is not None:
+            plan = self.mission.last_plan
+            assert plan is not None
+            self.recorder.plan(plan.latency_s)
+            self.driver.update_plan(path, t)
+
+    # --- what the companion sent ------------------------------------------------------------------------
+    def _is_own(self, msg: MAVLinkMessage) -> bool:
+        own_component = msg.get_srcComponent() in (self.own[1], MAVSDK_COMPONENT)
+        return bool(msg.get_srcSystem() == self.own[0] and own_component)
+
+    def _recorded_guidance(self, msg: MAVLinkMessage, t: float) -> None:
+        self.recorded[msg.get_type()] += 1
+        mid = msg.get_msgId()
+        lat = lon = None
+        if mid == mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT and not msg.type_mask & 0x3:
+            lat, lon = msg.lat_int / 1e7, msg.lon_int / 1e7
+        elif (mid == mav.MAVLINK_MSG_ID_COMMAND_INT and msg.command == mav.MAV_CMD_DO_REPOSITION) or (
+                mid == mav.MAVLINK_MSG_ID_MISSION_ITEM_INT and msg.current == 2):  # fmt: skip
+            lat, lon = msg.x / 1e7, msg.y / 1e7
+        if lat is not None and lon is not None and msg.target_system == self.relay_sysid:
+            self.recorded["guidance_to_relay"] += 1
+            e, n, _ = self.frame.to_enu(lat, lon, 0.0)
+            self.recorded_targets.append((t, float(e), float(n)))
+
+    # --- the loop ---------------------------------------------------------------------------------------
+    def run(self) -> None:
+        p = self.profile
+        grids = [_Grid(p.service.record_period_s,
+                       lambda t: record(self.recorder, self.mission, t, p.service.record_period_s)),
+                 _Grid(p.service.stale_check_period_s, self._stale)]  # fmt: skip
+        if self.driver is not None:
+            drv = self.driver
+            grids += [_Grid(p.planner.step_s, self._plan),
+                      _Grid(1.0 / driver_settings(p).stream_hz, drv.tick)]  # fmt: skip
+        reader = read_tlog(self.path)
+        wall0 = time.perf_counter()
+        t0: float | None = None
+        for t_unix, msg in reader:
+            if t0 is None:
+                t0 = t_unix
+            now = max(self.clock.t, (t_unix - t0) * self.speedup)
+            if self.duration_s is not None and now > self.duration_s:
+                break
+            for g in grids:
+                g.until(now)
+            self.clock.t = now
+            self.counts["records"] += 1
+            if self._is_own(msg):
+                self._recorded_guidance(msg, now)
+                continue
+            self.ingest.receive(self.endpoint, bytes(msg.get_msgbuf()), f"tlog:{msg.get_srcSystem()}")
+        self.read_stats = reader.stats
+        self.wall_s = time.perf_counter() - wall0
+        self._check()
+
+    def _stale(self, t: float) -> None:
+        for ev in self.fleet.check_stale(t):
+            self._on_event(ev)
+
+    def _check(self) -> None:
+        if self.counts["records"] == 0:
+            why = "it ends inside its first record" if self.read_stats.truncated else "no MAVLink record"
+            raise InputError(f"{self.path}: not a usable tlog: {why}")
+        ids = sorted(v.sysid for v in self.profile.vehicles)
+        if not any(self.fixes.get(s) for s in ids):
+            raise InputError(f"{self.path}: no usable GLOBAL_POSITION_INT from the profile's vehicles "
+                             f"(system ids {', '.join(map(str, ids))}; heard {self.fleet_ids() or 'none'})")
+
+    def fleet_ids(self) -> str:
+        return ", ".join(str(v.sysid) for v in self.fleet)
+
+    # --- report -----------------------------------------------------------------------------------------
+    def reported_positions(self) -> Truth:
+        """The fixes of every vehicle on a common 2 s grid (where all of the scored ones are known)."""
+        roles: dict[int, str] = {v.sysid: v.role for v in self.profile.vehicles}
+        scored = [s for s in (*[v.sysid for v in self.profile.by_role("tracker")], self.relay_sysid)
+                  if s is not None and self.fixes.get(s)]  # fmt: skip
+        if not scored:
+            return Truth(np.zeros(0), {}, roles)
+        lo = max(self.fixes[s][0][0] for s in scored)
+        hi = min(self.fixes[s][-1][0] for s in scored)
+        t = np.arange(math.ceil(lo / SCORE_STEP_S) * SCORE_STEP_S, hi + 1e-9, SCORE_STEP_S)
+        pos = {}
+        for s in scored:
+            a = np.asarray(self.fixes[s])
+            pos[s] = np.column_stack([np.interp(t, a[:, 0], a[:, 1]), np.interp(t, a[:, 0], a[:, 2])])
+        return Truth(t, pos, roles)
+
+    def agreement(self) -> dict[str, Any]:
+        """Distance from each recorded guidance target to the replayed target nearest in time (<= 1 s)."""
+        rec, rep = self.recorded_targets, self.driver.targets if self.driver is not None else []
+        if not rec or not rep:
+            return {"compared": 0}
+        rt = np.array([r[0] for r in rep])
+        d = []
+        for t, x, y in rec:
+            i = int(np.clip(np.searchsorted(rt, t), 1, len(rt) - 1)) if len(rt) > 1 else 0
+            j = i if len(rt) == 1 or abs(rt[i] - t) < abs(rt[i - 1] - t) else i - 1
+            if abs(rt[j] - t) <= 1.0:
+                d.append(math.hypot(rep[j][1] - x, rep[j][2] - y))
+        if not d:
+            return {"compared": 0}
+        a = np.asarray(d)
+        return {"compared": int(a.size), "median_m": float(np.median(a)),
+                "p95_m": float(np.percentile(a, 95)), "max_m": float(a.max())}  # fmt: skip
+
+    def report(self, report_path: str | None = None, *, plots: bool = True) -> dict[str, Any]:
+        p = self.profile
+        truth = self.reported_positions()
+        trackers = [v.sysid for v in p.by_role("tracker")]
+        score = score_truth(truth, p.radio.range_km * 1000.0, p.radio.mode, trackers=trackers,
+                            relay=self.relay_sysid)  # fmt: skip
+        d = self.driver.stats() if self.driver is not None else None
+        rs = self.read_stats
+        counters = {
+            "ingest": dict(self.ingest.counts), "fleet": dict(self.fleet.counts),
+            "mission": dict(self.mission.counts), "driver": d.as_dict() if d is not None else {},
+            "would_send": dict(self.driver.would_send) if self.driver is not None else {},
+            "recorded": dict(self.recorded), "events": self.events,
+        }  # fmt: skip
+        settings = {**run_settings(p, p.seed, d.guidance if d else "-"), "run": "replay-tlog"}
+        report = build_report(
+            profile=p.name, settings=settings, duration_s=self.clock.t, wall_s=self.wall_s,
+            recorder=self.recorder, setpoints_sent=d.setpoints_sent if d is not None else 0,
+            messages_in=self.ingest.counts["messages_in"],
+            messages_out=self.driver.messages_out if self.driver is not None else 0, score=score,
+            counters=counters,
+        )  # fmt: skip
+        report["truth_known"] = False
+        report["scored_on"] = "reported positions (tlog fixes interpolated to a 2 s grid)"
+        report["tlog"] = {"path": str(self.path), "records": rs.records, "unknown_id": rs.unknown_id,
+                          "skipped_bytes": rs.skipped_bytes, "truncated": rs.truncated,
+                          "speedup": self.speedup, "speedup_source": self.speedup_source}  # fmt: skip
+        report["guidance_agreement"] = self.agreement()
+        report["vehicle_s_per_wall_s"] = self.clock.t / self.wall_s if self.wall_s > 0 else None
+        return finish(report, report_path, self.recorder, truth, plots=plots, profile=p)
+
+
+def replay_tlog(profile: Profile, path: str | Path, *, speedup: float | None = None,
+                duration_s: float | None = None, report_path: str | None = None,
+                plots: bool = True) -> dict[str, Any]:  # fmt: skip
+    """Feed the log at ``path`` through the service's logic and return (and write) the report."""
+    r = TlogReplay(profile, path, speedup=speedup, duration_s=duration_s)
+    r.run()
+    return r.report(report_path, plots=plots)
