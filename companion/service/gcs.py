@@ -1,8 +1,9 @@
 """What the companion itself says on MAVLink: its HEARTBEAT, STATUSTEXT on events, NAMED_VALUE_FLOATs.
 
 The companion is an onboard controller (``MAV_TYPE_ONBOARD_CONTROLLER``, ``MAV_AUTOPILOT_INVALID``,
-component 191 = ``MAV_COMP_ID_ONBOARD_COMPUTER``) on the relay's system id by default. Everything here is
-broadcast on every link, so a GCS on ``--gcs`` sees it next to the forwarded fleet traffic.
+component 191 = ``MAV_COMP_ID_ONBOARD_COMPUTER``) on the relay's system id by default. Its HEARTBEAT goes
+to every link; STATUSTEXT and NAMED_VALUE_FLOAT to the GCS links (``--gcs``), next to the forwarded fleet
+traffic (vehicles do not need them, and at a large speed-up they would only crowd their receive buffers).
 
 NAMED_VALUE_FLOAT names (<= 10 characters), sent every ``status_period_s`` of vehicle time:
 
@@ -64,17 +65,20 @@ def named_value(time_boot_ms: int, name: str, value: float) -> MAVLinkMessage:
 
 
 class Announcer:
-    """Events -> log + STATUSTEXT (+ the bus via ``publish``); values -> NAMED_VALUE_FLOAT."""
+    """Events -> log + STATUSTEXT (+ the bus via ``publish``); values -> NAMED_VALUE_FLOAT; both sent with
+    ``broadcast`` (the service: GCS links only). HEARTBEAT with ``heartbeat_send`` (service: every link)."""
 
     def __init__(
         self,
         broadcast: Callable[[MAVLinkMessage], bool],
         boot_ms: Callable[[], int],
         publish: Callable[[str, int], None] | None = None,
+        heartbeat_send: Callable[[MAVLinkMessage], bool] | None = None,
     ) -> None:
         self._broadcast = broadcast
         self._boot_ms = boot_ms
         self._publish = publish
+        self._heartbeat_send = heartbeat_send or broadcast
         self._text_id = 0
         self.events = 0
         self.values_sent = 0
@@ -95,4 +99,4 @@ class Announcer:
             self.values_sent += 1
 
     def heartbeat(self) -> None:
-        self._broadcast(heartbeat())
+        self._heartbeat_send(heartbeat())

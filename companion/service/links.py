@@ -91,6 +91,16 @@ class Links:
             sent += lk.endpoint.send(frame, None)
         return sent > 0
 
+    def to_observers(self, msg: MAVLinkMessage) -> bool:
+        """Pack once and send to every GCS / attach link only (the companion's STATUSTEXT and values:
+        vehicles do not need them, and at a large speed-up they would crowd the vehicles' receive buffers)."""
+        frame = self.pack(msg)
+        sent = 0
+        for lk in self.links:
+            if lk.kind != "fleet":
+                sent += lk.endpoint.send(frame, None)
+        return sent > 0
+
     def forward_to_observers(self, frame: bytes) -> None:
         """Fleet traffic -> every GCS and attach link (original bytes)."""
         for lk in self.links:

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.core.ideal import ideal_series
 from companion.core.planner.scoring import connected_series
 from companion.errors import InputError
 
@@ -166,11 +167,7 @@ def score_truth(
     out["connected_s"] = float(np.count_nonzero(conn[scored])) * dt
     out["scored_steps"] = t.size - 1
     out["step_s"] = dt
-    try:
-        from companion.core.ideal import ideal_series  # type: ignore[import-not-found,unused-ignore]
-    except ImportError:  # pragma: no cover - the ideal bound ships with the relay core
-        return out
-    ideal = np.asarray(ideal_series(pos, range_m, mode), dtype=bool)
+    ideal = ideal_series(pos, range_m, mode)  # type: ignore[arg-type]
     out["ideal_s"] = float(np.count_nonzero(ideal[scored])) * dt
     out["ratio"] = out["connected_s"] / out["ideal_s"] if out["ideal_s"] > 0 else None
     return out

@@ -1,9 +1,9 @@
 """The optional parts of a run, kept out of service.py: in-process sim, tasking, MQTT, console, report.
 
-* ``--sim``: the profile's vehicles (:func:`sim_vehicles.fleet.build_fleet`) fly in a
-  :class:`sim_vehicles.runner.SimRunner` on the same event loop and speed-up, connected to the service's
-  first ``udpin`` fleet endpoint over 127.0.0.1 (real sockets, so the service cannot tell them from
-  hardware). Their true trajectories go to a truth CSV (every 2 s of vehicle time), which scores the run.
+* ``--sim``: the profile's vehicles fly in a ``companion sim`` child process (:mod:`.simproc`), sending
+  to the service's first ``udpin`` fleet endpoint over 127.0.0.1 (real sockets, so the service cannot
+  tell them from hardware). Their true trajectories go to a truth CSV (every ``sim.truth_period_s``),
+  which scores the run.
 * MQTT: ``companion.service.mqtt.MqttPublisher(bus, url, profile=...)``; ``run()`` is a task of the
   group; at stop the service calls its ``stop()`` and gives it ``MQTT_STOP_WALL_S`` to publish "offline".
 """
@@ -46,13 +46,6 @@ def _sim_connect(svc: Service) -> str:
     raise ParameterError("--sim", "needs a udpin fleet endpoint for the sim vehicles to send to")
 
 
-def _truth_path(svc: Service) -> Path:
-    if svc.opt.report:
-        rp = Path(svc.opt.report)
-        return rp.with_name(rp.stem + "_truth.csv")
-    return Path(tempfile.mkdtemp(prefix="companion-run-")) / "truth.csv"
-
-
 async def before_run(svc: Service) -> None:
     """Start the sim (``--sim``) and build the tasker (``ilp.enabled``); errors stop the start-up."""
     p = svc.profile
@@ -84,36 +77,35 @@ async def before_run(svc: Service) -> None:
         svc.mqtt = MqttPublisher(svc.bus, svc.opt.mqtt, profile=p.name)
     if not svc.opt.sim:
         return
-    from sim_vehicles.fleet import build_fleet
-    from sim_vehicles.runner import SimRunner
-    from sim_vehicles.truth import TruthWriter
+    from companion.service.simproc import SimProcess, effective_profile_yaml
 
-    fleet = build_fleet(
-        p,
-        profile_path=svc.opt.profile_path,
-        duration_s=svc.opt.duration_s,
-        boot_spread_s=svc.opt.sim_boot_spread_s,
-    )
-    truth_path = _truth_path(svc)
-    runner = SimRunner(
-        fleet, _sim_connect(svc), speedup=svc.opt.speedup, signing_key=None, truth=TruthWriter(truth_path)
-    )
-    await runner.start()
-    svc.sim = runner
+    base = _run_dir(svc)
+    truth_path = base / "truth.csv"
+    yaml_path = effective_profile_yaml(p, svc.opt.profile_path, base / "sim_profile.yaml")
+    sim = SimProcess(yaml_path, _sim_connect(svc), speedup=svc.opt.speedup, duration_s=svc.opt.duration_s,
+                     truth=truth_path, log_path=base / "sim.log")  # fmt: skip
+    await sim.start()
+    svc.sim = sim
     svc.truth_path = str(truth_path)
-    svc.truth_offset_s = runner.clock.now_s() - svc.clock.now_s()
-    log.info(
-        "sim: %d vehicles -> %s at x%g, truth in %s",
-        len(fleet.autopilots),
-        runner.connect,
-        svc.opt.speedup,
-        truth_path,
-    )
+    await sim.wait_started(svc.sim_started)
+    # the sim's vehicles send their first HEARTBEAT at sim time 0: sim time = service time - that moment
+    svc.truth_offset_s = -svc.first_vehicle_s
+    log.info("sim: pid %s -> %s at x%g, truth in %s", sim.proc.pid if sim.proc else "-", _sim_connect(svc),
+             svc.opt.speedup, truth_path)  # fmt: skip
+
+
+def _run_dir(svc: Service) -> Path:
+    """Where a run's side files go: beside ``--report``, else a fresh temporary directory."""
+    if svc.opt.report:
+        rp = Path(svc.opt.report)
+        d = rp.with_name(rp.stem + "_files")
+    else:
+        d = Path(tempfile.mkdtemp(prefix="companion-run-"))
+    d.mkdir(parents=True, exist_ok=True)
+    return d
 
 
 def spawn_optional(svc: Service, tg: asyncio.TaskGroup) -> None:
-    if svc.sim is not None:
-        tg.create_task(svc.sim.run(), name="sim")
     if svc.tasking is not None:
         tg.create_task(svc.tasking.run(), name="tasking")
     if svc.mqtt is not None:
@@ -141,7 +133,7 @@ async def before_stop(svc: Service) -> None:
 
 async def after_run(svc: Service) -> None:
     if svc.sim is not None:
-        await svc.sim.close()
+        await svc.sim.stop()
 
 
 def make_report(svc: Service) -> dict[str, Any]:
@@ -186,9 +178,9 @@ def make_report(svc: Service) -> dict[str, Any]:
     }
     if svc.sim is not None:
         counters["sim"] = {
-            "messages_out": svc.sim.stats.messages_out,
-            "messages_in": svc.sim.stats.messages_in,
-            "achieved_speedup": svc.sim.stats.achieved_speedup,
+            "returncode": svc.sim.returncode,
+            "summary": svc.sim.log_tail(1),
+            "log": str(svc.sim.log_path),
         }
     files: dict[str, str] = {}
     if svc.truth_path:

@@ -53,6 +53,7 @@ from companion.service.links import Links
 from companion.service.mission import Mission, NetworkState
 from companion.service.options import RunOptions
 from companion.service.relay_driver import DriverContext, DriverSettings, RelayDriver, make_driver
+from companion.service.replay_geo import FastLocalFrame
 from companion.service.report import Recorder
 from companion.service.telemetry import estimate_payloads, network_payload
 from companion.service.timebase import VehicleTimebase
@@ -75,7 +76,8 @@ class Service:
         self.profile = p
         self.clock = ScaledClock(options.speedup)
         o = p.origin
-        self.frame = LocalFrame(GeoPoint(o.lat_deg, o.lon_deg, o.alt_m))
+        # pymap3d's results, without its ~1 ms of numpy overhead per scalar conversion (the replay's frame)
+        self.frame: LocalFrame = FastLocalFrame(GeoPoint(o.lat_deg, o.lon_deg, o.alt_m))
         self.bus = Bus()
         relay = p.relay
         self.relay_sysid = relay.sysid if relay is not None else None
@@ -94,7 +96,9 @@ class Service:
             timebase=lambda: VehicleTimebase(window_s=window, reboot_backstep_s=s.reboot_backstep_s),
         )
         self.acks = CommandTracker(self.links.send, options.speedup)
-        self.announcer = Announcer(self.links.broadcast, self.boot_ms, self._publish_event)
+        self.announcer = Announcer(
+            self.links.to_observers, self.boot_ms, self._publish_event, heartbeat_send=self.links.broadcast
+        )
         self.engine = RelayEngine(EngineConfig.from_profile(p))
         self.mission = Mission(
             self.engine,
@@ -119,13 +123,15 @@ class Service:
         self.recorder = Recorder()
         self.driver: RelayDriver = make_driver(options.relay_driver or p.relay_driver.kind)
         self.counts: Counter[str] = Counter()
-        self.sim: Any = None  # sim_vehicles.runner.SimRunner with --sim
+        self.sim: Any = None  # companion.service.simproc.SimProcess with --sim
         self.tasking: Any = None  # companion.service.tasking.TrackerTasking with ilp.enabled
         self.mqtt: Any = None  # companion.service.mqtt.MqttPublisher with --mqtt
         self.mqtt_task: asyncio.Task[None] | None = None
         self.truth_path: str | None = options.truth
         self.truth_offset_s: float | None = None  # sim clock - service clock (in-process sim only)
         self._stop = asyncio.Event()
+        self.sim_started = asyncio.Event()  # set at the first vehicle discovered
+        self.first_vehicle_s = 0.0
         self._tg: asyncio.TaskGroup | None = None
         self._codec_seen = (0, 0, 0)
         self.wall_s = 0.0
@@ -179,6 +185,9 @@ class Service:
         v = ev.vehicle
         label = f"{v.role.capitalize()} {v.sysid}"
         if ev.kind == "discovered":
+            if not self.sim_started.is_set():
+                self.first_vehicle_s = ev.t_s
+                self.sim_started.set()
             self.announcer.event(f"{label} discovered: {v.family} {v.vehicle_class}", mav.MAV_SEVERITY_INFO)
         elif ev.kind == "stale":
             self.announcer.event(
