@@ -31,6 +31,7 @@ BoolArray = NDArray[np.bool_]
 MAX_ENUMERATION_N = 7
 MAX_DP_N = 14
 _ENUM_MAX_FRACTIONAL_EDGES = 10  # method "enumerate" lists 2^m tracker-edge states: m <= 10
+_CHUNK_ELEMENTS = 1 << 18  # inclusion-exclusion evaluates candidates in blocks of ~2 MB
 _AUTO_ENUM_MAX_FRACTIONAL_EDGES = 6  # "auto" considers enumerating only up to 2^6 states
 
 
@@ -235,31 +236,36 @@ def _partitions(a: FloatArray) -> tuple[IntArray, FloatArray]:
     return labels[first], probs
 
 
-def _blocks_of(labels: IntArray) -> list[list[tuple[int, ...]]]:
-    """Per partition, its blocks as tuples of vertex indices."""
-    return [[tuple(int(v) for v in np.flatnonzero(row == lab)) for lab in np.unique(row)] for row in labels]
+def _blocks_of(labels: IntArray) -> list[list[int]]:
+    """Per partition (row of labels), its blocks as vertex bitmasks."""
+    n = labels.shape[1]
+    same = labels[:, :, None] == labels[:, None, :]  # (P, N, N)
+    masks = same @ (np.int64(1) << np.arange(n, dtype=np.int64))  # (P, N): mask of each vertex's block
+    roots = labels == np.arange(n)
+    return [masks[k, roots[k]].tolist() for k in range(labels.shape[0])]
 
 
-def _relay_by_partitions(xt: FloatArray, blocks: list[list[tuple[int, ...]]], w: FloatArray) -> FloatArray:
+def _relay_by_partitions(xt: FloatArray, blocks: list[list[int]], w: FloatArray) -> FloatArray:
     """Given the tracker graph, the network is connected iff the relay links into every component.
 
-    ``xt`` is p_rt transposed, (N, M), so each tracker's column is contiguous.
+    ``xt`` is p_rt transposed, (N, M), so each tracker's column is contiguous; blocks are bitmasks.
     """
-    hit: dict[tuple[int, ...], FloatArray] = {}
+    hit: dict[int, FloatArray] = {}
     miss: dict[int, FloatArray] = {}
     total = np.zeros(xt.shape[1])
     for part, weight in zip(blocks, w, strict=True):
         prod = None
         for block in part:
             if block not in hit:
-                if len(block) == 1:
-                    hit[block] = xt[block[0]]
+                members = [i for i in range(xt.shape[0]) if block >> i & 1]
+                if len(members) == 1:
+                    hit[block] = xt[members[0]]
                 else:
-                    for i in block:
+                    for i in members:
                         if i not in miss:
                             miss[i] = 1.0 - xt[i]
-                    none = miss[block[0]] * miss[block[1]]
-                    for i in block[2:]:
+                    none = miss[members[0]] * miss[members[1]]
+                    for i in members[2:]:
                         none *= miss[i]
                     hit[block] = 1.0 - none
             prod = hit[block] * weight if prod is None else prod * hit[block]
@@ -304,24 +310,27 @@ def _relay_by_coefficients(x: FloatArray, c: FloatArray) -> FloatArray:
     nfrac = np.bitwise_count(fmask)
     out = np.empty(m)
     for f in np.flatnonzero(np.bincount(nfrac, minlength=n + 1)):
-        rows = np.flatnonzero(nfrac == f)
+        rows_f = np.flatnonzero(nfrac == f)
         if f == 0:
-            out[rows] = c[base[rows]]
+            out[rows_f] = c[base[rows_f]]
             continue
-        rest = fmask[rows]
-        masks = base[rows, None]
-        xf = np.empty((rows.size, f))
-        for k in range(f):  # index bit k of the 2^f axis <=> the k-th lowest fractional column linked
-            low = rest & -rest
-            rest = rest ^ low
-            xf[:, k] = x[rows, np.bitwise_count(low - 1)]
-            masks = np.concatenate([masks, masks | low[:, None]], axis=1)
-        vals = c[masks]
-        for k in range(f - 1, -1, -1):
-            half = 1 << k
-            xk = xf[:, k, None]
-            vals = vals[:, :half] + xk * (vals[:, half:] - vals[:, :half])
-        out[rows] = vals[:, 0]
+        step = max(1, _CHUNK_ELEMENTS >> int(f))  # keep the (rows, 2^f) work arrays in cache
+        for start in range(0, rows_f.size, step):
+            rows = rows_f[start : start + step]
+            rest = fmask[rows]
+            masks = base[rows, None]
+            xf = np.empty((rows.size, f))
+            for k in range(f):  # index bit k of the 2^f axis <=> the k-th lowest fractional column linked
+                low = rest & -rest
+                rest = rest ^ low
+                xf[:, k] = x[rows, np.bitwise_count(low - 1)]
+                masks = np.concatenate([masks, masks | low[:, None]], axis=1)
+            vals = c[masks]
+            for k in range(f - 1, -1, -1):
+                half = 1 << k
+                xk = xf[:, k, None]
+                vals = vals[:, :half] + xk * (vals[:, half:] - vals[:, :half])
+            out[rows] = vals[:, 0]
     return out
 
 
@@ -367,22 +376,26 @@ def relay_connectivity_probability(p_tt: ArrayLike, p_rt: ArrayLike, method: Met
         raise ParameterError("method", f"inclusion_exclusion needs N <= {MAX_DP_N}")
     if not (can_enumerate or can_ie):
         raise ParameterError("p_tt", f"N = {n} > {MAX_DP_N} with {m_frac} fractional edges is not supported")
-    if method == "auto":
+    auto = method == "auto"
+    if auto:
         cheap_enum = m_frac <= _AUTO_ENUM_MAX_FRACTIONAL_EDGES or not can_ie
         method = "enumerate" if cheap_enum and can_enumerate else "inclusion_exclusion"
     if method == "enumerate":
         labels, w = _partitions(a)
         blocks = _blocks_of(labels)
-        if can_ie and len(blocks) > 1:
-            # Cost model in element operations: enumerate touches M per block member and per block;
-            # inclusion-exclusion pays the 3^N DP once, then ~3 * 2^f per candidate.
+        if auto and can_ie and len(blocks) > 1:
+            # Rough cost model in microseconds (both methods are exact; this only picks the faster):
+            # enumerate pays Python per block and ~4 ns per candidate and block member; inclusion-
+            # exclusion pays the 3^N DP once, then ~12 ns per candidate and coefficient touched.
             distinct = {b for part in blocks for b in part}
-            cost_enum = x.shape[0] * (sum(len(b) for b in distinct) + sum(len(p) for p in blocks))
-            if cost_enum > 4 * 3**n + 2 * x.shape[0]:
-                bits = np.int64(1) << np.arange(n, dtype=np.int64)
-                nfrac = np.bitwise_count(((x > 0.0) & (x < 1.0)) @ bits).astype(np.int64)
-                if cost_enum > 4 * 3**n + int(np.sum(3 << nfrac)):
-                    method = "inclusion_exclusion"
+            members = sum(int(b).bit_count() for b in distinct) + sum(len(p) for p in blocks)
+            t_enum = 20.0 * (len(blocks) + len(distinct)) + 0.004 * x.shape[0] * members
+            bits = np.int64(1) << np.arange(n, dtype=np.int64)
+            nfrac = np.bitwise_count(((x > 0.0) & (x < 1.0)) @ bits).astype(np.int64)
+            groups = np.count_nonzero(np.bincount(nfrac))
+            t_ie = 150.0 + 0.02 * 3**n + 60.0 * groups + 0.012 * float(np.sum((nfrac + 3) << nfrac))
+            if t_ie < t_enum:
+                method = "inclusion_exclusion"
     if method == "enumerate":
         out = _relay_by_partitions(np.ascontiguousarray(x.T), blocks, w)
     else:
