@@ -196,11 +196,18 @@ def test_bad_measurements_leave_the_state_alone(
 
 def test_a_real_jump_reinitialises_after_consistent_rejections(warm: TrackerFilter) -> None:
     # the vehicle's position source jumps 5 km north and then keeps flying consistently
-    reasons = [warm.update(2.0 * k, [60.0 * k, 5000.0], [30.0, 0.0]).reason for k in range(20, 26)]
-    assert reasons[:3] == ["gate", "gate", "reinitialised"]
-    assert reasons[3:] == ["accepted"] * 3
+    reasons = [warm.update(2.0 * k, [60.0 * k, 5000.0], [30.0, 0.0]).reason for k in range(20, 28)]
+    assert warm.config.reinit_after == 5
+    assert reasons[:5] == ["gate"] * 4 + ["reinitialised"]
+    assert reasons[5:] == ["accepted"] * 3
     assert warm.reinit_count == 1
-    np.testing.assert_allclose(warm.x, [60.0 * 25, 5000.0, 30.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(warm.x, [60.0 * 27, 5000.0, 30.0, 0.0], atol=1e-6)
+
+
+def test_reinit_after_is_configurable() -> None:
+    f = TrackerFilter.from_measurement(EstimatorConfig(reinit_after=1), 0.0, [0.0, 0.0], [30.0, 0.0])
+    f.update(2.0, [60.0, 0.0], [30.0, 0.0])
+    assert f.update(4.0, [120.0, 9000.0], [30.0, 0.0]).reason == "reinitialised"
 
 
 def test_scattered_outliers_never_reinitialise(warm: TrackerFilter) -> None:
@@ -223,9 +230,9 @@ def test_an_isolated_outlier_clears_the_chain(warm: TrackerFilter) -> None:
     assert warm.pending == 1
     assert warm.update(42.0, [1260.0, 0.0], [30.0, 0.0]).reason == "accepted"
     assert warm.pending == 0
-    assert warm.update(44.0, [1320.0, 3000.0], [30.0, 0.0]).reason == "gate"
-    assert warm.update(46.0, [1380.0, 3000.0], [30.0, 0.0]).reason == "gate"
-    assert warm.reinit_count == 0
+    for k in range(22, 26):  # four consistent rejections: one short of re-initialising
+        assert warm.update(2.0 * k, [60.0 * k, 3000.0], [30.0, 0.0]).reason == "gate"
+    assert warm.pending == 4 and warm.reinit_count == 0
 
 
 # --- bank ----------------------------------------------------------------------------------------------

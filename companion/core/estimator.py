@@ -46,10 +46,13 @@ Rejection (the state is never touched by a rejected measurement):
 
 Recovery rule: gate rejections are kept as a *pending* chain while each one agrees with the previous
 rejected one (the same chi-square gate on ``z_k - F z_{k-1}`` with covariance ``F R F^T + R + Q``). When
-``reinit_after`` (default 3) mutually consistent measurements have been rejected in a row, the vehicle
-really moved (a reset, a jump of its position source): the filter restarts from the first of them with
-``P0`` and runs the others through, and the update reports ``reinitialised``. An accepted measurement or
-an inconsistent one clears the chain, so isolated outliers never move the estimate.
+``reinit_after`` (default 5: one second of a 5 Hz stream; rejected messages are not decimated, so the next
+one is tried at once) mutually consistent measurements have been rejected in a row, the vehicle really
+moved (a reset, a jump of its position source): the filter restarts from the first of them with ``P0``
+and runs the others through, and the update reports ``reinitialised``. An accepted measurement or an
+inconsistent one clears the chain, so isolated outliers never move the estimate. (With 3, runs of 1 %
+random 100 m glitches produced a chain of three "consistent" glitches about once in 10^5 samples.)
+A filter that only coasts also grows P until a measurement passes the gate again.
 """
 
 from __future__ import annotations
@@ -105,7 +108,7 @@ class EstimatorConfig:
     p0_pos_sigma_m: float = 4.0
     p0_vel_ratio: float = 0.1
     process_noise: Literal["dwna", "cwna"] = "cwna"
-    reinit_after: int = 3
+    reinit_after: int = 5
 
     def __post_init__(self) -> None:
         for name in ("sigma_acc_mps2", "sigma_gps_m", "sigma_vel_mps", "noise_scale", "gate_sigma",
