@@ -16,8 +16,11 @@ degenerate cases (zero radius, disks far apart or deep inside the range).
   ``G_b(x) = I(d, x, r_b) / (pi r_b^2)`` the CDF of the distance from a's centre to b's true position.
   The integrand is split where either factor is non-analytic, and each piece is integrated by
   Gauss-Legendre after ``x = x0 + (x1 - x0)(1 - cos t) / 2``, which turns the square-root and
-  3/2-power end-point behaviour into smooth functions of t. Agreement with an adaptive quadrature of the
-  thesis's own form is ~1e-12 (tests check 1e-8); the result is symmetric in (i, j) by construction.
+  3/2-power end-point behaviour into smooth functions of t (40 nodes per piece, at most two pieces).
+  Against 30-digit mpmath quadrature the error is ~1e-15 in general and <= ~5e-11 in adversarial cases
+  where two breakpoints nearly coincide (e.g. d + r_b within 1e-8 R of R + r_a, leaving a square-root
+  branch point just outside a piece); tests check 1e-8 against scipy quad of the thesis's own form. The
+  result is symmetric in (i, j) bit for bit (the radii are sorted first).
 """
 
 from __future__ import annotations
