@@ -8,7 +8,8 @@ Positions in the profile are local ENU metres about ``profile.origin``; vehicle 
 Seeds (stable): measurement noise of vehicle ``sysid`` draws from
 ``default_rng(SeedSequence(seed, spawn_key=(SIM_NOISE_STREAM, sysid)))``; boot offsets (each vehicle
 booted ``U(0, boot_spread_s)`` seconds before the sim started, so their ``time_boot_ms`` differ) from
-``spawn_key=(SIM_BOOT_STREAM,)``; Random Waypoint targets walk with seed ``seed * 1000 + sysid``.
+``spawn_key=(SIM_BOOT_STREAM,)``; Random Waypoint targets walk in the map ``[0, ilp.width_km] x [0,
+ilp.length_km]`` (km -> m) from their start, seeded by ``spawn_key=(SIM_WALK_STREAM, sysid)``.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from sim_vehicles.personalities import get_personality
 
 SIM_NOISE_STREAM = 0x51
 SIM_BOOT_STREAM = 0xB0
+SIM_WALK_STREAM = 0x3A
 DEFAULT_LOITER_RADIUS_M = {"ardupilot": 60.0, "px4": 80.0}  # WP_LOITER_RAD / NAV_LOITER_RAD defaults
 CHAPTER5_MIN_DURATION_S = 10260.0
 
@@ -118,21 +120,19 @@ class _Sources:
         return None
 
     def _walker(self, where: str, v: Vehicle, m: RandomWaypointMotion) -> Source:
-        try:
-            from companion.core.mobility import RandomWaypointWalker  # type: ignore[import-not-found]
-        except ImportError as exc:  # pragma: no cover - until the mobility module lands
-            raise ProfileError(f"{where}: random_waypoint motion needs companion.core.mobility") from exc
+        from companion.core.mobility import RandomWaypointWalker
+
         ilp = self.profile.ilp
         lo, hi = (s / 3.6 for s in m.speed_kmh)
-        walker = RandomWaypointWalker(
+        seed = np.random.SeedSequence(self.seed, spawn_key=(SIM_WALK_STREAM, v.sysid))
+        source: Source = RandomWaypointWalker(
             width_m=ilp.width_km * 1000.0,
             length_m=ilp.length_km * 1000.0,
             speed_mps=(lo, hi),
             pause_s=m.pause_s,
-            seed=self.seed * 1000 + v.sysid,
+            rng_or_seed=seed,
             start_m=(v.start.x_m, v.start.y_m),
         )
-        source: Source = walker
         return source
 
 
@@ -193,6 +193,10 @@ def build_fleet(
             raise
         except CompanionError as exc:  # a bad CSV, a bad scenario parameter
             raise ProfileError(f"vehicles[{k}].motion: {exc}") from exc
+        try:
+            limits = limits_for(v)
+        except ValueError as exc:
+            raise ProfileError(f"vehicles[{k}]: the sim cannot fly this envelope: {exc}") from exc
         spec = VehicleSpec(
             sysid=v.sysid,
             name=vehicle_name(v),
@@ -203,7 +207,7 @@ def build_fleet(
             y_m=v.start.y_m,
             up_m=v.start.alt_m,
             heading_rad=math.radians(v.start.heading_deg),
-            limits=limits_for(v),
+            limits=limits,
             source=source,
         )
         vehicle = SimVehicle(spec, active=armed)

@@ -204,9 +204,22 @@ class SimVehicle:
     # --- time -----------------------------------------------------------------------------------------
     def step(self, dt_s: float) -> None:
         """Advance ``dt_s`` seconds (> 0) under the current plan."""
-        if not dt_s > 0:
-            return
-        t1 = self.t_s + dt_s
+        if dt_s > 0:
+            self._step_to(self.t_s + dt_s)
+
+    def advance_to(self, t_s: float, max_step_s: float = DEFAULT_MAX_STEP_S) -> None:
+        """Step until vehicle time ``t_s`` in sub-steps of at most ``max_step_s`` (no-op if in the past).
+
+        The last sub-step ends exactly at ``t_s`` (a scripted vehicle is evaluated at ``t_s`` itself)."""
+        target = float(t_s)
+        while self.t_s < target - 1e-9:
+            t1 = self.t_s + max_step_s
+            self._step_to(target if t1 >= target - 1e-6 else t1)
+        if abs(self.t_s - target) <= 1e-9:
+            self.t_s = target
+
+    def _step_to(self, t1: float) -> None:
+        dt_s = t1 - self.t_s
         if isinstance(self.plan, Scripted):
             self._apply_script(t1)
         elif not self.active:
@@ -225,13 +238,6 @@ class SimVehicle:
         else:
             self._vz = 0.0
         self.t_s = t1
-
-    def advance_to(self, t_s: float, max_step_s: float = DEFAULT_MAX_STEP_S) -> None:
-        """Step until vehicle time ``t_s`` in sub-steps of at most ``max_step_s`` (no-op if in the past)."""
-        while self.t_s < t_s - 1e-9:
-            self.step(min(max_step_s, t_s - self.t_s))
-        if abs(self.t_s - t_s) <= 1e-9:
-            self.t_s = float(t_s)  # land exactly on the grid time (no accumulated rounding)
 
     def _step_fixed_wing(self, dt_s: float) -> None:
         yaw_cmd, v_cmd, self.plan = fixed_wing_command(

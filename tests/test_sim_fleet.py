@@ -13,6 +13,7 @@ from sim_support import PROFILES
 
 from companion.core.scenario import chapter5_scenario
 from companion.errors import ProfileError
+from companion.mavlink.dialect import mavlink as mav
 from companion.profiles import load_profile, parse_profile
 from companion.tracks_io import save_tracks_csv
 from sim_vehicles import streams as st
@@ -135,3 +136,53 @@ def test_disarmed_start_puts_guided_vehicles_on_the_ground() -> None:
     fleet = build_fleet(small(), armed=False)  # type: ignore[arg-type]
     assert [ap.armed for ap in fleet.autopilots] == [False, True, True, False, False]
     assert fleet.by_sysid(1).vehicle.up_m == 0.0 and fleet.by_sysid(2).vehicle.up_m == 800.0
+
+
+def test_random_waypoint_targets_walk_inside_the_map_as_rovers() -> None:
+    from companion.core.mobility import RandomWaypointWalker
+
+    profile = load_profile(PROFILES / "sim_targets.yaml")
+    fleet = build_fleet(profile)
+    targets = [ap for ap in fleet.autopilots if ap.vehicle.spec.role == "target"]
+    assert [ap.heartbeat().type for ap in targets] == [mav.MAV_TYPE_GROUND_ROVER] * 3
+    assert [ap.mode.name for ap in targets] == ["AUTO", "AUTO", "MISSION"]
+    speeds = {ap.sysid: [] for ap in targets}
+    for k in range(1, 1801):
+        t = 2.0 * k
+        for ap in targets:
+            ap.vehicle.advance_to(t)
+            tr = ap.vehicle.truth()
+            assert 0.0 <= tr.x_m <= 20_000.0 and 0.0 <= tr.y_m <= 20_000.0 and tr.up_m == 0.0
+            speeds[ap.sysid].append(tr.speed_mps)
+    for sysid, lo, hi in ((11, 5.0, 60.0), (13, 20.0, 30.0)):
+        moving = [s for s in speeds[sysid] if s > 0]
+        assert min(moving) >= lo / 3.6 - 1e-9 and max(moving) <= hi / 3.6 + 1e-9
+    assert speeds[12].count(0.0) > 10  # it pauses
+    # the same walk as a standalone walker with the documented seed
+    seed = np.random.SeedSequence(5, spawn_key=(0x3A, 13))
+    ref = RandomWaypointWalker(20_000.0, 20_000.0, (20 / 3.6, 30 / 3.6), (0.0, 0.0), seed, (5000.0, 18000.0))
+    v13 = build_fleet(profile).by_sysid(13).vehicle
+    for t in (10.0, 500.0, 3000.0):
+        v13.advance_to(t)
+        assert (v13.truth().x_m, v13.truth().y_m) == pytest.approx(ref.state_at(t)[:2], abs=1e-9)
+
+
+def test_a_target_outside_its_map_is_a_profile_error() -> None:
+    bad = parse_profile(
+        {
+            "name": "bad",
+            "origin": {"lat_deg": 0.0, "lon_deg": 0.0},
+            "ilp": {"width_km": 1.0, "length_km": 1.0},
+            "vehicles": [
+                {
+                    "sysid": 11,
+                    "role": "target",
+                    "kind": "ground",
+                    "start": {"x_m": 5000.0},
+                    "motion": {"kind": "random_waypoint"},
+                }
+            ],
+        }
+    )
+    with pytest.raises(ProfileError, match=r"vehicles\[0\]\.motion: start_m"):
+        build_fleet(bad)
