@@ -8,10 +8,13 @@ Noise (thesis 5.1-5.4, with its "hat" scaling): the filter uses ``sigma_hat = no
 acceleration, GPS and velocity noise, so ``R = diag(sigma_gps_hat^2 I, sigma_vel_hat^2 I)``. Scaling all
 three by the same factor leaves the steady-state gain unchanged (only P and the gate scale), so the factor
 decides how tolerant the gate is of manoeuvres the constant-velocity model does not know, against how
-small a glitch it still rejects. Default 5 (the thesis uses 10), from ``companion bench estimator`` on
-scenarios 0-2: RMSE is the same within 1 % for every factor >= 2; factors <= 3 reject genuine turns
-(hundreds of false rejections at 1, some at 30 s refresh up to 3); 5 rejects none at 2 s or 30 s refresh
-yet rejects every 100 m position glitch at 2 s, which 10 lets through (p95 error 7.7 m instead of 2.4 m).
+small a glitch it still rejects. Default 5 (the thesis uses 10), from ``companion bench estimator``
+(20 runs; scenario 0 at 2 s, scenarios 0-2 at the 30 s refresh): position RMSE 1.76-1.81 m and velocity
+RMSE 0.33-0.34 m/s for every factor >= 2 at 2 s (raw GPS 4.24 m, 0.42 m/s); factor 1 falsely rejects
+~2000 turn measurements per tracker (RMSE 2.2-2.6 m), and at the 30 s refresh 2 and 3 still reject turns
+(6-550 per tracker) while 5 and 10 reject none. With 1 % position glitches of 100 m, 3 and 5 reject every
+glitch (RMSE unchanged) while 10 takes them in (RMSE 3.5 m, p95 6.0 m). P is conservative (NEES ~0.2
+instead of 4); nothing downstream relies on its absolute size.
 
 Process noise: the thesis's (4.15) drops the ``dt^3/2`` cross terms of ``G G^T sigma^2`` and (5.3) writes
 a diagonal form; both are wrong for the model. Two exact forms for the actual ``dt`` are offered:
@@ -30,9 +33,10 @@ a diagonal form; both are wrong for the model. Two exact forms for the actual ``
       Q = sigma_acc_hat^2 [[dt^4/4 I, dt^3/2 I], [dt^3/2 I, dt^2 I]]
 
   It is rank 2 (position and velocity noise perfectly correlated, ``dp = dv dt/2``): over the bench's 30 s
-  refresh it cannot explain a turn early in the interval, so its gate falsely rejects turns that cwna
-  accepts, and its 30 s RMSE is ~10 % worse (p95 ~30 % worse). At 2 s steps the two agree within 1 % in
-  position (cwna's velocity RMSE is ~6 % lower).
+  refresh it cannot explain a turn early in the interval, so its gate rejects turns that cwna accepts
+  (at factor 3: 80-400 per tracker against 6-57), and its 30 s RMSE is ~10 % worse (12.2-13.9 m against
+  11.1-12.8 m; p95 37-47 m against 23-36 m). At 2 s the two agree in position (1.8 m); cwna's velocity
+  RMSE is 7 % lower (0.338 against 0.363 m/s at the thesis's factor 10).
 
 Initialisation: the first measurement (or an explicit state, as (5.1) in the bench) with
 ``P0 = p0_pos_sigma_m^2 diag(I, p0_vel_ratio I)`` (5.2: 4^2 diag(I, 0.1 I)), not scaled.

@@ -20,10 +20,20 @@ Each tracker, independently:
 Why bounded turns: a uniformly random new heading every 5 minutes is a random walk, the trackers never
 spread beyond ~90 km and every planner trivially scores 100 % at 100 km and above. With a +-40 degree bound
 the heading decorrelates over ~1 h (E[cos turn] = 0.92 per leg), so the trackers disperse almost linearly
-for the first half hour and then more slowly, as in the thesis's Figure 5.1. Over seeds 0-19 the ideal
-single-hop connectable time (the smallest circle enclosing the three trackers has radius <= R) is about
-half an hour at 50 km and most of the 171 minutes at 200 km, the magnitudes of Table 5.1; see
-``tests/test_scenario.py`` for the bounds checked over many seeds.
+for the first half hour and then more slowly, as in the thesis's Figure 5.1.
+
+Magnitudes: ideal single-hop connectable minutes (smallest circle enclosing the trackers has radius <= R),
+mean / median over seeds, at 50 / 100 / 150 / 200 km (Table 5.1's ratios imply ideal means of about
+32 / 76 / 117 / 161 min):
+
+* seeds 0-19 (tuned on): mean 37.5 / 76.6 / 126.6 / 156.0, median 32.4 / 68.0 / 119.1 / 159.4;
+  45 % of the seeds connectable all 171 min at 200 km, 20 % at 150 km;
+* seeds 20-99 (check): mean 37.5 / 88.5 / 133.4 / 160.8, median 32.8 / 76.2 / 126.6 / 171.0;
+  59 % all 171 min at 200 km, 29 % at 150 km.
+
+The 50 km mean sits above the median because ~1 seed in 10 has two trackers turn back towards each other
+(up to ~115 min); the thesis's 20 seeds show one such case (52 min). ``tests/test_scenario.py`` checks
+broad bounds on seeds 0-19 and 20-59.
 
 Integration: each output step (``step_s``, default 2 s) is split into ``substeps`` sub-steps integrated
 with the midpoint rule in heading and speed; output velocities are the true instantaneous velocities.
