@@ -1,0 +1,201 @@
+"""``companion bench relay``: the thesis's Chapter 5 experiment (or --tracks), tables, JSON and plots."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from companion.errors import ParameterError
+
+if TYPE_CHECKING:
+    from companion.bench.relay import BenchSettings
+    from companion.core.planner import Mode
+
+HELP = ("Relay planners on the Chapter 5 scenarios (or --tracks): connected time vs the ideal relay, per "
+        "scenario, range, mode, algorithm and horizon")
+
+DEFAULT_RANGES = "50,100,150,200"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--tracks", metavar="FILE.csv",
+                        help="replay these tracker trajectories (t_s,vehicle,x_m,y_m) instead of generated "
+                             "ones; --scenarios then selects measurement-noise seeds (default 0)")
+    parser.add_argument("--scenarios", metavar="LIST", default=None,
+                        help="scenario seeds, ranges and lists like 0-4,7 (default 0-19)")
+    parser.add_argument("--ranges", metavar="KM", action="append", default=None,
+                        help=f"radio ranges in km, comma list, repeatable (default {DEFAULT_RANGES})")
+    parser.add_argument("--mode", choices=("single", "multi"), default=None,
+                        help="single- or multi-hop (default both)")
+    parser.add_argument("--algorithm", metavar="NAME", action="append", default=None,
+                        help="planner, repeatable (default every one that applies to the mode)")
+    parser.add_argument("--horizon", metavar="STEPS", action="append", default=None,
+                        help="horizon F of the thesis planners, repeatable or a comma list (default 0,4)")
+    parser.add_argument("--lookahead-horizon", metavar="STEPS", type=int, default=4,
+                        help="tactical horizon of the lookahead planner (default 4)")
+    parser.add_argument("--lookahead-s", metavar="S", type=float, default=600.0,
+                        help="how far the lookahead planner looks ahead, seconds (default 600)")
+    parser.add_argument("--speeds", metavar="MPS", default="20,30,40",
+                        help="relay speeds per step, m/s (default 20,30,40)")
+    parser.add_argument("--heading-changes", metavar="DEG", default="-30,0,30",
+                        help="relay heading changes per step, degrees (default -30,0,30)")
+    parser.add_argument("--step", metavar="S", type=float, default=2.0, help="planning step, s (default 2)")
+    parser.add_argument("--update-period", metavar="S", type=float, default=30.0,
+                        help="estimate refresh period, s (default 30)")
+    parser.add_argument("--duration", metavar="S", type=float, default=None,
+                        help="scenario length in seconds (default the thesis's 10260 = 171 min)")
+    parser.add_argument("--json", metavar="OUT", default="out/bench_relay.json", help="results JSON")
+    parser.add_argument("--plots", metavar="DIR", default="out/plots", help="directory for the PNG plots")
+    parser.add_argument("--no-plots", action="store_true", help="do not draw plots")
+    parser.add_argument("--workers", metavar="N", type=int, default=None,
+                        help="processes (default every core)")
+
+
+def _settings(args: argparse.Namespace) -> tuple[BenchSettings, list[int], list[float], list[Mode],
+                                                   dict[str, list[str]], list[int]]:
+    from companion.bench.relay import BenchSettings, parse_numbers, parse_scenarios
+    from companion.core.kinematics import ControlSet
+    from companion.core.planner import DEFAULT_ALGORITHMS, PLANNERS, LookaheadSettings
+
+    try:
+        scenarios = parse_scenarios(args.scenarios if args.scenarios is not None else
+                                    ("0" if args.tracks else "0-19"))
+    except ValueError as exc:
+        raise ParameterError("--scenarios", str(exc)) from None
+    try:
+        ranges = parse_numbers(args.ranges or [DEFAULT_RANGES])
+    except ValueError as exc:
+        raise ParameterError("--ranges", str(exc)) from None
+    bad = [r for r in ranges if not r > 0]
+    if bad:
+        raise ParameterError("--ranges", f"ranges must be > 0 km, got {bad[0]:g}")
+    try:
+        horizons = [int(h) for h in parse_numbers(args.horizon or ["0,4"], integer=True)]
+    except ValueError as exc:
+        raise ParameterError("--horizon", str(exc)) from None
+    for h in [*horizons, args.lookahead_horizon]:
+        if not 0 <= h <= 8:
+            raise ParameterError("--horizon", f"horizons must be integers in [0, 8], got {h}")
+    try:
+        speeds = tuple(parse_numbers([args.speeds])) if args.speeds.strip() else ()
+        turns = tuple(parse_numbers([args.heading_changes])) if args.heading_changes.strip() else ()
+    except ValueError as exc:
+        raise ParameterError("--speeds/--heading-changes", str(exc)) from None
+    if not speeds:
+        raise ParameterError("--speeds", "the control set needs at least one speed")
+    if not turns:
+        raise ParameterError("--heading-changes", "the control set needs at least one heading change")
+    controls = ControlSet.from_degrees(speeds, turns, args.step)
+    for name, value in (("--update-period", args.update_period), ("--lookahead-s", args.lookahead_s)):
+        if not (math.isfinite(value) and value >= 0):
+            raise ParameterError(name, f"must be finite and >= 0, got {value!r}")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration >= args.step):
+        raise ParameterError("--duration", f"must be >= the step ({args.step} s), got {args.duration!r}")
+    if args.workers is not None and args.workers < 1:
+        raise ParameterError("--workers", f"must be >= 1, got {args.workers}")
+    modes: list[Mode] = [args.mode] if args.mode else ["single", "multi"]
+    algorithms: dict[str, list[str]] = {}
+    for m in modes:
+        if args.algorithm:
+            for a in args.algorithm:
+                if a not in PLANNERS:
+                    raise ParameterError("--algorithm",
+                                         f"unknown algorithm {a!r}; expected one of {', '.join(PLANNERS)}")
+            algorithms[m] = list(dict.fromkeys(args.algorithm))
+        else:
+            algorithms[m] = list(DEFAULT_ALGORITHMS[m])
+    tracks_path = None
+    if args.tracks:
+        from companion.tracks_io import load_tracks_csv
+
+        load_tracks_csv(args.tracks)  # validate once here: one clear error line, before any worker starts
+        tracks_path = str(Path(args.tracks).resolve())
+    settings = BenchSettings(
+        control_set=controls,
+        update_period_s=args.update_period,
+        lookahead=LookaheadSettings(lookahead_s=max(args.lookahead_s, args.step)),
+        lookahead_horizon=args.lookahead_horizon,
+        tracks_path=tracks_path,
+        duration_s=args.duration,
+    )
+    return settings, scenarios, ranges, modes, algorithms, horizons
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from companion.bench.relay import Task, aggregate, run_specs, run_tasks, tracker_trajectories
+    from companion.bench.relay_report import minutes_tables, ratio_tables, save_plots
+
+    settings, scenarios, ranges, modes, algorithms, horizons = _settings(args)
+    workers = args.workers or os.cpu_count() or 1
+    tasks: list[Task] = []
+    for mode in modes:
+        specs = run_specs(algorithms[mode], horizons, settings.lookahead_horizon)
+        tasks.extend(Task(sc, rng, mode, specs, settings, keep_trajectory=(sc == scenarios[0]))
+                     for sc in scenarios for rng in ranges)
+    n_runs = sum(len(t.runs) for t in tasks)
+    console = Console()
+    console.print(f"bench relay: {len(scenarios)} scenario(s) x {len(ranges)} range(s) x modes {modes}: "
+                  f"{n_runs} runs on {workers} worker(s)")
+    t0 = time.perf_counter()
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=console, transient=False) as progress:
+        bar = progress.add_task("runs", total=n_runs)
+
+        def done(task: Task, runs: list[dict[str, Any]]) -> None:
+            progress.update(bar, advance=len(runs),
+                            description=f"scenario {task.scenario} {task.mode} {task.range_km:g} km")
+
+        runs = run_tasks(tasks, workers, done)
+    wall = time.perf_counter() - t0
+    aggregates = aggregate(runs)
+    for table in minutes_tables(runs):
+        console.print(table)
+    for table in ratio_tables(aggregates):
+        console.print(table)
+    bad = [r for r in runs if r["connected_s"] > r["ideal_s"]]
+    if bad:  # impossible by construction; shout rather than hide it
+        console.print(f"[red]{len(bad)} run(s) score above the ideal bound[/red]")
+    cpu = sum(r["runtime_s"] for r in runs)
+    timing = {"wall_s": wall, "workers": workers, "runs": len(runs), "cpu_s_sum": cpu}
+    for alg in sorted({r["algorithm"] for r in runs}):
+        for h in sorted({r["horizon_steps"] for r in runs if r["algorithm"] == alg}):
+            sel = [r["runtime_s"] for r in runs if r["algorithm"] == alg and r["horizon_steps"] == h]
+            timing[f"run_s_mean_{alg}_F{h}"] = sum(sel) / len(sel)
+    per_run = ", ".join(f"{k[11:]} {v:.2f} s/run" for k, v in timing.items() if k.startswith("run_s_mean_"))
+    console.print(f"wall {wall:.1f} s on {workers} worker(s); sum of run times {cpu:.1f} s; {per_run}")
+    plots: list[str] = []
+    if not args.no_plots:
+        trackers = tracker_trajectories(scenarios[0], settings)
+        plots = [str(p) for p in save_plots(runs, aggregates, trackers, args.plots)]
+    out = Path(args.json)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    doc = {
+        "settings": {
+            "scenarios": scenarios, "ranges_km": ranges, "modes": modes, "algorithms": algorithms,
+            "horizons": horizons, "lookahead_horizon": settings.lookahead_horizon,
+            "lookahead_s": settings.lookahead.lookahead_s, "update_period_s": settings.update_period_s,
+            "speeds_mps": list(settings.control_set.speeds_mps),
+            "heading_changes_deg": [math.degrees(a) for a in settings.control_set.yaw_changes_rad],
+            "step_s": settings.control_set.step_s, "tracks": settings.tracks_path,
+            "duration_s": settings.duration_s,
+            "relay_start": "centroid of the trackers' true positions at t0, yaw 0 (east), middle speed",
+        },
+        "runs": runs,
+        "aggregates": aggregates,
+        "timing": timing,
+        "plots": plots,
+    }
+    try:
+        out.write_text(json.dumps(doc, indent=1))
+    except OSError as exc:
+        raise ParameterError("--json", f"cannot write {out}: {exc.strerror or exc}") from exc
+    console.print(f"wrote {out}" + (f" and {len(plots)} plots in {args.plots}" if plots else ""))
+    return 0

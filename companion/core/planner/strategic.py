@@ -1,0 +1,143 @@
+"""The lookahead planner's strategic layer: a backward dynamic programme over a space-time grid.
+
+Given the trackers' estimates at ``t0``, predict them at the coarse times ``t0 + j * dt`` (j = 0..J,
+``J * dt`` = the lookahead, typically 10 minutes) with constant velocity, and score every cell ``x`` of a
+square grid centred on the relay (half-width ``V_max * J * dt``: everything the relay can reach):
+
+    margin_j(x) = R - R*_j(x)            (R*: the range the network needs with the relay at x,
+                                          :mod:`companion.core.planner.margin`; > 0 means connected)
+    u_j         = margin0 + margin_rate * j * dt      (prediction uncertainty growing with lead time)
+    reward_j(x) = clip(1/2 + margin_j(x) / (2 u_j), 0, 1) + shaping * margin_j(x) / R
+
+The first term is the chance of being connected when the true configuration may be off by about u_j: 1/2
+on the predicted boundary, 1 once ``u_j`` inside it. The small shaping term keeps a gradient toward the
+most central point everywhere, so a relay far from any feasible region still flies toward where it will
+be needed. Value iteration, backwards:
+
+    V_J = reward_J,    V_j(x) = reward_j(x) + discount * max_{|y - x| <= V_max dt} V_{j+1}(y)
+
+The max over the relay's one-step reachable disk is a grey dilation, done as a running ``np.maximum``
+over the disk's cell offsets (a few dozen shifted views; no Python loop over cells). ``V_j(x)`` is then
+the discounted expected connected time (in coarse steps) of the best coarse path from x at ``t0 + j dt``.
+The tactical layer reads it, bilinearly interpolated, at its leaves (:meth:`ValueGrid.lookup`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.core.planner.base import FloatArray, LookaheadSettings, Mode, TrackerView
+from companion.core.planner.margin import needed_range_from_distances, tracker_mst_edges
+
+
+@dataclass(frozen=True)
+class ValueGrid:
+    """Value-to-go ``values[j, iy, ix]`` at time ``t0_s + j * step_s`` and cell centre
+    ``(x0_m + ix * cell_m, y0_m + iy * cell_m)``."""
+
+    t0_s: float
+    step_s: float
+    x0_m: float
+    y0_m: float
+    cell_m: float
+    values: FloatArray
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.values.shape[0]) - 1
+
+    def index_at(self, t_s: float) -> int:
+        """The first coarse time at or after ``t_s`` (clamped to the grid's span)."""
+        j = math.ceil((t_s - self.t0_s) / self.step_s - 1e-9)
+        return min(max(j, 0), self.n_steps)
+
+    def lookup(self, t_s: float, x_m: FloatArray, y_m: FloatArray) -> FloatArray:
+        """Bilinearly interpolated value (M,) at points (x (M,), y (M,)), coarse time :meth:`index_at`."""
+        v = self.values[self.index_at(t_s)]
+        ny, nx = v.shape
+        fx = np.clip((x_m - self.x0_m) / self.cell_m, 0.0, nx - 1.000001)
+        fy = np.clip((y_m - self.y0_m) / self.cell_m, 0.0, ny - 1.000001)
+        ix = fx.astype(np.intp)
+        iy = fy.astype(np.intp)
+        ax = fx - ix
+        ay = fy - iy
+        flat = v.ravel()
+        i00 = iy * nx + ix
+        v00 = flat[i00]
+        v01 = flat[i00 + 1]
+        v10 = flat[i00 + nx]
+        v11 = flat[i00 + nx + 1]
+        out: FloatArray = (v00 + ax * (v01 - v00)) * (1.0 - ay) + (v10 + ax * (v11 - v10)) * ay
+        return out
+
+
+def disk_offsets(radius_cells: float) -> list[tuple[int, int]]:
+    """Integer cell offsets within ``radius_cells`` (+1/4 cell, so a 2-cell reach keeps its knight moves:
+    the dilation stays close to isotropic instead of under-estimating diagonal speed)."""
+    r = radius_cells + 0.25
+    k = math.floor(r)
+    return [(dy, dx) for dy in range(-k, k + 1) for dx in range(-k, k + 1) if dx * dx + dy * dy <= r * r]
+
+
+def dilate_valid(a: FloatArray, offsets: list[tuple[int, int]], pad: int) -> FloatArray:
+    """Grey dilation over ``offsets`` of the interior of ``a``: output shape ``a.shape - 2 * pad``."""
+    ny, nx = a.shape[0] - 2 * pad, a.shape[1] - 2 * pad
+    out = np.full((ny, nx), -np.inf)
+    for dy, dx in offsets:
+        np.maximum(out, a[pad + dy:pad + dy + ny, pad + dx:pad + dx + nx], out=out)
+    return out
+
+
+def solve(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mode, max_speed_mps: float,
+          settings: LookaheadSettings) -> ValueGrid:
+    """Run the backward programme from ``view.t_s`` (see the module docstring).
+
+    Only cells the relay can reach by coarse step j are evaluated at step j (a square of half-width
+    ``ceil(j * reach) + 2`` cells about the start), about a third of the full space-time grid; cells
+    outside it hold the smallest value of their step (never preferred, finite for interpolation).
+    """
+    dt = settings.coarse_step_s
+    n_steps = max(1, math.ceil(settings.lookahead_s / dt - 1e-9))
+    cell = settings.cell_m
+    reach_cells = max_speed_mps * dt / cell
+    offsets = disk_offsets(reach_cells)
+    pad = max(max(abs(a), abs(b)) for a, b in offsets)
+
+    def half_at(j: int) -> int:
+        return math.ceil(j * reach_cells - 1e-9) + 2
+
+    half = half_at(n_steps) + pad
+    n = 2 * half + 1
+    axis = np.arange(-half, half + 1, dtype=np.float64) * cell
+    xs = float(relay_xy[0]) + axis
+    ys = float(relay_xy[1]) + axis
+    values = np.full((n_steps + 1, n, n), -np.inf)
+    inv_range = 1.0 / range_m
+    for j in range(n_steps, -1, -1):
+        h = half_at(j)
+        lo, hi = half - h, half + h + 1
+        lead = j * dt
+        p = view.at(lead)
+        sx, sy = xs[lo:hi], ys[lo:hi]
+        dist = np.empty((p.shape[0], hi - lo, hi - lo))  # (N, ny, nx)
+        for i in range(p.shape[0]):
+            dx = sx - p[i, 0]
+            dy = sy - p[i, 1]
+            np.sqrt(dy[:, None] * dy[:, None] + dx[None, :] * dx[None, :], out=dist[i])
+        edges = tracker_mst_edges(p) if mode == "multi" else []
+        margin = range_m - needed_range_from_distances(dist, edges, mode)
+        u = settings.margin0_m + settings.margin_rate_mps * lead
+        reward = np.clip(0.5 + margin * (0.5 / u), 0.0, 1.0) + (settings.shaping * inv_range) * margin
+        if j == n_steps:
+            values[j, lo:hi, lo:hi] = reward
+        else:
+            nxt = values[j + 1, lo - pad:hi + pad, lo - pad:hi + pad]
+            values[j, lo:hi, lo:hi] = reward + settings.discount * dilate_valid(nxt, offsets, pad)
+        block = values[j]
+        block[~np.isfinite(block)] = float(np.min(values[j, lo:hi, lo:hi]))
+    x0 = float(relay_xy[0]) - half * cell
+    y0 = float(relay_xy[1]) - half * cell
+    return ValueGrid(view.t_s, dt, x0, y0, cell, values)
