@@ -183,3 +183,33 @@ def test_components_and_is_connected() -> None:
     assert labels.tolist() == [[0] * 6, list(range(6))]
     with pytest.raises(ParameterError, match="adjacency"):
         components(batch)
+
+
+def test_relay_large_n_enumerates_beyond_the_dp() -> None:
+    """N = 17 (no subset DP): two fractional edges give four tracker graphs, each a product form."""
+    n = 17
+    base = np.eye(n)
+    for i in range(0, n - 1, 2):  # pairs {0,1}, {2,3}, ..., {16}
+        base[i, i + 1] = base[i + 1, i] = 1.0
+    p_tt = base.copy()
+    (a, b), (c, d) = (0, 3), (5, 8)
+    p_tt[a, b] = p_tt[b, a] = 0.4
+    p_tt[c, d] = p_tt[d, c] = 0.7
+    rng = np.random.default_rng(6)
+    x = rng.uniform(size=(9, n))
+    x[:, 10] = 1.0
+    expected = np.zeros(9)
+    for e1 in (0, 1):
+        for e2 in (0, 1):
+            adj = base > 0
+            adj[a, b] = adj[b, a] = bool(e1)
+            adj[c, d] = adj[d, c] = bool(e2)
+            weight = (0.4 if e1 else 0.6) * (0.7 if e2 else 0.3)
+            prod = np.ones(9)
+            for comp in components(adj):
+                prod *= 1.0 - np.prod(1.0 - x[:, comp], axis=1)
+            expected += weight * prod
+    got = relay_connectivity_probability(p_tt, x)
+    assert np.allclose(got, expected, rtol=0, atol=1e-14)
+    with pytest.raises(ParameterError, match="method"):
+        relay_connectivity_probability(p_tt, x, method="inclusion_exclusion")

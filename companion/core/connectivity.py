@@ -8,7 +8,7 @@ exactly (products of ``1 - p``, no logarithms).
   states (its state matrix S), summing the probabilities of the connected ones. N <= 7.
 * :func:`connectivity_probability` - a dynamic programme over vertex subsets, O(3^N), vectorised by
   subset-size layers: ``conn(X) = 1 - sum_{T ⊊ X, min X in T} conn(T) Q(T, X \\ T)`` where Q(T, U) is the
-  probability of no edge between T and U. N <= 14.
+  probability of no edge between T and U. N <= 12.
 * :func:`relay_connectivity_probability` - the planner's hot path: trackers plus one relay, for M
   candidate relay positions at once; see its docstring for the two exact methods and how one is picked.
 """
@@ -29,7 +29,7 @@ IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
 MAX_ENUMERATION_N = 7
-MAX_DP_N = 14
+MAX_DP_N = 12  # 3^12 = 531441 subset pairs (~40 MB of index arrays, built once per N)
 _ENUM_MAX_FRACTIONAL_EDGES = 10  # method "enumerate" lists 2^m tracker-edge states: m <= 10
 _CHUNK_ELEMENTS = 1 << 18  # inclusion-exclusion evaluates candidates in blocks of ~2 MB
 _AUTO_ENUM_MAX_FRACTIONAL_EDGES = 6  # "auto" considers enumerating only up to 2^6 states
@@ -59,6 +59,21 @@ def component_labels(adjacency: ArrayLike) -> IntArray:
             break
         labels = new
     return labels
+
+
+def partition_groups(labels: IntArray) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Group the rows of ``labels`` (B, N) (from :func:`component_labels`) by partition.
+
+    Returns ``(first, inverse)``: the index of one row of each distinct partition, and for each row the
+    number of its partition. Rows are packed into one integer when N^N fits in int64 (N <= 15).
+    """
+    n = labels.shape[1]
+    if n <= 15:
+        code = labels @ (np.int64(n) ** np.arange(n, dtype=np.int64))
+        _, first, inverse = np.unique(code, return_index=True, return_inverse=True)
+    else:
+        _, first, inverse = np.unique(labels, axis=0, return_index=True, return_inverse=True)
+    return first, inverse.ravel()
 
 
 def components(adjacency: ArrayLike) -> list[NDArray[np.intp]]:
@@ -126,10 +141,14 @@ def _popcount(x: IntArray) -> IntArray:
 @lru_cache(maxsize=16)
 def _plan(n: int) -> _Plan:
     codes = np.arange(3**n, dtype=np.int64)
-    digits = (codes[:, None] // (3 ** np.arange(n, dtype=np.int64))) % 3  # 0 outside, 1 in U, 2 in T
-    bits = np.int64(1) << np.arange(n, dtype=np.int64)
-    t_all = ((digits == 2) * bits).sum(axis=1)
-    u_all = ((digits == 1) * bits).sum(axis=1)
+    t_all = np.zeros(codes.size, dtype=np.int64)
+    u_all = np.zeros(codes.size, dtype=np.int64)
+    rest = codes.copy()
+    for v in range(n):  # base-3 digit v of the code: 0 outside X, 1 in U, 2 in T
+        digit = rest % 3
+        rest //= 3
+        t_all |= (digit == 2).astype(np.int64) << v
+        u_all |= (digit == 1).astype(np.int64) << v
     x_all = t_all | u_all
     low_x = x_all & -x_all
     keep = (u_all != 0) & ((low_x & t_all) != 0)
@@ -194,7 +213,7 @@ def _subset_dp(a: FloatArray, want_signed: bool) -> tuple[FloatArray, FloatArray
 def connectivity_probability(p: ArrayLike) -> float:
     """Exact probability that the graph with independent edge probabilities ``p`` (N, N) is connected.
 
-    Subset dynamic programme, O(3^N) work in numpy layers; N <= 14 (N = 11: ~90k subset pairs).
+    Subset dynamic programme, O(3^N) work in numpy layers; N <= 12 (N = 11: ~90k subset pairs).
     """
     a = _prob_matrix("p", p)
     n = a.shape[0]
@@ -230,9 +249,8 @@ def _partitions(a: FloatArray) -> tuple[IntArray, FloatArray]:
     labels = component_labels(adj)
     if weights.size == 1:
         return labels, weights
-    code = labels @ (np.int64(n) ** np.arange(n, dtype=np.int64))  # labels < n <= 14: fits in int64
-    uniq, first, inverse = np.unique(code, return_index=True, return_inverse=True)
-    probs: FloatArray = np.bincount(inverse, weights=weights, minlength=uniq.size).astype(np.float64)
+    first, inverse = partition_groups(labels)
+    probs: FloatArray = np.bincount(inverse, weights=weights, minlength=first.size).astype(np.float64)
     return labels[first], probs
 
 
@@ -348,12 +366,12 @@ def relay_connectivity_probability(p_tt: ArrayLike, p_rt: ArrayLike, method: Met
       partition are merged. Cost ~ M * (number of distinct blocks and partitions): O(M N) when the
       tracker graph is deterministic.
     * ``"inclusion_exclusion"``: P is multilinear in the relay edges, ``sum_A c[A] prod...``, with the
-      2^N coefficients c[A] from one O(3^N) subset DP on p_tt (N <= 14); each candidate then costs 2^f
+      2^N coefficients c[A] from one O(3^N) subset DP on p_tt (N <= 12); each candidate then costs 2^f
       terms, f = its number of fractional relay links (relay links at exactly 0 or 1 do not branch).
       Worst case (every link fractional, N = 10, M = 7380) ~ M * 3 * 2^N operations.
 
     ``"auto"`` enumerates when m <= 6 unless its estimated cost exceeds inclusion-exclusion's; otherwise
-    (and whenever N > 14 rules the DP out) the other method.
+    (and whenever N > 12 rules the DP out) the other method.
     """
     a = _prob_matrix("p_tt", p_tt)
     x = np.asarray(p_rt, dtype=np.float64)

@@ -28,7 +28,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from companion.core.connectivity import component_labels
+from companion.core.connectivity import component_labels, partition_groups
 from companion.core.geometry import sec_batch, smallest_enclosing_circle
 from companion.errors import ParameterError
 
@@ -125,11 +125,9 @@ def ideal_series(pos: ArrayLike, range_m: float, mode: Mode) -> BoolArray:
     if mode == "single":
         return _some_sec_within(p[:, None], big)
     labels = component_labels(_adjacency(p, big))  # (T, N)
-    n = p.shape[1]
-    code = labels @ (np.int64(n) ** np.arange(n, dtype=np.int64))
     feasible = np.ones(p.shape[0], dtype=bool)
-    uniq, first, inverse = np.unique(code, return_index=True, return_inverse=True)
-    for g in range(uniq.size):
+    first, inverse = partition_groups(labels)
+    for g in range(first.size):
         row = labels[first[g]]
         if np.all(row == 0):
             continue  # the trackers are connected on their own
