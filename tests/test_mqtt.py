@@ -328,3 +328,34 @@ async def test_bus_close_stops_the_publisher(mosquitto: Broker) -> None:
 
 def test_unused_port_helper() -> None:
     assert 0 < free_port() < 65536
+
+
+async def test_live_service_publishes_the_documented_schema(mosquitto: Broker, tmp_path: Any) -> None:
+    """``companion run ci --sim --mqtt``: every documented topic arrives with its documented fields."""
+    from companion.service.bus import topic_matches
+    from companion.service.mqtt import TOPIC_FIELDS
+
+    async with Watcher(mosquitto, "e2e/#") as w:
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "companion", "run", "ci", "--sim", "--duration", "90", "--speedup", "20",
+            "--mqtt", mosquitto.url + "/e2e", "--no-console", "--report", str(tmp_path / "r.json"),
+            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)  # fmt: skip
+        _out, err = await asyncio.wait_for(proc.communicate(), 120)
+        assert proc.returncode == 0, err.decode()[-2000:]
+        await w.wait_for(lambda m: m[0] == "e2e/service/status" and m[1]["state"] == "offline")
+    seen: set[str] = set()
+    for topic, payload, _retain in w.messages:
+        bus_topic = topic.removeprefix("e2e/")
+        for pattern, fields in TOPIC_FIELDS.items():
+            if topic_matches(pattern, bus_topic):
+                seen.add(pattern)
+                if pattern == "service/status" and payload.get("reason"):
+                    assert payload["state"] == "offline"  # the publisher's own offline status
+                    continue
+                assert fields <= set(payload), (topic, sorted(fields - set(payload)))
+    assert seen >= {"service/status", "service/event", "vehicle/+/estimate", "vehicle/+/state", "network",
+                    "relay/plan"}, seen  # fmt: skip
+    est = [p for t, p, _ in w.messages if t == "e2e/vehicle/2/estimate"]
+    assert len(est) >= 10 and all(isinstance(p["x_m"], float) for p in est)
+    states = [p["state"] for t, p, _ in w.messages if t == "e2e/service/status"]
+    assert "online" in states and states[-1] == "offline"

@@ -5,25 +5,25 @@
 >>> pub.stop(); await task                  # publishes the retained "offline" status, disconnects cleanly
 
 URL: ``mqtt://HOST[:PORT][/PREFIX]`` (port 1883 by default). Every Bus topic ``T`` is published as
-``PREFIX/T``; the default prefix is ``companion/<profile>``. Topic layout and payloads (JSON objects, SI
-units, ``t_s`` = service vehicle time; non-finite floats become ``null``)::
+``PREFIX/T``; the default prefix is ``companion/<profile>``. Payloads are JSON objects (SI units, ``t_s`` =
+service vehicle time, non-finite floats as ``null``); the fields each topic always has
+(:data:`TOPIC_FIELDS`, checked against a live run in the tests)::
 
-    companion/<profile>/service/status          retained, QoS 1: state ("starting", "online", "stopping",
-                                                "offline"), profile, t_s, speedup, counters. The last
-                                                will (set at every connect) is {"state": "offline",
-                                                "profile": ..., "reason": "connection lost"}.
-    companion/<profile>/service/event           t_s, severity, text
-    companion/<profile>/vehicle/<sysid>/estimate t_s, sysid, role, x_m, y_m, vx_mps, vy_mps, lat_deg,
-                                                lon_deg, alt_m, stale, sigma_m
-    companion/<profile>/vehicle/<sysid>/state   retained: sysid, role, autopilot, mav_type, mode, armed,
-                                                stale, boots
-    companion/<profile>/network                 t_s, mode, range_m, probability, connected, nodes, edges
-    companion/<profile>/relay/plan              t_s, algorithm, speed_mps, yaw_rad, probability,
-                                                latency_ms, path [[lat, lon]], path_m [[x, y]]
-    companion/<profile>/ilp/assignment          t_s, waypoints {sysid: [lat, lon]}, covered_targets, status
-
-(the payloads are the service's Bus payloads, see :mod:`companion.service.bus`; this module adds none but
-the status it owns: "online" at connect when the service has not published one yet, and "offline").
+    <prefix>/service/status           retained, QoS 1: state ("starting", "online", "stopping", "offline"),
+                                      profile, t_s, speedup, plans, driver_state, setpoints_sent,
+                                      messages_in, messages_out, bad_data, probability, connected, vehicles.
+                                      Last will (set at every connect): {"state": "offline", "profile",
+                                      "reason": "connection lost"}; a clean stop publishes "offline" too.
+    <prefix>/service/event            t_s, severity (MAV_SEVERITY name), text [, sysid of the sender]
+    <prefix>/vehicle/<sysid>/estimate t_s, sysid, role, x_m, y_m, vx_mps, vy_mps, lat_deg, lon_deg, alt_m,
+                                      stale, estimated (False: the raw last fix, not a Kalman estimate)
+    <prefix>/vehicle/<sysid>/state    retained: sysid, role, autopilot, mav_type, mode, armed, stale, boots
+    <prefix>/network                  t_s, mode, range_m, probability, connected, nodes [sysid],
+                                      edges [[a, b]] (hard-range links between the estimates and the relay)
+    <prefix>/relay/plan               t_s, algorithm, speed_mps, yaw_rad, probability, latency_ms,
+                                      path [[lat, lon]], path_m [[x, y]]
+    <prefix>/ilp/assignment           t_s, solve_s, status, covered_targets, waypoints {sysid: [lat, lon]},
+                                      waypoints_m {sysid: [x, y]}
 
 Flow control - the flight loop never waits on MQTT:
 
@@ -69,6 +69,21 @@ from companion.service.bus import Bus, Payload, Subscription, topic_matches
 log = logging.getLogger("companion.mqtt")
 
 DEFAULT_PORT = 1883
+#: Fields every payload of a topic carries (Bus topic pattern -> field names); see the module docstring.
+TOPIC_FIELDS: dict[str, frozenset[str]] = {
+    "service/status": frozenset({"state", "profile", "t_s", "speedup", "plans", "driver_state",
+                                 "setpoints_sent", "messages_in", "messages_out", "bad_data", "probability",
+                                 "connected", "vehicles"}),
+    "service/event": frozenset({"t_s", "severity", "text"}),
+    "vehicle/+/estimate": frozenset({"t_s", "sysid", "role", "x_m", "y_m", "vx_mps", "vy_mps", "lat_deg",
+                                     "lon_deg", "alt_m", "stale", "estimated"}),
+    "vehicle/+/state": frozenset({"sysid", "role", "autopilot", "mav_type", "mode", "armed", "stale",
+                                  "boots"}),
+    "network": frozenset({"t_s", "mode", "range_m", "probability", "connected", "nodes", "edges"}),
+    "relay/plan": frozenset({"t_s", "algorithm", "speed_mps", "yaw_rad", "probability", "latency_ms", "path",
+                             "path_m"}),
+    "ilp/assignment": frozenset({"t_s", "solve_s", "status", "covered_targets", "waypoints", "waypoints_m"}),
+}
 STATUS_TOPIC = "service/status"
 EVENT_TOPICS: tuple[str, ...] = ("service/event",)
 _BAD_TOPIC_CHARS = re.compile(r"[+#\x00]")
@@ -159,8 +174,13 @@ class MqttStats:
 class Outbox:
     """Pending messages: latest payload per state topic (insertion order), FIFO for event topics."""
 
-    def __init__(self, stats: MqttStats, max_topics: int = 1024, event_queue: int = 256,
-                 event_topics: tuple[str, ...] = EVENT_TOPICS) -> None:
+    def __init__(
+        self,
+        stats: MqttStats,
+        max_topics: int = 1024,
+        event_queue: int = 256,
+        event_topics: tuple[str, ...] = EVENT_TOPICS,
+    ) -> None:
         if max_topics < 1 or event_queue < 1:
             raise ValueError("max_topics and event_queue must be >= 1")
         self._stats = stats
@@ -288,8 +308,11 @@ class MqttPublisher:
             try:
                 await asyncio.wait_for(asyncio.shield(conn), self.stop_timeout_s)
             except TimeoutError:
-                log.warning("mqtt %s: no clean stop within %.1f s; dropping the connection",
-                            self.url.url, self.stop_timeout_s)
+                log.warning(
+                    "mqtt %s: no clean stop within %.1f s; dropping the connection",
+                    self.url.url,
+                    self.stop_timeout_s,
+                )
         finally:
             for task in (pump, conn):
                 task.cancel()
@@ -347,8 +370,12 @@ class MqttPublisher:
         else:
             self.stats.connect_failures += 1
             if self.stats.connect_failures == 1 or self.stats.connect_failures % 50 == 0:
-                log.warning("mqtt %s: cannot connect (%s), attempt %d; retrying with backoff",
-                            self.url.url, exc, self.stats.connect_failures)
+                log.warning(
+                    "mqtt %s: cannot connect (%s), attempt %d; retrying with backoff",
+                    self.url.url,
+                    exc,
+                    self.stats.connect_failures,
+                )
 
     async def _session(self, client: aiomqtt.Client) -> None:
         lost = asyncio.create_task(self._watch(client), name="mqtt-watch")
@@ -401,8 +428,9 @@ class MqttPublisher:
             if topic != STATUS_TOPIC:
                 await self._publish(client, lost, topic, payload, True)
 
-    async def _publish(self, client: aiomqtt.Client, lost: asyncio.Task[None], topic: str, payload: Payload,
-                       retain: bool) -> None:
+    async def _publish(
+        self, client: aiomqtt.Client, lost: asyncio.Task[None], topic: str, payload: Payload, retain: bool
+    ) -> None:
         if lost.done():
             raise _Lost(str(lost.exception() or "disconnected"))
         try:
