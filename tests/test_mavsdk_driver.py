@@ -230,3 +230,25 @@ async def test_operator_mode_change_pauses_guidance() -> None:
 
 def test_make_driver_builds_the_mavsdk_driver() -> None:
     assert make_driver("mavsdk").name == "mavsdk"
+
+
+def test_service_flies_a_px4_relay_through_mavsdk(tmp_path: Any) -> None:
+    """``companion run --relay-driver mavsdk``, the CI profile's relay as a PX4 fixed-wing (real service)."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "r.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "companion", "run", "ci", "--sim", "--duration", "90", "--speedup", "10",
+         "--relay-driver", "mavsdk", "--set", "vehicles.0.autopilot=px4", "--report", str(out),
+         "--no-console"],
+        capture_output=True, text=True, timeout=180, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rep = json.loads(out.read_text())
+    drv = rep["counters"]["driver"]
+    assert rep["relay_driver"] == "mavsdk" and drv["acks"].get("start:SUCCESS") == 1
+    assert drv["engagements"] == 1 and drv["mode_failures"] == 0 and drv["acks"].get("stop:SUCCESS") == 1
+    assert rep["setpoints_sent"] > 90 * 4 and rep["counters"]["ingest"]["from_attach"] > 0
+    assert rep["ratio"] == 1.0  # 90 s from a tight start: connected throughout
