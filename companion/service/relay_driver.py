@@ -53,6 +53,7 @@ from companion.service.guidance import (
 )
 
 Event = Callable[[str, int], None]  # (text, MAV_SEVERITY)
+MODE_LOST_S = 2.5  # vehicle seconds of HEARTBEATs showing another mode before the mode counts as lost
 
 
 @dataclass(frozen=True)
@@ -152,6 +153,7 @@ class PymavlinkDriver:
         self._last_speed: float | None = None
         self._last_speed_s = -float("inf")
         self._last_alt: float | None = None
+        self._mismatch_since: float | None = None
 
     # --- RelayDriver ------------------------------------------------------------------------------------
     async def start(self, ctx: DriverContext) -> None:
@@ -263,11 +265,21 @@ class PymavlinkDriver:
                 await ctx.clock.sleep(0.5)
                 continue
             if in_mode:
+                self._mismatch_since = None
                 self._set_engaged(True, "mode confirmed by HEARTBEAT")
                 backoff = 1.0
                 await ctx.clock.sleep(0.5)
                 continue
             if self._engaged:
+                # a HEARTBEAT sent before the mode change may still be in flight: the mode counts as lost
+                # only when the HEARTBEATs disagree for MODE_LOST_S of vehicle time
+                now = ctx.clock.now_s()
+                if self._mismatch_since is None:
+                    self._mismatch_since = now
+                if now - self._mismatch_since < MODE_LOST_S:
+                    await ctx.clock.sleep(0.5)
+                    continue
+                self._mismatch_since = None
                 self._stats.mode_lost += 1
                 self._set_engaged(False, "")
                 ctx.event(

@@ -201,7 +201,7 @@ def make_report(svc: Service) -> dict[str, Any]:
     report = build_report(
         profile=p.name,
         settings=settings,
-        duration_s=svc.clock.now_s() - svc.t0_s,
+        duration_s=svc.t_end_s - svc.t0_s,
         wall_s=svc.wall_s,
         recorder=svc.recorder,
         setpoints_sent=d.setpoints_sent,

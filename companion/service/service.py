@@ -136,6 +136,7 @@ class Service:
         self._codec_seen = (0, 0, 0)
         self.wall_s = 0.0
         self._net: NetworkState | None = None  # the network as of the last status tick
+        self.t_end_s = 0.0
         self.t0_s = 0.0  # service time when the run (and the sim) started; --duration counts from here
         self.started = False
 
@@ -426,6 +427,7 @@ class Service:
                 pass
         finally:
             self._tg = None
+            self.t_end_s = self.clock.now_s()
             self.wall_s = time.monotonic() - wall0
             loop = asyncio.get_running_loop()
             for sig in sigs:
