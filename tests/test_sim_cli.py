@@ -8,13 +8,13 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 from sim_support import PROFILES
 
 from companion.cli import main
+from companion.mavlink.codec import MavCodec
 from companion.tracks_io import load_tracks_csv
 
 pytestmark = pytest.mark.timeout(120)
@@ -97,9 +97,15 @@ def test_sigterm_stops_the_sim_cleanly(tmp_path: Path) -> None:
         "--quiet",
     ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    codec = MavCodec(255, 190)
+    first: dict[int, int] = {}
     try:
-        sink.recv(65536)  # flying
-        time.sleep(1.0)
+        flown_ms = 0
+        while flown_ms < 6000:  # wait until a vehicle has flown 6 s of vehicle time (by its time_boot_ms)
+            for m in codec.decode(sink.recv(65536)):
+                if m.get_type() == "GLOBAL_POSITION_INT":
+                    first.setdefault(m.get_srcSystem(), m.time_boot_ms)
+                    flown_ms = max(flown_ms, m.time_boot_ms - first[m.get_srcSystem()])
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=10)
     finally:
@@ -109,7 +115,7 @@ def test_sigterm_stops_the_sim_cleanly(tmp_path: Path) -> None:
     assert proc.returncode == 0, err
     assert "sim: 5 vehicles" in out
     tracks = load_tracks_csv(truth)  # flushed and complete up to the stop
-    assert tracks.n == 5 and tracks.t_s[-1] >= 4.0
+    assert tracks.n == 5 and tracks.t_s[-1] >= 4.0  # rows up to the last truth period flown
 
 
 def test_bench_sim_saves_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -98,16 +98,22 @@ async def test_mavsdk_connects_arms_and_moves_the_vehicle(autopilot: str, kind: 
                 assert isinstance(v.plan, Loiter)
                 assert (v.plan.x_m, v.plan.y_m) == pytest.approx((0.0, 2000.0), abs=1.0)
                 d0 = math.hypot(v.truth().x_m, v.truth().y_m - 2000.0)
-                await asyncio.sleep(12.0 / SPEEDUP)
-                assert v.airborne and math.hypot(v.truth().x_m, v.truth().y_m - 2000.0) < d0 - 50.0
+                await wait_for(
+                    lambda: _true(
+                        v.airborne and math.hypot(v.truth().x_m, v.truth().y_m - 2000.0) < d0 - 50.0
+                    ),
+                    30.0,
+                    "the vehicle to take off and close 50 m on the goto target",
+                )
 
                 # offboard set_position_global (REL_HOME); ArduPlane uses only its altitude
                 lat2, lon2, _ = (float(x) for x in frame.to_geodetic(1500.0, 2000.0, 200.0))
                 rel = PositionGlobalYaw.AltitudeType.REL_HOME
                 await off.set_position_global(PositionGlobalYaw(lat2, lon2, 200.0, 0.0, rel))
                 await off.start()
-                await asyncio.sleep(2.0 / SPEEDUP)
-                assert v.target_up_m == pytest.approx(200.0, abs=0.01)
+                await wait_for(
+                    lambda: _true(abs(v.target_up_m - 200.0) < 0.01), 10.0, "the offboard altitude"
+                )
                 if autopilot == "ardupilot" and kind == "fixed_wing":
                     assert ap.mode.name == "GUIDED" and (v.plan.x_m, v.plan.y_m) == pytest.approx(
                         (0.0, 2000.0), abs=1.0
@@ -120,12 +126,21 @@ async def test_mavsdk_connects_arms_and_moves_the_vehicle(autopilot: str, kind: 
                         lambda: _mode_is(tel, FlightMode.OFFBOARD), 5.0, "MAVSDK flight mode OFFBOARD"
                     )
                     d1 = math.hypot(v.truth().x_m - 1500.0, v.truth().y_m - 2000.0)
-                    await asyncio.sleep(8.0 / SPEEDUP)
-                    assert math.hypot(v.truth().x_m - 1500.0, v.truth().y_m - 2000.0) < d1 - 20.0
-                assert ap.stats.setpoints_accepted > 5
+                    await wait_for(
+                        lambda: _true(math.hypot(v.truth().x_m - 1500.0, v.truth().y_m - 2000.0) < d1 - 20.0),
+                        30.0,
+                        "the vehicle to close 20 m on the offboard target",
+                    )
+                await wait_for(
+                    lambda: _true(ap.stats.setpoints_accepted > 5), 10.0, "MAVSDK's setpoint stream"
+                )
                 await off.stop()
             finally:
                 fly.cancel()
+
+
+async def _true(value: bool) -> bool:
+    return value
 
 
 async def _mode_is(tel: TelemetryAsync, mode: FlightMode) -> bool:

@@ -8,6 +8,7 @@ import itertools
 import socket
 import time
 from collections import defaultdict
+from collections.abc import Callable
 
 import pytest
 from sim_support import PROFILES, free_udp_port
@@ -31,6 +32,15 @@ def two_vehicle_profile() -> object:
         "vehicles": [{"sysid": 1, "role": "relay"}, {"sysid": 2, "role": "tracker", "autopilot": "px4",
                                                       "start": {"x_m": 5000.0}}],
     })  # fmt: skip
+
+
+async def until(cond: Callable[[], bool], what: str, timeout_s: float = 30.0) -> None:
+    """Wait (polling) until ``cond()``: the tests wait for events, not for fixed wall times."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        await asyncio.sleep(0.01)
 
 
 class Gcs:
@@ -82,10 +92,15 @@ async def test_commands_are_answered_to_the_sender_and_rates_change() -> None:
     for _, far in pairs:
         await far.start(gcs.sink)
     runner = SimRunner(fleet, None, speedup=40.0, endpoints=[near for near, _ in pairs])
+    stop = asyncio.Event()
+
+    def fast_steps() -> int:
+        gpi = gcs.of(1, "GLOBAL_POSITION_INT")
+        return sum(b.time_boot_ms - a.time_boot_ms == 50 for a, b in itertools.pairwise(gpi))
+
     async with runner:
-        task = asyncio.create_task(runner.run(duration_s=40.0))
-        await asyncio.sleep(0.25)  # ~10 s of vehicle time
-        far = pairs[0][1]
+        task = asyncio.create_task(runner.run(duration_s=1000.0, stop=stop))
+        await until(lambda: len(gcs.of(1, "GLOBAL_POSITION_INT")) >= 12, "12 position messages at 5 Hz")
         cmd = mav.MAVLink_command_long_message(
             1,
             1,
@@ -99,7 +114,9 @@ async def test_commands_are_answered_to_the_sender_and_rates_change() -> None:
             0,
             0,
         )
-        far.send(gcs.codec.encode(cmd))
+        pairs[0][1].send(gcs.codec.encode(cmd))
+        await until(lambda: fast_steps() >= 12, "12 position messages at 20 Hz")
+        stop.set()
         await task
         await asyncio.sleep(0.01)
     acks = gcs.of(1, "COMMAND_ACK")
@@ -109,7 +126,10 @@ async def test_commands_are_answered_to_the_sender_and_rates_change() -> None:
     gpi = gcs.of(1, "GLOBAL_POSITION_INT")
     steps = [b.time_boot_ms - a.time_boot_ms for a, b in itertools.pairwise(gpi)]
     assert steps[:10] == [200] * 10 and steps[-10:] == [50] * 10
-    assert len(gcs.of(2, "GLOBAL_POSITION_INT")) == 201  # the other vehicle is unaffected
+    first = steps.index(50)
+    assert set(steps[: first - 1]) == {200} and set(steps[first:]) == {50}  # one switch, at most one odd gap
+    other = gcs.of(2, "GLOBAL_POSITION_INT")  # the other vehicle is unaffected
+    assert {b.time_boot_ms - a.time_boot_ms for a, b in itertools.pairwise(other)} == {200}
 
 
 async def test_shared_udpin_endpoint_routes_by_target_system() -> None:
@@ -134,14 +154,19 @@ async def test_shared_udpin_endpoint_routes_by_target_system() -> None:
     loop.add_reader(sock.fileno(), readable)
     try:
         async with runner:
-            task = asyncio.create_task(runner.run(duration_s=30.0))
+            stop = asyncio.Event()
+            task = asyncio.create_task(runner.run(duration_s=1000.0, stop=stop))
             sock.sendto(tx.encode(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)), ("127.0.0.1", port))
-            await asyncio.sleep(0.3)
+            await until(lambda: {m.get_srcSystem() for m in got} == {1, 2}, "telemetry of both vehicles")
             for target in (2, 99):
                 cmd = mav.MAVLink_command_long_message(
                     target, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0
                 )
                 sock.sendto(tx.encode(cmd), ("127.0.0.1", port))
+            await until(lambda: runner.stats.unrouted_in == 1, "the unroutable command")
+            await until(lambda: any(m.get_type() == "AUTOPILOT_VERSION" for m in got), "AUTOPILOT_VERSION")
+            await asyncio.sleep(0.1)
+            stop.set()
             await task
     finally:
         loop.remove_reader(sock.fileno())
@@ -178,8 +203,9 @@ async def test_each_vehicle_sends_from_its_own_address_and_signs_when_keyed() ->
     loop.add_reader(sock.fileno(), readable)
     try:
         async with runner:
-            task = asyncio.create_task(runner.run(duration_s=20.0))
-            await asyncio.sleep(0.3)
+            stop = asyncio.Event()
+            task = asyncio.create_task(runner.run(duration_s=1000.0, stop=stop))
+            await until(lambda: bool(sources[1] and sources[2]), "telemetry of both vehicles")
             addr1 = next(iter(sources[1]))
             unsigned = MavCodec(255, 190)
             signed = MavCodec(255, 190, signing_key=key)
@@ -187,8 +213,11 @@ async def test_each_vehicle_sends_from_its_own_address_and_signs_when_keyed() ->
                 1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0
             )
             sock.sendto(unsigned.encode(arm), addr1)
-            await asyncio.sleep(0.1)
+            await until(lambda: fleet.by_sysid(1).stats.unsigned_dropped == 1, "the unsigned command dropped")
             sock.sendto(signed.encode(arm), addr1)
+            await until(lambda: any(m.get_type() == "COMMAND_ACK" for m in replies), "the COMMAND_ACK")
+            await until(lambda: strict.stats.messages > 300, "300 signed messages")
+            stop.set()
             await task
     finally:
         loop.remove_reader(sock.fileno())
