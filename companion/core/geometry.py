@@ -3,8 +3,9 @@
 Everything is numpy-vectorised and exact up to floating-point rounding in every degenerate case.
 
 * :func:`circle_intersection_area` is thesis eq. (4.30), computed as the sum of two circular segments with
-  half-angles from ``atan2`` (not ``arccos``) and a series for ``x - sin x`` at small angles, so a 1 m
-  disk against a 200 km disk keeps full relative precision (the textbook arccos form loses ~6 digits there).
+  half-angles from the tangent half-angle formula (not ``arccos``) and a series for ``x - sin x`` at
+  small angles, so a 1 m disk against a 200 km disk keeps full precision (the textbook arccos form of
+  (4.30) loses ~6 digits there, and far more when d << r1 ~ r2).
 * Smallest enclosing circles use the support-set property: the smallest enclosing circle (SEC) of a set is
   the SEC of at most three of its points, and the SEC radius is monotone under inclusion, hence
   ``radius(P) = max over triples T of P of radius(T)`` and the circle of a maximising triple is the SEC of
@@ -35,37 +36,43 @@ def broadcast_flat(*args: ArrayLike) -> tuple[tuple[int, ...], list[FloatArray]]
     return shape, [np.ravel(a) for a in arrays]
 
 
+def _series_x_minus_sin(s: FloatArray) -> FloatArray:
+    s2 = s * s
+    out: FloatArray = s * s2 * (1 / 6 - s2 * (1 / 120 - s2 * (1 / 5040 - s2 * (1 / 362880 - s2 / 39916800))))
+    return out
+
+
 def _x_minus_sin(x: FloatArray) -> FloatArray:
     """``x - sin(x)`` for x in [0, 2 pi] without cancellation at small x."""
-    out = x - np.sin(x)
     small = x < _SERIES_BELOW
+    if np.all(small):  # e.g. the range disk's segment against a small uncertainty disk
+        return _series_x_minus_sin(x)
+    out: FloatArray = x - np.sin(x)
     if np.any(small):
-        s = x[small]
-        s2 = s * s
-        out[small] = s * s2 * (1 / 6 - s2 * (1 / 120 - s2 * (1 / 5040 - s2 * (1 / 362880 - s2 / 39916800))))
+        out[small] = _series_x_minus_sin(x[small])
     return out
 
 
-def _cos_numerator(d: FloatArray, ra: FloatArray, rb: FloatArray) -> FloatArray:
-    """``d^2 + ra^2 - rb^2`` (= 2 d ra cos of the half-angle at a's centre) with the smaller rounding of
-    ``(d - rb)(d + rb) + ra^2`` (good when d ~ rb) and ``d^2 + (ra - rb)(ra + rb)`` (good when ra ~ rb)."""
-    one = (d - rb) * (d + rb) + ra * ra
-    two = d * d + (ra - rb) * (ra + rb)
-    err_one = np.abs(d - rb) * (d + rb) + ra * ra
-    err_two = d * d + np.abs(ra - rb) * (ra + rb)
-    out: FloatArray = np.where(err_one <= err_two, one, two)
-    return out
+def lens_partial(d: FloatArray, r1: FloatArray, r2: FloatArray) -> FloatArray:
+    """Lens area (m^2) for strictly partial overlap ``|r1 - r2| < d < r1 + r2`` (arrays of one shape).
 
+    The kernel of :func:`circle_intersection_area` without its case analysis, for callers that have
+    already selected partially overlapping pairs (the planner's hot path).
 
-def _lens_partial(d: FloatArray, r1: FloatArray, r2: FloatArray) -> FloatArray:
-    """Lens area for strictly partial overlap ``|r1 - r2| < d < r1 + r2`` (1-D arrays)."""
+    The triangle (centre a, centre b, a chord end) has sides d, ra, rb; its angle at a is the half-angle
+    theta_a of a's circular segment. The tangent half-angle formula with the factors
+    ``p1 = ra + rb - d``, ``p2 = d - (ra - rb)``, ``p3 = d + (ra - rb)``, ``p4 = d + ra + rb`` (each
+    computed without cancellation, as in Kahan's Heron formula) gives
+    ``tan(theta_a / 2) = sqrt(p1 p2 / (p4 p3))`` and ``tan(theta_b / 2) = sqrt(p1 p3 / (p4 p2))``.
+    """
     ra, rb = np.maximum(r1, r2), np.minimum(r1, r2)  # fixed order: bitwise symmetric in (r1, r2)
-    diff = ra - rb  # exact when the radii are close, so the factors below keep a small d
-    # 4 x the area of the triangle (centre a, centre b, a chord end): chord = k / d.
-    # Three square roots, not one: the product of the two small factors underflows for tiny d.
-    k = np.sqrt((ra + rb - d) * (d + ra + rb)) * np.sqrt(d + diff) * np.sqrt(d - diff)
-    theta_a = np.arctan2(k, _cos_numerator(d, ra, rb))
-    theta_b = np.arctan2(k, _cos_numerator(d, rb, ra))
+    diff = ra - rb  # exact when the radii are close, so a small d survives in p2 and p3
+    s1 = np.sqrt(ra + rb - d)
+    s2 = np.sqrt(d - diff)
+    s3 = np.sqrt(d + diff)
+    s4 = np.sqrt(d + ra + rb)
+    theta_a = 2.0 * np.arctan2(s1 * s2, s4 * s3)
+    theta_b = 2.0 * np.arctan2(s1 * s3, s4 * s2)
     area: FloatArray = 0.5 * (ra * ra * _x_minus_sin(2.0 * theta_a) + rb * rb * _x_minus_sin(2.0 * theta_b))
     return area
 
@@ -83,7 +90,7 @@ def circle_intersection_area(d_m: ArrayLike, r1_m: ArrayLike, r2_m: ArrayLike) -
     out = np.where(d <= np.abs(r1 - r2), math.pi * small * small, 0.0)
     part = (d > np.abs(r1 - r2)) & (d < r1 + r2)
     if np.any(part):
-        out[part] = np.minimum(_lens_partial(d[part], r1[part], r2[part]), math.pi * small[part] ** 2)
+        out[part] = np.minimum(lens_partial(d[part], r1[part], r2[part]), math.pi * small[part] ** 2)
     return out.reshape(shape)
 
 

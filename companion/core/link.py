@@ -31,7 +31,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.distance import cdist
 
-from companion.core.geometry import broadcast_flat, circle_chord_length, circle_intersection_area
+from companion.core.geometry import (
+    broadcast_flat,
+    circle_chord_length,
+    circle_intersection_area,
+    lens_partial,
+)
 from companion.errors import ParameterError
 
 FloatArray = NDArray[np.float64]
@@ -88,10 +93,11 @@ def relay_link_probability(d_m: ArrayLike, range_m: ArrayLike, r_m: ArrayLike) -
     frac = (d + r > big) & (d < big + r) & (r > 0.0)
     if np.any(frac):
         frac = np.broadcast_to(frac, shape)
-        rf = np.broadcast_to(r, shape)[frac]
-        area = circle_intersection_area(
-            np.broadcast_to(d, shape)[frac], np.broadcast_to(big, shape)[frac], rf
-        )
+        df, bf, rf = (np.broadcast_to(a, shape)[frac] for a in (d, big, r))
+        # d + r > R excludes "uncertainty disk inside the range disk"; the range disk inside the
+        # uncertainty disk (possible only when r > R) is the other containment case.
+        inside = df <= rf - bf
+        area = lens_partial(df, bf, rf) if not np.any(inside) else circle_intersection_area(df, bf, rf)
         out[frac] = np.clip(area / (math.pi * rf * rf), 0.0, 1.0)
     return out
 
