@@ -265,9 +265,6 @@ class Autopilot:
             guidance.apply_setpoint(self, self.last_setpoint, now_s)
         return mav.MAV_RESULT_ACCEPTED, ""
 
-    def mode_name(self) -> str:
-        return self.mode.name
-
     # --- timeouts --------------------------------------------------------------------------------------
     def poll(self, now_s: float) -> list[Out]:
         """Run the timeouts at vehicle time ``now_s`` (the vehicle is assumed advanced to it)."""

@@ -202,8 +202,10 @@ class Personality:
     ) -> tuple[Mode | None, int]:
         """Decode DO_SET_MODE parameters: (mode, MAV_RESULT). ``mode`` is None when the result is not
         ACCEPTED."""
-        if not (math.isfinite(base_mode) and math.isfinite(p2) and math.isfinite(p3)):
+        if not (math.isfinite(base_mode) and math.isfinite(p2)):
             return None, mav.MAV_RESULT_DENIED
+        if not math.isfinite(p3):
+            p3 = 0.0  # MAVSDK sends NaN for unused parameters; PX4's uint8 cast makes it 0
         base = int(base_mode) & 0xFF
         modes = self.modes(kind)
         if self.name == "ardupilot":
