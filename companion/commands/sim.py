@@ -36,7 +36,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--speedup", type=float, metavar="K", help="vehicle time per wall second (default: profile)"
     )
-    parser.add_argument("--seed", type=int, metavar="N", help="noise / scenario seed (default: profile seed)")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        metavar="N",
+        help="GPS noise, boot times and Random Waypoint walks (default: profile seed)",
+    )
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds of vehicle time")
     parser.add_argument("--truth", metavar="OUT.csv", help="write the true trajectories here")
     parser.add_argument(
