@@ -159,7 +159,11 @@ def test_guidance_messages_round_trip_with_the_right_fields() -> None:
     assert rep.command == mav.MAV_CMD_DO_REPOSITION and rep.param1 == 30.0
     assert int(rep.param2) & mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
     item = rx.decode(tx.encode(enc.mission_item(tgt)))[0]
-    assert item.get_type() == "MISSION_ITEM_INT" and item.current == 2 and item.command == mav.MAV_CMD_NAV_WAYPOINT
+    assert (
+        item.get_type() == "MISSION_ITEM_INT"
+        and item.current == 2
+        and item.command == mav.MAV_CMD_NAV_WAYPOINT
+    )
 
 
 def test_statustext_chunks_long_texts_and_named_values_truncate_names() -> None:
