@@ -108,8 +108,12 @@ class FakeVehicle:
         for m in list(self.peer.received):
             if m.get_type() in ("COMMAND_LONG", "COMMAND_INT") and int(m.command) in self.acks:
                 res = self.acks[int(m.command)]
-                self.peer.send(mav.MAVLink_command_ack_message(m.command, res, 0, 0, m.get_srcSystem(),
-                                                               m.get_srcComponent()), self.target)  # fmt: skip
+                self.peer.send(
+                    mav.MAVLink_command_ack_message(
+                        m.command, res, 0, 0, m.get_srcSystem(), m.get_srcComponent()
+                    ),
+                    self.target,
+                )
         self.peer.received.clear()
 
 

@@ -27,9 +27,26 @@ async def test_live_run_scores_what_the_offline_bench_scores(tmp_path: Path) -> 
     guidance the relay did not fly would show) for 40 min: live within 2 percentage points of the bench."""
     duration = 2400.0
     report = tmp_path / "live.json"
-    opts = options("thesis_relay", "--sim", "--speedup", "50", "--duration", str(duration), "--range-km", "50",
-                   "--mode", "multi", "--algorithm", "center_of_mass", "--no-console", "--report", str(report),
-                   "--mavlink", "udpin:127.0.0.1:0", *SCENARIO_1)  # fmt: skip
+    opts = options(
+        "thesis_relay",
+        "--sim",
+        "--speedup",
+        "50",
+        "--duration",
+        str(duration),
+        "--range-km",
+        "50",
+        "--mode",
+        "multi",
+        "--algorithm",
+        "center_of_mass",
+        "--no-console",
+        "--report",
+        str(report),
+        "--mavlink",
+        "udpin:127.0.0.1:0",
+        *SCENARIO_1,
+    )
     live = await Service(opts).run()
     bench = run_task(
         Task(1, 50.0, "multi", (RunSpec("center_of_mass", 0),), BenchSettings(duration_s=duration))
@@ -42,7 +59,8 @@ async def test_live_run_scores_what_the_offline_bench_scores(tmp_path: Path) -> 
     assert live["setpoints_sent"] > duration * 2.0  # streamed above 2 Hz of vehicle time
     assert live["plans"] >= duration / 2.0 * 0.95
     assert json.loads(report.read_text())["ratio"] == live["ratio"]
-    assert Path(live["files"]["plots"][0]).stat().st_size > 10_000
+    plot = Path(live["files"]["plots"][0])
+    assert plot.name.endswith("_trajectory.png") and plot.stat().st_size > 10_000  # noqa: ASYNC240
 
 
 def _gcs_session(port: int, relay: int, deadline_s: float) -> dict[str, object]:
@@ -96,8 +114,21 @@ async def test_gcs_sees_the_fleet_and_the_companion_commands_pass_and_the_tlog_r
 ) -> None:
     gcs_port = free_udp_port()
     tlog = tmp_path / "run.tlog"
-    opts = options("ci", "--sim", "--speedup", "10", "--duration", "600", "--gcs", f"udpout:127.0.0.1:{gcs_port}",
-                   "--tlog", str(tlog), "--no-console", "--mavlink", "udpin:127.0.0.1:0")  # fmt: skip
+    opts = options(
+        "ci",
+        "--sim",
+        "--speedup",
+        "10",
+        "--duration",
+        "600",
+        "--gcs",
+        f"udpout:127.0.0.1:{gcs_port}",
+        "--tlog",
+        str(tlog),
+        "--no-console",
+        "--mavlink",
+        "udpin:127.0.0.1:0",
+    )
     svc = Service(opts)
     run = asyncio.create_task(svc.run())
     seen = await asyncio.to_thread(_gcs_session, gcs_port, 1, 60.0)
@@ -139,14 +170,31 @@ MODULES = "log,param,mode,cmdlong,misc,output,arm,wp,rally,fence,signing,relay,b
 @pytest.mark.timeout(120)
 async def test_mavproxy_headless_sees_forwarded_traffic_and_the_companion_values(tmp_path: Path) -> None:
     port = free_udp_port()
-    opts = options("ci", "--sim", "--speedup", "5", "--gcs", f"udpout:127.0.0.1:{port}", "--no-console",
-                   "--mavlink", "udpin:127.0.0.1:0")  # fmt: skip
+    opts = options(
+        "ci",
+        "--sim",
+        "--speedup",
+        "5",
+        "--gcs",
+        f"udpout:127.0.0.1:{port}",
+        "--no-console",
+        "--mavlink",
+        "udpin:127.0.0.1:0",
+    )
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{port}", "--daemon", "--non-interactive",
-        f"--state-basedir={tmp_path}", f"--default-modules={MODULES}", "--logfile=mavproxy.tlog",
-        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT, stdin=asyncio.subprocess.DEVNULL,
+        sys.executable,
+        str(MAVPROXY),
+        f"--master=udpin:127.0.0.1:{port}",
+        "--daemon",
+        "--non-interactive",
+        f"--state-basedir={tmp_path}",
+        f"--default-modules={MODULES}",
+        "--logfile=mavproxy.tlog",
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.STDOUT,
+        stdin=asyncio.subprocess.DEVNULL,
         cwd=tmp_path,
-    )  # fmt: skip
+    )
     svc = Service(opts)
     run = asyncio.create_task(svc.run())
     try:

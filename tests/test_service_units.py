@@ -1,4 +1,4 @@
-"""Unit tests of the service's pure parts: bus, timebase, guidance, command tracker, fleet, mission, report."""
+"""Unit tests of the service's pure parts: bus, timebase, guidance, commands, fleet, mission, report."""
 
 from __future__ import annotations
 
@@ -121,8 +121,11 @@ def test_guidance_kind_and_mode_follow_the_autopilot_and_type() -> None:
     assert choose_guidance("ardupilot", "multirotor") == "setpoint"
     assert choose_guidance("px4", "fixed_wing") == "setpoint"
     assert choose_guidance("ardupilot", "fixed_wing", "mission_item") == "mission_item"
-    plane, copter, px4 = guided_mode("ardupilot", "fixed_wing"), guided_mode("ardupilot", "multirotor"), \
-        guided_mode("px4", "multirotor")  # fmt: skip
+    plane, copter, px4 = (
+        guided_mode("ardupilot", "fixed_wing"),
+        guided_mode("ardupilot", "multirotor"),
+        guided_mode("px4", "multirotor"),
+    )
     assert plane is not None and (plane.name, plane.param2, plane.custom_mode) == ("GUIDED", 15.0, 15)
     assert copter is not None and copter.custom_mode == 4
     assert px4 is not None and px4.name == "OFFBOARD" and px4.param2 == 6.0
@@ -131,8 +134,9 @@ def test_guidance_kind_and_mode_follow_the_autopilot_and_type() -> None:
 
 
 def test_planned_path_interpolates_and_fixed_wing_gets_a_carrot_on_the_current_segment() -> None:
-    path = PlannedPath.from_plan(10.0, (0.0, 0.0), np.array([12.0, 14.0]), np.array([[60.0, 0.0], [60.0, 60.0]]),
-                                 1000.0)  # fmt: skip
+    path = PlannedPath.from_plan(
+        10.0, (0.0, 0.0), np.array([12.0, 14.0]), np.array([[60.0, 0.0], [60.0, 60.0]]), 1000.0
+    )
     assert path.at(11.0) == pytest.approx((30.0, 0.0, 30.0, 0.0))
     assert path.at(13.0) == pytest.approx((60.0, 30.0, 0.0, 30.0))
     assert path.at(16.0) == pytest.approx((60.0, 120.0, 0.0, 30.0))  # extrapolated straight
@@ -145,8 +149,12 @@ def test_planned_path_interpolates_and_fixed_wing_gets_a_carrot_on_the_current_s
 def test_guidance_messages_round_trip_with_the_right_fields() -> None:
     enc = GuidanceEncoder(FRAME, 7, 1)
     tx, rx = MavCodec(1, 191), MavCodec(255, 190)
-    tgt = target_on_path(PlannedPath.from_plan(0.0, (1000.0, 2000.0), np.array([2.0]), np.array([[1060.0, 2000.0]]),
-                                               900.0), 0.0, "multirotor", 0.0)  # fmt: skip
+    tgt = target_on_path(
+        PlannedPath.from_plan(0.0, (1000.0, 2000.0), np.array([2.0]), np.array([[1060.0, 2000.0]]), 900.0),
+        0.0,
+        "multirotor",
+        0.0,
+    )
     sp = rx.decode(tx.encode(enc.setpoint(1234, tgt)))[0]
     lat, lon, _ = FRAME.to_geodetic(1000.0, 2000.0, 0.0)
     assert sp.get_type() == "SET_POSITION_TARGET_GLOBAL_INT" and sp.target_system == 7
