@@ -185,8 +185,8 @@ def test_components_and_is_connected() -> None:
         components(batch)
 
 
-def test_relay_large_n_enumerates_beyond_the_dp() -> None:
-    """N = 17 (no subset DP): two fractional edges give four tracker graphs, each a product form."""
+def test_relay_large_n_with_certain_edges() -> None:
+    """N = 17: two fractional edges give four tracker graphs, each a product form."""
     n = 17
     base = np.eye(n)
     for i in range(0, n - 1, 2):  # pairs {0,1}, {2,3}, ..., {16}
@@ -209,7 +209,14 @@ def test_relay_large_n_enumerates_beyond_the_dp() -> None:
             for comp in components(adj):
                 prod *= 1.0 - np.prod(1.0 - x[:, comp], axis=1)
             expected += weight * prod
-    got = relay_connectivity_probability(p_tt, x)
-    assert np.allclose(got, expected, rtol=0, atol=1e-14)
-    with pytest.raises(ParameterError, match="method"):
-        relay_connectivity_probability(p_tt, x, method="inclusion_exclusion")
+    methods: tuple[Method, ...] = ("auto", "enumerate", "inclusion_exclusion")
+    for method in methods:  # certain edges contract 17 trackers into 9 super-vertices: both work
+        got = relay_connectivity_probability(p_tt, x, method=method)
+        assert np.allclose(got, expected, rtol=0, atol=1e-14)
+
+
+def test_relay_unsupported_size_is_a_clear_error() -> None:
+    rng = np.random.default_rng(13)
+    p_tt = random_matrix(rng, 13, "uniform")  # 13 trackers, 78 fractional edges, nothing to contract
+    with pytest.raises(ParameterError, match="p_tt"):
+        relay_connectivity_probability(p_tt, rng.uniform(size=(2, 13)))

@@ -352,13 +352,40 @@ def _relay_by_coefficients(x: FloatArray, c: FloatArray) -> FloatArray:
     return out
 
 
+def _contract_certain_edges(a: FloatArray, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Merge trackers joined by p = 1 paths into super-vertices (an exact reduction).
+
+    A super-edge exists iff one of its member pairs' edges does, ``1 - prod (1 - p_ij)``; the relay
+    reaches a super-vertex iff it reaches one member, ``1 - prod (1 - x_i)``. Edges stay independent.
+    """
+    labels = component_labels(a == 1.0)
+    is_root = labels == np.arange(labels.size)
+    if np.all(is_root):
+        return a, x
+    order = np.argsort(labels, kind="stable")
+    starts = np.flatnonzero(np.r_[True, np.diff(labels[order]) != 0])
+    miss_rows = np.multiply.reduceat((1.0 - a)[order], starts, axis=0)  # (k, N)
+    miss = np.multiply.reduceat(miss_rows[:, order], starts, axis=1)  # (k, k)
+    a2: FloatArray = 1.0 - miss
+    np.fill_diagonal(a2, 0.0)
+    x2: FloatArray = 1.0 - np.multiply.reduceat((1.0 - x)[:, order], starts, axis=1)
+    sizes = np.diff(np.r_[starts, labels.size])
+    single = np.flatnonzero(sizes == 1)
+    x2[:, single] = x[:, order[starts[single]]]  # keep lone trackers' probabilities bit for bit
+    return a2, x2
+
+
 def relay_connectivity_probability(p_tt: ArrayLike, p_rt: ArrayLike, method: Method = "auto") -> FloatArray:
     """Probability that N trackers plus the relay form a connected network, for M relay candidates.
 
     ``p_tt`` (N, N): tracker-tracker link probabilities (upper triangle read), shared by all candidates.
     ``p_rt`` (M, N): relay-tracker link probabilities of each candidate. Returns (M,) in [0, 1].
 
-    Both methods are exact:
+    First, trackers joined by certain (p = 1) tracker links are contracted into super-vertices, an exact
+    reduction (:func:`_contract_certain_edges`). Geometrically this bounds the branching below: trackers
+    that all lie near the relay's range circle include pairs less than ~58 degrees apart, whose link is
+    certain when the uncertainty radii are small against R, so at most ~6 super-vertices keep uncertain
+    relay links. Then one of two exact methods:
 
     * ``"enumerate"``: list the 2^m states of the m fractional tracker edges (m <= 10); each gives a
       deterministic tracker graph, and the network is connected iff the relay links into every one of its
@@ -368,7 +395,8 @@ def relay_connectivity_probability(p_tt: ArrayLike, p_rt: ArrayLike, method: Met
     * ``"inclusion_exclusion"``: P is multilinear in the relay edges, ``sum_A c[A] prod...``, with the
       2^N coefficients c[A] from one O(3^N) subset DP on p_tt (N <= 12); each candidate then costs 2^f
       terms, f = its number of fractional relay links (relay links at exactly 0 or 1 do not branch).
-      Worst case (every link fractional, N = 10, M = 7380) ~ M * 3 * 2^N operations.
+      Worst case (every link fractional, not realisable in the plane, N = 10, M = 7380) ~ M * 3 * 2^N
+      operations (~0.2 s).
 
     ``"auto"`` enumerates when m <= 6 unless its estimated cost exceeds inclusion-exclusion's; otherwise
     (and whenever N > 12 rules the DP out) the other method.
@@ -384,6 +412,8 @@ def relay_connectivity_probability(p_tt: ArrayLike, p_rt: ArrayLike, method: Met
         raise ParameterError("method", f"expected auto, enumerate or inclusion_exclusion, got {method!r}")
     if n == 0 or x.shape[0] == 0:
         return np.ones(x.shape[0])
+    a, x = _contract_certain_edges(a, x)
+    n = a.shape[0]
     upper = a[np.triu_indices(n, k=1)]
     m_frac = int(np.count_nonzero((upper > 0.0) & (upper < 1.0)))
     can_enumerate = m_frac <= _ENUM_MAX_FRACTIONAL_EDGES
