@@ -26,7 +26,6 @@ from companion.errors import ParameterError
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-BoolArray = NDArray[np.bool_]
 
 MAX_ENUMERATION_N = 7
 MAX_DP_N = 12  # 3^12 = 531441 subset pairs (~40 MB of index arrays, built once per N)
@@ -129,15 +128,6 @@ class _Plan:
     x_layers: tuple[tuple[IntArray, IntArray, IntArray], ...]  # per |X|: X masks, pair ids, X slot of pair
 
 
-def _popcount(x: IntArray) -> IntArray:
-    out = np.zeros_like(x)
-    y = x.copy()
-    while np.any(y):
-        out += y & 1
-        y >>= 1
-    return out
-
-
 @lru_cache(maxsize=16)
 def _plan(n: int) -> _Plan:
     codes = np.arange(3**n, dtype=np.int64)
@@ -156,16 +146,19 @@ def _plan(n: int) -> _Plan:
     pair_of_code[keep] = np.arange(int(keep.sum()))
     t_mask, u_mask, code = t_all[keep], u_all[keep], codes[keep]
     low_u = u_mask & -u_mask
-    low_vertex = _popcount(low_u - 1)
+    low_vertex = np.bitwise_count(low_u - 1).astype(np.int64)  # bitwise_count gives uint8
     parent = pair_of_code[code - 3**low_vertex]  # U minus its lowest vertex; -1 when that leaves U empty
-    size_u, size_x = _popcount(u_mask), _popcount(t_mask | u_mask)
+    size_u, size_x = (
+        np.bitwise_count(u_mask).astype(np.int64),
+        np.bitwise_count(t_mask | u_mask).astype(np.int64),
+    )
     q_layers = []
     for k in range(1, n):
         ids = np.flatnonzero(size_u == k)
         q_layers.append((ids, parent[ids] + 1, low_vertex[ids]))  # slot 0 of the Q buffer holds 1.0
     x_layers = []
     all_x = np.arange(1 << n, dtype=np.int64)
-    pop_x = _popcount(all_x)
+    pop_x = np.bitwise_count(all_x).astype(np.int64)
     for k in range(1, n + 1):
         xs = all_x[pop_x == k]
         ids = np.flatnonzero(size_x == k)
