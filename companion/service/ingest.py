@@ -60,6 +60,7 @@ _MODE_COMMANDS = {
     mav.MAV_CMD_DO_REPOSITION,
     mav.MAV_CMD_COMPONENT_ARM_DISARM,
 }
+_DATAGRAM_KINDS = frozenset({"udpin", "udpout", "memory"})
 _LOG_EVERY_S = 5.0  # wall seconds between log lines of one kind
 
 
@@ -126,7 +127,10 @@ class Ingest:
 
     def receive(self, endpoint: Endpoint, data: bytes, peer: Address) -> None:
         t_in = time.perf_counter()
-        msgs = self.codecs.decode(data, (id(endpoint), peer))
+        codec = self.codecs.codec((id(endpoint), peer))
+        msgs = codec.decode(data)
+        if endpoint.spec.kind in _DATAGRAM_KINDS:
+            codec.reset()  # a frame never spans datagrams: a truncated one must not swallow the next datagram
         if not msgs:
             return
         now = self.clock.now_s()
