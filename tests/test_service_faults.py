@@ -260,6 +260,7 @@ def test_an_endpoint_that_cannot_be_opened_is_one_line_and_exit_2() -> None:
             "udpin:192.0.2.1:14540",
             "--no-console",
         ],
+        check=False,
         capture_output=True,
         text=True,
         timeout=60,
@@ -269,6 +270,7 @@ def test_an_endpoint_that_cannot_be_opened_is_one_line_and_exit_2() -> None:
     assert len(lines) == 1 and "udpin:192.0.2.1:14540" in lines[0] and "cannot bind" in lines[0], r.stderr
     bad = subprocess.run(
         [sys.executable, "-m", "companion", "run", "ci", "--mavlink", "carrier-pigeon:1"],
+        check=False,
         capture_output=True,
         text=True,
         timeout=60,
