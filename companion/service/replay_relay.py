@@ -9,8 +9,7 @@ same decisions from the same pure pieces (:mod:`companion.service.guidance`):
   override wins), re-checked every ``ENGAGE_POLL_S`` like the live engagement loop;
 * PX4: setpoints streamed for ``prime_s`` before DO_SET_MODE OFFBOARD; a refused or unanswered mode change
   is retried after ``retry_interval_s`` (doubling, capped at 8x); re-engagement when the relay leaves the
-  mode - judged only on a HEARTBEAT newer than the accepting ACK (one from before it still shows the old
-  mode);
+  mode (HEARTBEATs disagreeing for ``MODE_LOST_S``, as live);
 * while engaged: guidance at every relay fix (at most ``max_hz``) and at ``stream_hz`` otherwise: a
   setpoint, DO_REPOSITION or MISSION_ITEM_INT to the point on / the carrot ahead on the planned path,
   the altitude-only setpoint for ArduPlane, DO_CHANGE_SPEED for a fixed-wing when the speed changes.
@@ -43,7 +42,7 @@ from companion.service.guidance import (
     mode_matches,
     target_on_path,
 )
-from companion.service.relay_driver import DriverSettings, DriverStats
+from companion.service.relay_driver import MODE_LOST_S, DriverSettings, DriverStats
 
 ENGAGE_POLL_S = 0.5  # the live engagement loop's polling period (vehicle s)
 Send = Callable[[MAVLinkMessage], list[MAVLinkMessage]]
@@ -69,7 +68,7 @@ class ReplayRelayDriver:
         self.kind: GuidanceKind | None = None
         self.request: ModeRequest | None = None
         self.engaged = False
-        self.engaged_at_s = -math.inf
+        self.mismatch_since: float | None = None
         self.priming_since: float | None = None
         self.next_engage_s = -math.inf
         self.backoff = 1.0
@@ -178,13 +177,17 @@ class ReplayRelayDriver:
             if self.path is not None:
                 self._set_engaged(True, "dry run", now)
             return
-        if self.engaged and not relay.last_heartbeat_s > self.engaged_at_s:
-            return  # engaged by an ACK: the HEARTBEAT that shows the new mode has not come yet
         if req is None or mode_matches(relay.family, req, relay.custom_mode):
+            self.mismatch_since = None
             self._set_engaged(True, "mode confirmed by HEARTBEAT", now)
             self.backoff = 1.0
             return
         if self.engaged:
+            if self.mismatch_since is None:
+                self.mismatch_since = now
+            if now - self.mismatch_since < MODE_LOST_S:
+                return  # a HEARTBEAT from before the mode change may still be the latest
+            self.mismatch_since = None
             st.mode_lost += 1
             self._set_engaged(False, "", now)
             self.event(f"Relay {self.relay_sysid} left {req.name}", mav.MAV_SEVERITY_WARNING)
@@ -216,7 +219,6 @@ class ReplayRelayDriver:
             self._stats.engagements += 1
             self.event(f"Relay {self.relay_sysid} engaged: {why}", mav.MAV_SEVERITY_INFO)
             self.engaged = True
-            self.engaged_at_s = now
             self.priming_since = None
             self._send_guidance(now)
         elif not engaged:
