@@ -220,8 +220,9 @@ class MavsdkDriver:
             self._operator_saw_other = False
             if self._ctx is not None:
                 self._operator_since_s = self._ctx.clock.now_s()
-                self._ctx.event("Relay: operator changed mode, MAVSDK guidance paused",
-                                mav.MAV_SEVERITY_NOTICE)
+                self._ctx.event(
+                    "Relay: operator changed mode, MAVSDK guidance paused", mav.MAV_SEVERITY_NOTICE
+                )
 
     async def stop(self) -> None:
         if self._stopped.is_set():
@@ -288,8 +289,10 @@ class MavsdkDriver:
         self._telemetry.subscribe_flight_mode(lambda m, _u: hop(self._on_flight_mode, m))
         self._telemetry.subscribe_armed(lambda a, _u: hop(self._on_armed, a))
         what = f"{system.autopilot_type().name} {system.vehicle_type().name}"
-        ctx.event(f"Relay {ctx.relay_sysid}: MAVSDK sees a {what}, guidance by MAVSDK offboard",
-                  mav.MAV_SEVERITY_INFO)
+        ctx.event(
+            f"Relay {ctx.relay_sysid}: MAVSDK sees a {what}, guidance by MAVSDK offboard",
+            mav.MAV_SEVERITY_INFO,
+        )
 
     # --- streaming --------------------------------------------------------------------------------------
     def _target(self, now_s: float) -> Target | None:
@@ -373,8 +376,10 @@ class MavsdkDriver:
                 if not self._in_offboard() and self._flight_mode != FlightMode.UNKNOWN:
                     self._stats.mode_lost += 1
                     self._set_engaged(False, "")
-                    ctx.event(f"Relay {ctx.relay_sysid} left OFFBOARD ({self._flight_mode.name})",
-                              mav.MAV_SEVERITY_WARNING)
+                    ctx.event(
+                        f"Relay {ctx.relay_sysid} left OFFBOARD ({self._flight_mode.name})",
+                        mav.MAV_SEVERITY_WARNING,
+                    )
                     if not s.reengage:
                         self._operator = True
                     continue
