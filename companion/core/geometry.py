@@ -54,10 +54,12 @@ def _x_minus_sin(x: FloatArray) -> FloatArray:
 
 
 def lens_partial(d: FloatArray, r1: FloatArray, r2: FloatArray) -> FloatArray:
-    """Lens area (m^2) for strictly partial overlap ``|r1 - r2| < d < r1 + r2`` (arrays of one shape).
+    """Lens area (m^2) of two disks without the case analysis of :func:`circle_intersection_area`.
 
-    The kernel of :func:`circle_intersection_area` without its case analysis, for callers that have
-    already selected partially overlapping pairs (the planner's hot path).
+    Exact for partial overlap ``|r1 - r2| < d < r1 + r2``. The factors below are clipped at 0, so for any
+    d > 0 it is also the continuous extension: 0 when disjoint, ``pi min(r1, r2)^2`` when one disk holds
+    the other (up to one rounding). Only ``d = 0`` with equal radii is out of its domain. For callers that
+    have already selected their pairs (the planner's hot path, quadrature nodes).
 
     The triangle (centre a, centre b, a chord end) has sides d, ra, rb; its angle at a is the half-angle
     theta_a of a's circular segment. The tangent half-angle formula with the factors
@@ -67,14 +69,24 @@ def lens_partial(d: FloatArray, r1: FloatArray, r2: FloatArray) -> FloatArray:
     """
     ra, rb = np.maximum(r1, r2), np.minimum(r1, r2)  # fixed order: bitwise symmetric in (r1, r2)
     diff = ra - rb  # exact when the radii are close, so a small d survives in p2 and p3
-    s1 = np.sqrt(ra + rb - d)
-    s2 = np.sqrt(d - diff)
+    s1 = np.sqrt(np.maximum(ra + rb - d, 0.0))
+    s2 = np.sqrt(np.maximum(d - diff, 0.0))
     s3 = np.sqrt(d + diff)
     s4 = np.sqrt(d + ra + rb)
     theta_a = 2.0 * np.arctan2(s1 * s2, s4 * s3)
     theta_b = 2.0 * np.arctan2(s1 * s3, s4 * s2)
     area: FloatArray = 0.5 * (ra * ra * _x_minus_sin(2.0 * theta_a) + rb * rb * _x_minus_sin(2.0 * theta_b))
     return area
+
+
+def chord_partial(d: FloatArray, r1: FloatArray, r2: FloatArray) -> FloatArray:
+    """Common-chord length (m) without case analysis; 0 when the circles do not cross. Needs d > 0."""
+    diff = np.abs(r1 - r2)
+    k = np.sqrt(np.maximum(r1 + r2 - d, 0.0) * (d + r1 + r2)) * np.sqrt(
+        np.maximum(d - diff, 0.0) * (d + diff)
+    )
+    out: FloatArray = k / d
+    return out
 
 
 def circle_intersection_area(d_m: ArrayLike, r1_m: ArrayLike, r2_m: ArrayLike) -> FloatArray:
@@ -103,9 +115,7 @@ def circle_chord_length(d_m: ArrayLike, r1_m: ArrayLike, r2_m: ArrayLike) -> Flo
     out = np.zeros(d.shape)
     part = (d > np.abs(r1 - r2)) & (d < r1 + r2)
     if np.any(part):
-        dd, a, b = d[part], r1[part], r2[part]
-        diff = np.abs(a - b)
-        out[part] = np.sqrt((a + b - dd) * (dd + a + b)) * np.sqrt(dd + diff) * np.sqrt(dd - diff) / dd
+        out[part] = chord_partial(d[part], r1[part], r2[part])
     return out.reshape(shape)
 
 

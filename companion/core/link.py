@@ -31,12 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.distance import cdist
 
-from companion.core.geometry import (
-    broadcast_flat,
-    circle_chord_length,
-    circle_intersection_area,
-    lens_partial,
-)
+from companion.core.geometry import broadcast_flat, chord_partial, lens_partial
 from companion.errors import ParameterError
 
 FloatArray = NDArray[np.float64]
@@ -88,17 +83,20 @@ def relay_link_probability(d_m: ArrayLike, range_m: ArrayLike, r_m: ArrayLike) -
     r = np.asarray(r_m, dtype=np.float64)
     _check_nonneg("range_m", big)  # validated before broadcasting: the hot path passes (M, N) distances
     _check_nonneg("r_m", r)
+    return _relay_link(d, big, r)
+
+
+def _relay_link(d: FloatArray, big: FloatArray, r: FloatArray) -> FloatArray:
+    """:func:`relay_link_probability` without input validation."""
     shape = np.broadcast_shapes(d.shape, big.shape, r.shape)
     out = np.asarray(d + r <= big, dtype=np.float64).reshape(shape)
     frac = (d + r > big) & (d < big + r) & (r > 0.0)
     if np.any(frac):
         frac = np.broadcast_to(frac, shape)
         df, bf, rf = (np.broadcast_to(a, shape)[frac] for a in (d, big, r))
-        # d + r > R excludes "uncertainty disk inside the range disk"; the range disk inside the
-        # uncertainty disk (possible only when r > R) is the other containment case.
-        inside = df <= rf - bf
-        area = lens_partial(df, bf, rf) if not np.any(inside) else circle_intersection_area(df, bf, rf)
-        out[frac] = np.clip(area / (math.pi * rf * rf), 0.0, 1.0)
+        # d + r > R > 0 here, and the clipped kernel also covers the range disk inside the uncertainty
+        # disk (r > R), so no further case analysis is needed.
+        out[frac] = np.clip(lens_partial(df, bf, rf) / (math.pi * rf * rf), 0.0, 1.0)
     return out
 
 
@@ -117,12 +115,13 @@ def _integrate_pieces(
     partial-overlap lens form.
     """
     length = np.maximum(x1 - x0, 0.0)
-    x = x0[:, None] + length[:, None] * _HALF_ONE_MINUS_COS  # (K, n) nodes, strictly inside the piece
-    w = circle_chord_length(x, big[:, None], ra[:, None]) / (math.pi * ra * ra)[:, None]
+    x = x0[:, None] + length[:, None] * _HALF_ONE_MINUS_COS  # (K, n) nodes inside the piece, x > 0
+    # Clipped kernels: a node rounded onto (or just past) a piece end gets the exact limiting value.
+    w = chord_partial(x, big[:, None], ra[:, None]) / (math.pi * ra * ra)[:, None]
     if inner:
         g = (x / rb[:, None]) ** 2
-    else:
-        g = circle_intersection_area(d[:, None], x, rb[:, None]) / (math.pi * rb * rb)[:, None]
+    else:  # here d > 0: this piece is empty when d = 0 (then |d - r_b| = d + r_b)
+        g = lens_partial(d[:, None], x, rb[:, None]) / (math.pi * rb * rb)[:, None]
     out: FloatArray = length * ((w * g) @ _HALF_SIN_W)
     return out
 
@@ -131,7 +130,7 @@ def _tracker_fractional(d: FloatArray, big: FloatArray, ra: FloatArray, rb: Floa
     """Tracker-tracker probability for 1-D arrays with ra >= rb > 0 and a fractional outcome."""
     s0, s1 = np.abs(big - ra), big + ra  # support of w_a
     g0, g1 = np.abs(d - rb), d + rb  # G_b = 0 (or x^2/rb^2) below g0, 1 above g1
-    p = relay_link_probability(np.maximum(g1, s0), big, ra)  # the part where G_b = 1
+    p = _relay_link(np.maximum(g1, s0), big, ra)  # the part where G_b = 1
     lo, hi = np.maximum(s0, g0), np.minimum(s1, g1)
     sel = hi > lo
     if np.any(sel):
@@ -162,7 +161,7 @@ def tracker_link_probability(
     out = (d + ra + rb <= big).astype(np.float64)
     one_sided = (rb == 0.0) & (ra > 0.0)
     if np.any(one_sided):
-        out[one_sided] = relay_link_probability(d[one_sided], big[one_sided], ra[one_sided])
+        out[one_sided] = _relay_link(d[one_sided], big[one_sided], ra[one_sided])
     frac = (rb > 0.0) & (d + ra + rb > big) & (d < big + ra + rb)
     if np.any(frac):
         out[frac] = _tracker_fractional(d[frac], big[frac], ra[frac], rb[frac])
