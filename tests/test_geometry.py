@@ -12,8 +12,10 @@ from hypothesis import strategies as st
 from scipy.integrate import quad
 
 from companion.core.geometry import (
+    chord_partial,
     circle_chord_length,
     circle_intersection_area,
+    lens_partial,
     sec_3,
     sec_batch,
     sec_radius_3,
@@ -89,6 +91,16 @@ def test_chord_is_minus_derivative_of_area(r1: float, r2: float) -> None:
         assert float(circle_intersection_area(d, r1, r2)) == pytest.approx(integral, rel=1e-9)
     assert float(circle_chord_length(hi, r1, r2)) == 0.0
     assert float(circle_chord_length(lo, r1, r2)) == 0.0
+
+
+@given(pos_radius, pos_radius, st.floats(min_value=1e-3, max_value=3e6, allow_nan=False))
+def test_clipped_kernels_extend_the_exact_functions(r1: float, r2: float, d: float) -> None:
+    """For d > 0 the case-free kernels equal the case-analysed functions, containment and disjoint too."""
+    one = np.array([1.0])
+    a = float(lens_partial(d * one, r1 * one, r2 * one)[0])
+    assert a == pytest.approx(float(circle_intersection_area(d, r1, r2)), rel=1e-12, abs=1e-12 * r1 * r2)
+    c = float(chord_partial(d * one, r1 * one, r2 * one)[0])
+    assert c == pytest.approx(float(circle_chord_length(d, r1, r2)), rel=1e-12, abs=1e-9 * (r1 + r2))
 
 
 def _brute_sec_radius(p: np.ndarray) -> float:
