@@ -52,6 +52,7 @@ from mavsdk.plugins.action import Action
 from mavsdk.plugins.offboard import Offboard, OffboardResult, PositionGlobalYaw
 from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
+from companion.errors import EndpointError
 from companion.mavlink.base import Address, EndpointSpec, EndpointStats, Sink, SinkGuard
 from companion.mavlink.dialect import mavlink as mav
 from companion.service.guidance import PlannedPath, Target, target_on_path
@@ -188,15 +189,22 @@ class MavsdkDriver:
         route_mavsdk_logs()
         o = self.options
         sysid = o.system_id if o.system_id is not None else ctx.relay_sysid
-        self._sdk = Mavsdk(Configuration.create_manual(sysid, o.component_id, True))
-        if o.bridge == "raw":
-            self._sdk.add_any_connection_with_handle("raw://")
-            self._bridge = MavsdkBridge(self._sdk)
-            await ctx.attach(self._bridge)  # the service's attach opens an Endpoint as well as a URL
-        else:
-            port = _free_udp_port()
-            self._bridge = await ctx.attach(f"udpin:127.0.0.1:{port}")
-            self._sdk.add_any_connection_with_handle(f"udpout://127.0.0.1:{port}")
+        self._sdk = sdk = Mavsdk(Configuration.create_manual(sysid, o.component_id, True))
+        try:
+            if o.bridge == "raw":
+                sdk.add_any_connection_with_handle("raw://")
+                self._bridge = MavsdkBridge(sdk)
+                await ctx.attach(self._bridge)  # the service's attach opens an Endpoint as well as a URL
+            else:
+                port = _free_udp_port()
+                self._bridge = await ctx.attach(f"udpin:127.0.0.1:{port}")
+                sdk.add_any_connection_with_handle(f"udpout://127.0.0.1:{port}")
+        except BaseException as exc:
+            self._sdk = None
+            sdk.destroy()
+            if isinstance(exc, OSError):  # MAVSDK's ConnectionError: the bridge could not be opened
+                raise EndpointError(f"MAVSDK {o.bridge} bridge: {exc}") from exc
+            raise
         self._stats.guidance = "setpoint"
         self._stats.mode = "OFFBOARD"
         ctx.spawn(self._engage_loop(), "relay-mavsdk-engage")
