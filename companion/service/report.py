@@ -246,7 +246,8 @@ def write_report(report: Mapping[str, Any], path: str | Path) -> Path:
 
 
 def save_plots(recorder: Recorder, truth: Truth | None, stem: str | Path, *, title: str = "") -> list[str]:
-    """Trajectory plot (truth when known, else the service's estimates) and a connectivity timeline."""
+    """Trajectory plot (true paths when known - lines, end points as dots - with the service's tracker
+    estimates as crosses) and a connectivity timeline (planner probability, estimated connected flag)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -256,23 +257,27 @@ def save_plots(recorder: Recorder, truth: Truth | None, stem: str | Path, *, tit
     stem.parent.mkdir(parents=True, exist_ok=True)
     out = []
     fig, ax = plt.subplots(figsize=(7, 7))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    color: dict[str, str] = {}
+
+    def col(vid: Any) -> str:
+        return color.setdefault(str(vid), colors[len(color) % len(colors)])
+
     if truth is not None and truth.t_s.size:
         for sysid, xy in sorted(truth.pos_m.items()):
             role = truth.roles.get(sysid, "?")
-            style = {"relay": "k-", "tracker": "-", "target": ":"}.get(role, "-")
-            ax.plot(
-                xy[:, 0] / 1e3,
-                xy[:, 1] / 1e3,
-                style,
-                lw=1.5 if role == "relay" else 1,
-                label=f"{role} {sysid} (truth)",
-            )
+            c = "k" if role == "relay" else "0.6" if role == "target" else col(sysid)
+            style = ":" if role == "target" else "-"
+            ax.plot(xy[:, 0] / 1e3, xy[:, 1] / 1e3, style, color=c, lw=1.6 if role == "relay" else 1.0,
+                    label=f"{role} {sysid}" if role != "target" else None)  # fmt: skip
+            ax.plot(xy[-1, 0] / 1e3, xy[-1, 1] / 1e3, "o", color=c, ms=4)
     est: dict[Any, list[tuple[float, float]]] = {}
     for _, vid, x, y in recorder.estimates.rows:
         est.setdefault(vid, []).append((x, y))
-    for vid, pts in est.items():
+    for k, (vid, pts) in enumerate(est.items()):
         a = np.array(pts)
-        ax.plot(a[::5, 0] / 1e3, a[::5, 1] / 1e3, ".", ms=2, label=f"tracker {vid} (estimate)")
+        ax.plot(a[::5, 0] / 1e3, a[::5, 1] / 1e3, "+", color=col(vid), ms=3, alpha=0.5,
+                label="service estimates (+)" if k == 0 else None)  # fmt: skip
     rows = recorder.samples.rows
     if rows and (truth is None or not truth.with_role("relay")):
         a = np.array([(r[1], r[2]) for r in rows], dtype=float)
