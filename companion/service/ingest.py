@@ -49,7 +49,9 @@ _ACK = mav.MAVLINK_MSG_ID_COMMAND_ACK
 _MACK = mav.MAVLINK_MSG_ID_MISSION_ACK
 _TEXT = mav.MAVLINK_MSG_ID_STATUSTEXT
 _VFR = mav.MAVLINK_MSG_ID_VFR_HUD
-_STAMPED = {mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_SYSTEM_TIME}
+# stamps watched besides GLOBAL_POSITION_INT (reboots, time going backwards); not ATTITUDE: at 10 Hz it is
+# 40 % of an autopilot's stream and adds nothing to what SYSTEM_TIME and positions tell
+_STAMPED = {mav.MAVLINK_MSG_ID_SYSTEM_TIME}
 _OPERATOR = {mav.MAVLINK_MSG_ID_SET_MODE, mav.MAVLINK_MSG_ID_COMMAND_LONG, mav.MAVLINK_MSG_ID_COMMAND_INT}
 _MODE_COMMANDS = {
     mav.MAV_CMD_DO_SET_MODE,

@@ -85,7 +85,7 @@ class DriverStats:
     mode_lost: int = 0
     speed_commands: int = 0
     acks: Counter[str] = field(default_factory=Counter)
-    latencies_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
+    latencies_s: deque[float] = field(default_factory=lambda: deque(maxlen=20_000))  # bounded: the last 20k
 
     def as_dict(self) -> dict[str, Any]:
         return {

@@ -1,0 +1,235 @@
+"""``companion bench ingest``: how much MAVLink the live service ingests on one core while it plans, how fast
+a relay position becomes a setpoint, and whether memory stays flat over a long accelerated run.
+
+Throughput and latency: the real service (``Service``: udpin endpoint, codecs, router, fleet, timebase,
+estimator, planner every 2 s of vehicle time, relay driver) in this process, fed by a load generator in
+another process (:mod:`companion.service.loadgen`: a fleet's realistic telemetry mix, one message per
+datagram) at increasing speed-ups. Per step: messages received per wall second and per CPU second of the
+service process (the one-core figure), loss, plans made, and the latency from a relay GLOBAL_POSITION_INT
+entering the service to the setpoint it triggers leaving it (p50 / p99, wall time, includes a plan when
+one is due). ``ingest_msg_s`` is the best received rate with < 1 % loss.
+
+Memory: ``--memory-duration S`` of vehicle time of the CI profile with its sim vehicles (``--sim``, a child
+process) at ``--memory-speedup``, the service's RSS sampled every wall second; the slope (MB per hour of
+vehicle time, least squares over the second half, once the bounded report buffers - 20,000 samples,
+20,000 latencies - are full) says whether it is flat.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import resource
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from companion.errors import ParameterError
+
+HELP = "service ingest throughput (msg/s on one core while planning), position->setpoint latency, memory"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--vehicles", type=int, default=20, help="vehicles (1 relay + trackers), default 20")
+    p.add_argument("--speedups", default="10,20,40,60", help="load steps as vehicle speed-ups (comma list)")
+    p.add_argument("--window", type=float, default=8.0, help="wall seconds per step")
+    p.add_argument("--position-hz", type=float, default=5.0, help="GLOBAL_POSITION_INT rate per vehicle")
+    p.add_argument("--algorithm", default="hybrid", help="planner running meanwhile (default hybrid)")
+    p.add_argument("--memory-duration", type=float, default=24 * 3600.0, help="vehicle seconds (0 = skip)")
+    p.add_argument("--memory-speedup", type=float, default=200.0)
+    p.add_argument("--json", metavar="OUT", default="out/bench_ingest.json", help="where to save the results")
+
+
+def _profile(n: int, algorithm: str) -> Any:
+    from companion.profiles import parse_profile
+
+    vehicles = [{"sysid": 1, "role": "relay"}] + [{"sysid": i, "role": "tracker"} for i in range(2, n + 1)]
+    return parse_profile(
+        {
+            "name": "bench_ingest",
+            "origin": {"lat_deg": 47.397742, "lon_deg": 8.545594, "alt_m": 0.0},
+            "radio": {"range_km": 100.0, "mode": "multi"},
+            "planner": {"algorithm": algorithm},
+            "vehicles": vehicles,
+            "estimator": {"stale_after_s": 30.0},
+        }
+    )
+
+
+async def _step(
+    n: int, speedup: float, window_s: float, position_hz: float, algorithm: str
+) -> dict[str, Any]:
+    from companion.mavlink.base import parse_endpoint  # noqa: F401  (import cost outside the window)
+    from companion.service.loadgen import per_vehicle_rate_hz, start_sender
+    from companion.service.options import RunOptions
+    from companion.service.service import Service
+
+    svc = Service(
+        RunOptions(
+            profile=_profile(n, algorithm), mavlink=["udpin:127.0.0.1:0"], speedup=speedup, console=False
+        )
+    )
+    run = asyncio.create_task(svc.run())
+    while not svc.started:  # noqa: ASYNC110 - polling state that has no event
+        await asyncio.sleep(0.01)
+    ep = svc.links.of_kind("fleet")[0]
+    port = ep.local_address[1]  # type: ignore[attr-defined]
+    proc, result = start_sender(port, n, speedup, window_s * speedup, position_hz, (47.397742, 8.545594))
+    while svc.ingest.counts["messages_in"] == 0 and proc.is_alive():  # noqa: ASYNC110
+        await asyncio.sleep(0.005)
+    m0, c0, w0 = svc.ingest.counts["messages_in"], time.process_time(), time.perf_counter()
+    plans0, lat0 = svc.mission.counts["plans"], len(svc.driver.stats().latencies_s)
+    while proc.is_alive():  # noqa: ASYNC110 - a child process
+        await asyncio.sleep(0.05)
+    sent, sender_wall = await asyncio.to_thread(result.get, True, 30)
+    await asyncio.sleep(0.3)  # drain the socket
+    m1, c1, w1 = svc.ingest.counts["messages_in"], time.process_time(), time.perf_counter()
+    plans = svc.mission.counts["plans"] - plans0
+    lat = np.array(list(svc.driver.stats().latencies_s)[lat0:]) * 1e3
+    plan_lat = np.array([r[0] for r in svc.recorder.latencies_s.rows[-max(plans, 1) :]]) * 1e3
+    svc.stop()
+    await run
+    received = m1 - m0
+    total = svc.ingest.counts["messages_in"]
+    return {
+        "vehicles": n,
+        "speedup": speedup,
+        "offered_msg_s": per_vehicle_rate_hz(position_hz) * n * speedup,
+        "sent": sent,
+        "received": total,
+        "loss": 1.0 - min(1.0, total / max(sent, 1)),
+        "received_msg_s": received / max(sender_wall, 1e-9),
+        "wall_s": w1 - w0,
+        "cpu_s": c1 - c0,
+        "msg_per_cpu_s": received / max(c1 - c0, 1e-9),
+        "plans": plans,
+        "plan_p99_ms": float(np.percentile(plan_lat, 99)) if plan_lat.size else None,
+        "setpoint_latency_p50_ms": float(np.median(lat)) if lat.size else None,
+        "setpoint_latency_p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
+        "setpoints": int(lat.size),
+        "sender_wall_s": sender_wall,
+    }
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as fh:
+        pages = int(fh.read().split()[1])
+    return pages * resource.getpagesize() / 1e6
+
+
+async def _memory(duration_s: float, speedup: float) -> dict[str, Any]:
+    from companion.profiles import load_profile, resolve_profile_path
+    from companion.service.options import RunOptions
+    from companion.service.service import Service
+
+    svc = Service(
+        RunOptions(
+            profile=load_profile("ci"),
+            profile_path=str(resolve_profile_path("ci")),
+            mavlink=["udpin:127.0.0.1:0"],
+            speedup=speedup,
+            duration_s=duration_s,
+            sim=True,
+            console=False,
+        )
+    )
+    samples: list[tuple[float, float]] = []
+
+    async def sample() -> None:
+        while True:
+            samples.append((svc.clock.now_s(), _rss_mb()))
+            await asyncio.sleep(1.0)
+
+    s = asyncio.create_task(sample())
+    report = await svc.run()
+    s.cancel()
+    a = np.array(samples)
+    keep = a[a[:, 0] >= a[-1, 0] * 0.5] if len(a) > 10 else a  # after the bounded buffers have filled
+    slope = float(np.polyfit(keep[:, 0] / 3600.0, keep[:, 1], 1)[0]) if len(keep) >= 3 else None
+    return {
+        "vehicle_s": report["duration_s"],
+        "wall_s": report["wall_s"],
+        "speedup": speedup,
+        "messages_in": report["messages_in"],
+        "rss_start_mb": float(a[0, 1]),
+        "rss_end_mb": float(a[-1, 1]),
+        "rss_max_mb": float(a[:, 1].max()),
+        "slope_mb_per_vehicle_hour": slope,
+        "samples": [[round(t, 1), round(m, 2)] for t, m in samples[:: max(1, len(samples) // 200)]],
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        speedups = [float(x) for x in args.speedups.split(",") if x.strip()]
+    except ValueError:
+        raise ParameterError(
+            "--speedups", f"expected comma-separated numbers, got {args.speedups!r}"
+        ) from None
+    if args.vehicles < 2 or not speedups or any(k <= 0 for k in speedups):
+        raise ParameterError("--vehicles/--speedups", "need >= 2 vehicles and speed-ups > 0")
+    con = Console()
+    steps = []
+    for k in speedups:
+        st = asyncio.run(_step(args.vehicles, k, args.window, args.position_hz, args.algorithm))
+        steps.append(st)
+        con.print(
+            f"x{k:g}: offered {st['offered_msg_s']:,.0f} msg/s, received {st['received_msg_s']:,.0f}/s "
+            f"({st['msg_per_cpu_s']:,.0f} per CPU s), loss {100 * st['loss']:.2f} %, "
+            f"setpoint p99 {st['setpoint_latency_p99_ms']} ms"
+        )
+    ok = [s for s in steps if s["loss"] < 0.01]
+    out: dict[str, Any] = {
+        "steps": steps,
+        "ingest_msg_s": max((s["received_msg_s"] for s in ok), default=None),
+        "msg_per_cpu_s": max((s["msg_per_cpu_s"] for s in steps), default=None),
+        "setpoint_latency_p99_ms": max((s["setpoint_latency_p99_ms"] or 0.0 for s in ok), default=None),
+    }
+    if args.memory_duration > 0:
+        out["memory"] = asyncio.run(_memory(args.memory_duration, args.memory_speedup))
+    t = Table(title="companion bench ingest")
+    for c in (
+        "speed-up",
+        "offered msg/s",
+        "received msg/s",
+        "msg per CPU s",
+        "loss %",
+        "plans",
+        "setpoint p50 ms",
+        "setpoint p99 ms",
+    ):
+        t.add_column(c, justify="right")
+    for s in steps:
+        t.add_row(
+            f"{s['speedup']:g}",
+            f"{s['offered_msg_s']:,.0f}",
+            f"{s['received_msg_s']:,.0f}",
+            f"{s['msg_per_cpu_s']:,.0f}",
+            f"{100 * s['loss']:.2f}",
+            str(s["plans"]),
+            f"{s['setpoint_latency_p50_ms'] or 0:.2f}",
+            f"{s['setpoint_latency_p99_ms'] or 0:.2f}",
+        )
+    con.print(t)
+    con.print(
+        f"ingest (< 1 % loss): {out['ingest_msg_s'] or 0:,.0f} msg/s; one-core capacity: "
+        f"{out['msg_per_cpu_s'] or 0:,.0f} msg per CPU second; position->setpoint p99 "
+        f"{out['setpoint_latency_p99_ms'] or 0:.2f} ms"
+    )
+    mem = out.get("memory")
+    if mem:
+        con.print(
+            f"memory: {mem['vehicle_s']:.0f} s of vehicle time in {mem['wall_s']:.0f} s: RSS "
+            f"{mem['rss_start_mb']:.1f} -> {mem['rss_end_mb']:.1f} MB (max {mem['rss_max_mb']:.1f}), "
+            f"slope {mem['slope_mb_per_vehicle_hour']:.3f} MB per vehicle hour"
+        )
+    path = Path(args.json)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
+    con.print(f"saved {path}")
+    return 0
