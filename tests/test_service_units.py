@@ -242,3 +242,22 @@ def test_score_truth_uses_the_bench_rules_and_estimator_error_interpolates() -> 
     rec = Recorder()
     rec.sample(1.0, None, {2: (3.0, 4.0)}, None, math.nan, 2.0)
     assert estimator_error(rec, truth)["rmse_m"] == pytest.approx(5.0)
+
+
+# --- console --------------------------------------------------------------------------------------------
+def test_console_renders_every_vehicle_and_the_status_line() -> None:
+    from rich.console import Console
+
+    from companion.service.console import render, summary_line
+
+    fleet = Fleet({1: "relay", 2: "tracker"})
+    fleet.heartbeat(1, mav.MAV_TYPE_FIXED_WING, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 129, 15, 4, 0.0)
+    fleet.heartbeat(2, mav.MAV_TYPE_FIXED_WING, mav.MAV_AUTOPILOT_PX4, 129, 6 << 16, 4, 0.0)
+    fleet.check_stale(100.0)
+    status = {"t_s": 100.0, "speedup": 50.0, "connected": True, "probability": 0.93, "plans": 12,
+              "driver_state": "engaged", "setpoints_sent": 40, "messages_in": 999}  # fmt: skip
+    con = Console(record=True, width=140)
+    con.print(render(fleet, status))
+    text = con.export_text()
+    assert "GUIDED" in text and "OFFBOARD" in text and "stale" in text and "p=0.930" in text
+    assert "engaged" in summary_line(status) and "connected=1" in summary_line(status)
