@@ -323,9 +323,9 @@ def test_sigterm_and_ctrl_c_stop_the_service_cleanly() -> None:
             text=True,
         )
         try:
-            import time
-
-            time.sleep(4.0)  # imports and start-up
+            assert p.stderr is not None
+            line = p.stderr.readline()  # the start-up banner: the service is up, its handlers installed
+            assert line.startswith("companion: running ci at x1: fleet udpin:127.0.0.1:"), line
             p.send_signal(sig)
             out, err = p.communicate(timeout=20)
         finally:

@@ -52,6 +52,7 @@ class RunOptions:
     console: bool = False
     truth: str | None = None
     sim_boot_spread_s: float = 30.0
+    banner: bool = False  # print the start-up line on stderr (the CLI does)
 
 
 def add_profile_flags(p: argparse.ArgumentParser) -> None:
@@ -201,5 +202,6 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
         relay_driver=profile.relay_driver.kind,
         report=getattr(args, "report", None),
         console=not getattr(args, "no_console", False),
+        banner=True,
         truth=getattr(args, "truth", None),
     )

@@ -82,16 +82,43 @@ async def before_run(svc: Service) -> None:
     base = _run_dir(svc)
     truth_path = base / "truth.csv"
     yaml_path = effective_profile_yaml(p, svc.opt.profile_path, base / "sim_profile.yaml")
-    sim = SimProcess(yaml_path, _sim_connect(svc), speedup=svc.opt.speedup, duration_s=svc.opt.duration_s,
-                     truth=truth_path, log_path=base / "sim.log")  # fmt: skip
+    sim = SimProcess(
+        yaml_path,
+        _sim_connect(svc),
+        speedup=svc.opt.speedup,
+        duration_s=svc.opt.duration_s,
+        truth=truth_path,
+        log_path=base / "sim.log",
+    )
     await sim.start()
     svc.sim = sim
     svc.truth_path = str(truth_path)
     await sim.wait_started(svc.sim_started)
     # the sim's vehicles send their first HEARTBEAT at sim time 0: sim time = service time - that moment
     svc.truth_offset_s = -svc.first_vehicle_s
-    log.info("sim: pid %s -> %s at x%g, truth in %s", sim.proc.pid if sim.proc else "-", _sim_connect(svc),
-             svc.opt.speedup, truth_path)  # fmt: skip
+    log.info(
+        "sim: pid %s -> %s at x%g, truth in %s",
+        sim.proc.pid if sim.proc else "-",
+        _sim_connect(svc),
+        svc.opt.speedup,
+        truth_path,
+    )
+
+
+def banner(svc: Service) -> str:
+    """The start-up line: what runs and where to point vehicles and ground stations."""
+    parts = []
+    for lk in svc.links.links:
+        local = getattr(lk.endpoint, "local_address", None)
+        where = lk.endpoint.spec.url
+        if local is not None and lk.endpoint.spec.kind in ("udpin", "tcpin"):
+            where = f"{lk.endpoint.spec.kind}:{local[0]}:{local[1]}"
+        parts.append(f"{lk.kind} {where}")
+    sim = " with sim vehicles" if svc.sim is not None else ""
+    return (
+        f"companion: running {svc.profile.name}{sim} at x{svc.clock.speedup:g}: {', '.join(parts)} "
+        "(Ctrl-C to stop)"
+    )
 
 
 def _run_dir(svc: Service) -> Path:

@@ -28,6 +28,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import signal
+import sys
 import time
 from collections import Counter
 from collections.abc import Coroutine
@@ -55,7 +56,7 @@ from companion.service.options import RunOptions
 from companion.service.relay_driver import DriverContext, DriverSettings, RelayDriver, make_driver
 from companion.service.replay_geo import FastLocalFrame
 from companion.service.report import Recorder
-from companion.service.telemetry import estimate_payloads, network_payload
+from companion.service.telemetry import estimate_payloads, network_payload, vehicle_state_payload
 from companion.service.timebase import VehicleTimebase
 
 log = logging.getLogger("companion.service")
@@ -200,7 +201,7 @@ class Service:
         elif ev.kind == "reboot":
             self.mission.reset_vehicle(v.sysid)
             self.announcer.event(f"{label} rebooted: estimate re-initialised", mav.MAV_SEVERITY_WARNING)
-        self.bus.publish(f"vehicle/{v.sysid}/state", self._vehicle_state(v), retain=True)
+        self.bus.publish(f"vehicle/{v.sysid}/state", vehicle_state_payload(v), retain=True)
 
     def _on_fix(self, v: FleetVehicle, fix: Fix, t_in: float) -> None:
         if v.role == "tracker":
@@ -244,10 +245,18 @@ class Service:
 
     # --- periodic tasks ---------------------------------------------------------------------------------
     async def _every(self, period_s: float, fn: Any) -> None:
-        """Call ``fn(now)`` on a fixed grid of service time (missed slots skipped)."""
+        """Call ``fn(now)`` on a fixed grid of service time (missed slots skipped). A failing call is logged
+        (once per function) and counted in ``task_errors``: one bad tick must not stop the flight loop."""
         t = self.clock.now_s()
+        logged = False
         while True:
-            fn(self.clock.now_s())
+            try:
+                fn(self.clock.now_s())
+            except Exception:
+                self.counts["task_errors"] += 1
+                if not logged:
+                    logged = True
+                    log.exception("periodic task %s failed (counted in task_errors from now on)", fn)
             t += period_s
             now = self.clock.now_s()
             if now > t + period_s:
@@ -323,19 +332,6 @@ class Service:
             "vehicles": len(self.fleet),
         }
 
-    @staticmethod
-    def _vehicle_state(v: FleetVehicle) -> dict[str, Any]:
-        return {
-            "sysid": v.sysid,
-            "role": v.role,
-            "autopilot": v.family,
-            "mav_type": v.vehicle_class,
-            "mode": v.mode_name(),
-            "armed": v.armed,
-            "stale": v.stale,
-            "boots": v.boots,
-        }
-
     # --- run --------------------------------------------------------------------------------------------
     def _driver_context(self) -> DriverContext:
         rd = self.profile.relay_driver
@@ -407,6 +403,8 @@ class Service:
             await runtime.before_run(self)
             self.t0_s = self.clock.now_s()
             self.started = True
+            if self.opt.banner:
+                print(runtime.banner(self), file=sys.stderr, flush=True)
             try:
                 async with asyncio.TaskGroup() as tg:
                     self._tg = tg

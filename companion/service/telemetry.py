@@ -8,8 +8,22 @@ from typing import Any
 import numpy as np
 
 from companion.core.frames import LocalFrame
-from companion.service.fleet import Fleet
+from companion.service.fleet import Fleet, FleetVehicle
 from companion.service.mission import Mission, NetworkState
+
+
+def vehicle_state_payload(v: FleetVehicle) -> dict[str, Any]:
+    """The retained ``vehicle/<sysid>/state`` payload."""
+    return {
+        "sysid": v.sysid,
+        "role": v.role,
+        "autopilot": v.family,
+        "mav_type": v.vehicle_class,
+        "mode": v.mode_name(),
+        "armed": v.armed,
+        "stale": v.stale,
+        "boots": v.boots,
+    }
 
 
 def network_payload(net: NetworkState, mission: Mission) -> dict[str, Any]:
