@@ -10,12 +10,14 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pymavlink import mavutil
 from service_support import free_udp_port, options
 
 from companion.bench.relay import BenchSettings, RunSpec, Task, run_task
 from companion.mavlink.dialect import mavlink as mav
+from companion.service.report import load_truth
 from companion.service.service import Service
 
 SCENARIO_1 = [f"--set=vehicles.{k}.motion.scenario=1" for k in (1, 2, 3)]
@@ -59,6 +61,9 @@ async def test_live_run_scores_what_the_offline_bench_scores(tmp_path: Path) -> 
     assert live["setpoints_sent"] > duration * 2.0  # streamed above 2 Hz of vehicle time
     assert live["plans"] >= duration / 2.0 * 0.95
     assert json.loads(report.read_text())["ratio"] == live["ratio"]
+    truth = load_truth(live["files"]["truth"])
+    relay = truth.pos_m[1]
+    assert np.hypot(*(relay[-1] - relay[0])) > 10_000.0  # it flew the plans (a loitering relay stays put)
     plot = Path(live["files"]["plots"][0])
     assert plot.name.endswith("_trajectory.png") and plot.stat().st_size > 10_000  # noqa: ASYNC240
 
