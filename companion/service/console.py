@@ -20,6 +20,8 @@ from rich.text import Text
 from companion.service.fleet import Fleet
 
 StatusFn = Callable[[], dict[str, Any]]
+_SHORT = {"ardupilot": "AP", "px4": "PX4", "generic": "MAV", "fixed_wing": "FW", "multirotor": "MC",
+          "ground": "GND", "other": "?"}  # fmt: skip
 
 
 def _age(now: float, t: float) -> str:
@@ -29,21 +31,21 @@ def _age(now: float, t: float) -> str:
 def render(fleet: Fleet, status: dict[str, Any]) -> Group:
     now = float(status.get("t_s", 0.0))
     t = Table(expand=False, pad_edge=False)
-    for col in ("sysid", "role", "autopilot", "type", "mode", "armed", "last msg", "position (km)", "state"):
-        t.add_column(col)
+    for col in ("sys", "role", "vehicle", "mode", "arm", "last msg", "east km", "north km", "state"):
+        t.add_column(col, no_wrap=True)
     for v in sorted(fleet, key=lambda v: v.sysid):
         fix = v.fix
-        pos = f"{fix.x_m / 1e3:8.2f} {fix.y_m / 1e3:8.2f}" if fix is not None else "-"
+        east, north = (f"{fix.x_m / 1e3:.2f}", f"{fix.y_m / 1e3:.2f}") if fix is not None else ("-", "-")
         state = "[red]stale[/red]" if v.stale else "[green]live[/green]"
         t.add_row(
             str(v.sysid),
             v.role,
-            v.family,
-            v.vehicle_class,
+            f"{_SHORT.get(v.family, v.family)}-{_SHORT.get(v.vehicle_class, v.vehicle_class)}",
             v.mode_name(),
             "yes" if v.armed else "no",
             _age(now, v.last_msg_s),
-            pos,
+            east,
+            north,
             state,
         )
     prob = status.get("probability")
