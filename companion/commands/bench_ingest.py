@@ -40,8 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--window", type=float, default=8.0, help="wall seconds per step")
     p.add_argument("--position-hz", type=float, default=5.0, help="GLOBAL_POSITION_INT rate per vehicle")
     p.add_argument("--algorithm", default="hybrid", help="planner running meanwhile (default hybrid)")
-    p.add_argument("--memory-duration", type=float, default=24 * 3600.0, help="vehicle seconds (0 = skip)")
-    p.add_argument("--memory-speedup", type=float, default=200.0)
+    p.add_argument("--memory-duration", type=float, default=12 * 3600.0, help="vehicle seconds (0 = skip)")
+    p.add_argument("--memory-speedup", type=float, default=100.0)
     p.add_argument("--json", metavar="OUT", default="out/bench_ingest.json", help="where to save the results")
 
 
@@ -165,6 +165,9 @@ async def _memory(duration_s: float, speedup: float) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
+    import logging
+
+    logging.getLogger("companion").setLevel(logging.ERROR)  # overload events are counted, not printed
     try:
         speedups = [float(x) for x in args.speedups.split(",") if x.strip()]
     except ValueError:

@@ -62,6 +62,10 @@ from companion.service.timebase import VehicleTimebase
 log = logging.getLogger("companion.service")
 
 TIMEBASE_MIN_WALL_S = 10.0
+#: Vehicle-time timeouts get a floor of wall time (as the ACK timeouts do): at a large speed-up one vehicle
+#: second is a few ms of wall time, shorter than an ordinary scheduling hiccup, so a vehicle would flap
+#: stale / back and the timebase would re-synchronise on every stall.
+TIMEOUT_MIN_WALL_S = 0.25
 
 
 class _Stop(Exception):
@@ -93,8 +97,12 @@ class Service:
         window = max(s.timebase_window_s, TIMEBASE_MIN_WALL_S * options.speedup)
         self.fleet = Fleet(
             {v.sysid: v.role for v in p.vehicles},
-            stale_after_s=p.estimator.stale_after_s,
-            timebase=lambda: VehicleTimebase(window_s=window, reboot_backstep_s=s.reboot_backstep_s),
+            stale_after_s=max(p.estimator.stale_after_s, TIMEOUT_MIN_WALL_S * options.speedup),
+            timebase=lambda: VehicleTimebase(
+                window_s=window,
+                reboot_backstep_s=s.reboot_backstep_s,
+                resync_s=max(5.0, TIMEOUT_MIN_WALL_S * options.speedup),
+            ),
         )
         self.acks = CommandTracker(self.links.send, options.speedup)
         self.announcer = Announcer(
