@@ -11,8 +11,8 @@ one is due). ``ingest_msg_s`` is the best received rate with < 1 % loss.
 
 Memory: ``--memory-duration S`` of vehicle time of the CI profile with its sim vehicles (``--sim``, a child
 process) at ``--memory-speedup``, the service's RSS sampled every wall second; the slope (MB per hour of
-vehicle time, least squares over the second half, once the bounded report buffers - 20,000 samples,
-20,000 latencies - are full) says whether it is flat.
+vehicle time, least squares over the last quarter, once the bounded report buffers - 20,000 samples,
+80,000 estimate rows, 20,000 latencies - are full: about 17 h of vehicle time) says whether it is flat.
 """
 
 from __future__ import annotations
@@ -40,8 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--window", type=float, default=8.0, help="wall seconds per step")
     p.add_argument("--position-hz", type=float, default=5.0, help="GLOBAL_POSITION_INT rate per vehicle")
     p.add_argument("--algorithm", default="hybrid", help="planner running meanwhile (default hybrid)")
-    p.add_argument("--memory-duration", type=float, default=12 * 3600.0, help="vehicle seconds (0 = skip)")
-    p.add_argument("--memory-speedup", type=float, default=100.0)
+    p.add_argument("--memory-duration", type=float, default=24 * 3600.0, help="vehicle seconds (0 = skip)")
+    p.add_argument("--memory-speedup", type=float, default=200.0)
     p.add_argument("--json", metavar="OUT", default="out/bench_ingest.json", help="where to save the results")
 
 
@@ -149,7 +149,7 @@ async def _memory(duration_s: float, speedup: float) -> dict[str, Any]:
     report = await svc.run()
     s.cancel()
     a = np.array(samples)
-    keep = a[a[:, 0] >= a[-1, 0] * 0.5] if len(a) > 10 else a  # after the bounded buffers have filled
+    keep = a[a[:, 0] >= a[-1, 0] * 0.75] if len(a) > 10 else a  # the last quarter: buffers have filled
     slope = float(np.polyfit(keep[:, 0] / 3600.0, keep[:, 1], 1)[0]) if len(keep) >= 3 else None
     return {
         "vehicle_s": report["duration_s"],
@@ -160,6 +160,7 @@ async def _memory(duration_s: float, speedup: float) -> dict[str, Any]:
         "rss_end_mb": float(a[-1, 1]),
         "rss_max_mb": float(a[:, 1].max()),
         "slope_mb_per_vehicle_hour": slope,
+        "rss_growth_last_quarter_mb": float(keep[-1, 1] - keep[0, 1]),
         "samples": [[round(t, 1), round(m, 2)] for t, m in samples[:: max(1, len(samples) // 200)]],
     }
 
@@ -229,7 +230,8 @@ def run(args: argparse.Namespace) -> int:
         con.print(
             f"memory: {mem['vehicle_s']:.0f} s of vehicle time in {mem['wall_s']:.0f} s: RSS "
             f"{mem['rss_start_mb']:.1f} -> {mem['rss_end_mb']:.1f} MB (max {mem['rss_max_mb']:.1f}), "
-            f"slope {mem['slope_mb_per_vehicle_hour']:.3f} MB per vehicle hour"
+            f"last quarter: {mem['rss_growth_last_quarter_mb']:+.2f} MB, "
+            f"{mem['slope_mb_per_vehicle_hour']:.3f} MB per vehicle hour"
         )
     path = Path(args.json)
     path.parent.mkdir(parents=True, exist_ok=True)
