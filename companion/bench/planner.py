@@ -11,8 +11,7 @@ links sit near the range boundary a realistic share of the time; that share is r
 cycles where some relay-tracker or tracker-tracker link of the current view is fractional, i.e. within
 ``r_i + r_j`` of R).
 
-Latency is the wall time of ``RelayEngine.plan`` (prediction + planner), on one core, in milliseconds;
-``cpu_*`` the same from the process's CPU clock, which a busy machine's preemptions do not inflate.
+Latency is the wall time of ``RelayEngine.plan`` (prediction + planner), on one core, in milliseconds.
 """
 
 from __future__ import annotations
@@ -102,7 +101,6 @@ def measure(case: LatencyCase, cycles: int = 600, start_s: float = 2400.0, seed:
     c = tracks.pos_m[:, k0, :].mean(axis=0)
     relay = RelayState(float(c[0]), float(c[1]), 0.0, 30.0)
     lat: list[float] = []
-    cpu: list[float] = []
     near = 0
     for k in range(k0 - warm, k0 + cycles):
         t = float(tracks.t_s[k])
@@ -113,19 +111,16 @@ def measure(case: LatencyCase, cycles: int = 600, start_s: float = 2400.0, seed:
         plan = engine.plan(t, relay)
         if k >= k0:
             lat.append(plan.latency_s)
-            cpu.append(plan.cpu_s)
             view = engine.view(t)
             near += _near_boundary(view.pos_m, view.radius_m, relay, range_m)
         relay = plan.apply(relay, step)
     a = np.asarray(lat) * 1e3
-    c_ms = np.asarray(cpu) * 1e3
     return {
         "n_trackers": case.n_trackers, "mode": case.mode, "algorithm": case.algorithm,
         "horizon_steps": case.horizon_steps, "cycles": len(lat), "range_km": range_m / 1000.0,
         "near_boundary": near / max(1, len(lat)),
         "p50_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()),
         "mean_ms": float(a.mean()),
-        "cpu_p50_ms": float(np.median(c_ms)), "cpu_p99_ms": float(np.percentile(c_ms, 99)),
         "strategic_solves": int(getattr(engine.planner, "solves", 0)),
     }
 

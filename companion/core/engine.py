@@ -97,7 +97,6 @@ class RelayPlan:
         positions_m: (D, 2) planned relay positions (ENU m); ``target_m`` is the first.
         probability: the mode's connection probability at ``t_s + step_s`` with the first control.
         latency_s: wall-clock seconds the planning took (prediction + planner).
-        cpu_s: CPU seconds of this process during the planning (immune to preemption on a busy machine).
         tracker_ids: the trackers planned for, in the estimator's order.
     """
 
@@ -111,7 +110,6 @@ class RelayPlan:
     probability: float
     latency_s: float
     tracker_ids: tuple[Hashable, ...]
-    cpu_s: float = 0.0
 
     @property
     def target_m(self) -> FloatArray:
@@ -194,10 +192,8 @@ class RelayEngine:
     def plan(self, t_s: float, relay: RelayState, ids: Sequence[Hashable] | None = None) -> RelayPlan:
         """Plan from ``relay`` at vehicle time ``t_s`` against the trackers ``ids`` (default: all known)."""
         t0 = time.perf_counter()
-        c0 = time.process_time()
         view = self.view(t_s, ids)
         d = self.planner.plan(view, relay)
-        cpu = time.process_time() - c0
         latency = time.perf_counter() - t0
         self.last_plan_s = float(t_s)
         self.plans += 1
@@ -213,5 +209,4 @@ class RelayEngine:
             probability=d.probability,
             latency_s=latency,
             tracker_ids=view.ids,
-            cpu_s=cpu,
         )

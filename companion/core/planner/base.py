@@ -77,7 +77,8 @@ class TrackerView:
             a = getattr(self, name)
             if a.shape != shape:
                 raise ParameterError(f"trackers.{name}", f"expected shape {shape}, got {a.shape}")
-            if not np.all(np.isfinite(a)):
+            # one reduction: NaN and +-inf propagate through a sum (checked on every planning cycle)
+            if not math.isfinite(float(a.sum())):
                 raise ParameterError(f"trackers.{name}", "must be finite")
 
     @property
@@ -103,7 +104,14 @@ class LookaheadSettings:
         discount: per coarse step.
         shaping: weight of the margin itself (per range) in the reward, guides the relay when nothing is
             feasible within reach.
+        robust_weight: multi-hop only: weight, beside the network's own margin, of the single-hop (star)
+            margin in the shaping term and the tactical tie-break. A relay within range of every tracker
+            keeps the network whatever tracker-tracker link breaks next, so where the network's margin is
+            flat (trackers connected on their own) the relay drifts toward the trackers' SEC centre
+            instead of idling next to one tracker.
         recompute_s: re-solve at least this often even if no estimate changed, s.
+        min_resolve_s: re-solve at most this often when estimates change (trackers whose refreshes are
+            not simultaneous would otherwise trigger one solve each), s.
     """
 
     lookahead_s: float = 600.0
@@ -113,14 +121,16 @@ class LookaheadSettings:
     margin_rate_mps: float = 5.0
     discount: float = 0.95
     shaping: float = 0.05
+    robust_weight: float = 0.25
     recompute_s: float = 30.0
+    min_resolve_s: float = 10.0
 
     def __post_init__(self) -> None:
-        for name in ("lookahead_s", "coarse_step_s", "cell_m", "margin0_m", "recompute_s"):
+        for name in ("lookahead_s", "coarse_step_s", "cell_m", "margin0_m", "recompute_s", "min_resolve_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ParameterError(f"lookahead.{name}", f"must be finite and > 0, got {v!r}")
-        for name in ("margin_rate_mps", "shaping"):
+        for name in ("margin_rate_mps", "shaping", "robust_weight"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ParameterError(f"lookahead.{name}", f"must be finite and >= 0, got {v!r}")

@@ -1,33 +1,50 @@
 """``lookahead``: a two-level planner that looks minutes ahead on the estimator's predictions.
 
-Strategic level (:mod:`companion.core.planner.strategic`), re-solved whenever an estimate changes (the
-view's ``version``) or every ``recompute_s``: a backward dynamic programme over a coarse space-time grid
-(30 s x 600 m, 10 minutes ahead by default) whose value ``V(t, x)`` is the discounted expected connected
-time from being at x at time t, when the trackers fly on at their estimated velocities with an
-uncertainty growing with lead time. It pre-positions the relay where the network will need it minutes
-later (for instance between two groups of trackers that are drifting apart, before their own link
-breaks) instead of reacting once it is broken.
+Strategic level (:mod:`companion.core.planner.strategic`), refreshed when an estimate changes (the view's
+``version``; at most every ``min_resolve_s``, at least every ``recompute_s``): a backward dynamic programme
+over a coarse space-time grid (30 s x 600 m, 10 minutes ahead by default) whose value ``V(t, x)`` is the
+discounted expected connected time from being at x at time t, when the trackers fly on at their estimated
+velocities with an uncertainty growing with lead time. It pre-positions the relay where the network will
+need it minutes later (for instance on the last point a shrinking single-hop region will keep, or between
+two groups of trackers before their own link breaks) instead of reacting once it is lost.
+
+The programme is skipped (exactly equivalent, far cheaper) when its answer is known: *comfortable* - the
+relay's own position keeps the predicted network connected with the full uncertainty margin at every
+coarse step of the window (so the best plan is to stay, the reward is saturated about the relay); or
+*hopeless* - no position at all can connect the predicted network at any step of the window even with
+the margin: the range needed is at least half the trackers' longest MST edge (multi-hop: one relay bridges
+each gap at best in two hops; single-hop: the SEC radius is at least half the diameter), and that exceeds
+``R + u_j`` throughout. In both cases there is no value to propagate and the tactical tie-break below
+steers to the most robust point.
 
 Tactical level, every step: the F-step control tree (every sequence, as the thesis planners), maximising
 
-    sum_k rho_k  +  (dt_coarse / step) * V(t + D step, leaf)  -  eps * R*(leaf)
+    sum_k rho_k  +  (dt_coarse / step) * V(t + D step, leaf)  -  eps * (R* + w R*_star)(leaf) / (1 + w)
 
-with rho_k the mode's connection probability (4.32) / (4.38) at step k, V interpolated at the leaf, and
-``R*`` the range the network needs with the relay at the leaf (:mod:`companion.core.planner.margin`; a
-tie-break toward the most robust point). The factor ``dt_coarse / step`` expresses V (counted in coarse
-steps) in planning steps, the unit of the rho sum.
+with rho_k the mode's connection probability (4.32) / (4.38) at step k, V interpolated at the leaf (absent
+when the programme was skipped), ``R*`` the range the network needs with the relay at the leaf
+(:mod:`companion.core.planner.margin`) and ``R*_star = max_i d_i`` the range a star through the relay
+needs (multi-hop only, weight ``robust_weight`` w; in single-hop mode they are the same): a tie-break
+toward the most robust point, which also keeps the relay within reach of every tracker while the trackers
+are connected on their own, ready for whichever of their links breaks next. ``dt_coarse / step``
+expresses V (counted in coarse steps) in planning steps, the unit of the rho sum.
 """
 
 from __future__ import annotations
 
+import math
+from typing import Literal
+
 import numpy as np
 
-from companion.core.planner.base import Decision, PlannerConfig, RelayState, TrackerView
-from companion.core.planner.margin import needed_range_from_distances, tracker_mst_edges
-from companion.core.planner.objectives import first_step_probability, mode_stage
-from companion.core.planner.strategic import ValueGrid, solve
+from companion.core.planner.base import Decision, FloatArray, PlannerConfig, RelayState, TrackerView
+from companion.core.planner.margin import needed_range_from_distances, needed_ranges, tracker_mst_edges
+from companion.core.planner.objectives import mode_stage
+from companion.core.planner.strategic import ValueGrid, reward_of, solve
 from companion.core.planner.thesis import loiter_decision
 from companion.core.planner.tree import Mayer, PlanningTree, TreeContext, decision, search
+
+Window = Literal["solve", "comfortable", "hopeless"]
 
 
 class LookaheadPlanner:
@@ -39,27 +56,87 @@ class LookaheadPlanner:
         self.config = config
         self.tree = PlanningTree(config.control_set, config.depth)
         self.grid: ValueGrid | None = None
+        self.window: Window = "solve"
+        self._checked_s = -math.inf
         self._version: int | None = None
         self._ids: tuple[object, ...] = ()
         self.solves = 0
+        self.skips = 0
 
-    def _needs_solve(self, view: TrackerView) -> bool:
-        if self.grid is None or view.version != self._version or view.ids != self._ids:
+    # --- strategic level ---------------------------------------------------------------------------------
+    def _due(self, view: TrackerView) -> bool:
+        s = self.config.lookahead
+        age = view.t_s - self._checked_s
+        if view.ids != self._ids:
             return True
-        return view.t_s - self.grid.t0_s >= self.config.lookahead.recompute_s - 1e-9
+        if view.version != self._version:
+            return age >= s.min_resolve_s - 1e-9
+        return age >= s.recompute_s - 1e-9
 
-    def _mayer(self, ctx: TreeContext, grid: ValueGrid) -> Mayer:
+    def triage(self, view: TrackerView, relay: RelayState) -> Window:
+        """Whether the programme's answer is known in advance (module docstring)."""
         cfg = self.config
-        weight = grid.step_s / cfg.step_s
+        s = cfg.lookahead
+        dt = s.coarse_step_s
+        n_steps = max(1, math.ceil(s.lookahead_s / dt - 1e-9))
+        leads = dt * np.arange(n_steps + 1, dtype=np.float64)
+        u = s.margin0_m + s.margin_rate_mps * leads
+        pos = view.pos_m[None, :, :] + view.vel_mps[None, :, :] * leads[:, None, None]  # (J+1, N, 2)
+        d_relay = np.hypot(pos[..., 0] - relay.x_m, pos[..., 1] - relay.y_m)  # (J+1, N)
+        big = cfg.range_m
+        if cfg.mode == "single":
+            comfortable = bool(np.all(big - d_relay.max(axis=1) >= u))
+        else:
+            comfortable = all(  # stops at the first step that is not
+                big - needed_range_from_distances(d_relay[j][:, None], tracker_mst_edges(pos[j]), "multi")[0]
+                >= u[j] for j in range(n_steps + 1))
+        if comfortable:
+            return "comfortable"
+        if view.n >= 2:
+            if cfg.mode == "single":
+                diff = pos[:, :, None, :] - pos[:, None, :, :]
+                hopeless = bool(np.all(0.5 * np.hypot(diff[..., 0], diff[..., 1]).max(axis=(1, 2)) - big > u))
+            else:
+                hopeless = all(0.5 * tracker_mst_edges(pos[j])[-1][0] - big > u[j]
+                               for j in range(n_steps + 1))
+            if hopeless:
+                return "hopeless"
+        return "solve"
 
-        def mayer(c: TreeContext) -> np.ndarray:
+    def _refresh(self, view: TrackerView, relay: RelayState) -> None:
+        cfg = self.config
+        self.window = self.triage(view, relay)
+        if self.window == "solve":
+            self.grid = solve(view, relay.xy, cfg.range_m, cfg.mode, cfg.control_set.max_speed_mps,
+                              cfg.lookahead)
+            self.solves += 1
+        else:
+            self.grid = None
+            self.skips += 1
+        self._checked_s = view.t_s
+        self._version = view.version
+        self._ids = tuple(view.ids)
+
+    # --- tactical level ----------------------------------------------------------------------------------
+    def _mayer(self, grid: ValueGrid | None) -> Mayer:
+        cfg = self.config
+        weight = cfg.lookahead.coarse_step_s / cfg.step_s
+
+        lam = cfg.lookahead.robust_weight if cfg.mode == "multi" else 0.0
+
+        def mayer(c: TreeContext) -> FloatArray:
             depth = c.depth
-            lx, ly = c.nodes_xy(depth)
-            t_leaf = c.view.t_s + depth * c.step_s
             p = c.trackers(depth)
             edges = tracker_mst_edges(p) if cfg.mode == "multi" else []
-            needed = needed_range_from_distances(c.distances(depth, p), edges, cfg.mode)
-            out: np.ndarray = weight * grid.lookup(t_leaf, lx, ly) - cfg.eps_per_m * needed
+            need, star = needed_ranges(c.distances(depth, p), edges, cfg.mode)
+            out: FloatArray = (-cfg.eps_per_m / (1.0 + lam)) * (need + lam * star) if lam else (
+                -cfg.eps_per_m * need)
+            if grid is not None:
+                # the leaf's own reward exactly (its time, its position), then the gridded value-to-go
+                t_leaf = c.view.t_s + depth * c.step_s
+                lx, ly = c.nodes_xy(depth)
+                exact = reward_of(need, star, t_leaf - grid.t0_s, cfg.range_m, cfg.mode, cfg.lookahead)
+                out += weight * (exact + grid.lookup(t_leaf, lx, ly, continuation=True))
             return out
 
         return mayer
@@ -68,14 +145,8 @@ class LookaheadPlanner:
         if view.n == 0:
             return loiter_decision(self.tree, relay)
         cfg = self.config
-        if self._needs_solve(view):
-            self.grid = solve(view, relay.xy, cfg.range_m, cfg.mode, cfg.control_set.max_speed_mps,
-                              cfg.lookahead)
-            self._version = view.version
-            self._ids = tuple(view.ids)
-            self.solves += 1
-        assert self.grid is not None
+        if self._due(view):
+            self._refresh(view, relay)
         ctx = self.tree.context(relay, view)
-        result = search(ctx, mode_stage(cfg.mode, cfg.range_m), self._mayer(ctx, self.grid))
-        rho = first_step_probability(ctx, cfg.mode, cfg.range_m, result.path[0])
-        return decision(ctx, result, rho)
+        result = search(ctx, mode_stage(cfg.mode, cfg.range_m), self._mayer(self.grid))
+        return decision(ctx, result, result.first_stage)

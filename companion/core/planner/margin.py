@@ -18,43 +18,46 @@ computed by merging the per-component minimum-distance rows along Kruskal's orde
 
 from __future__ import annotations
 
-from functools import lru_cache
+import math
 
 import numpy as np
-from numpy.typing import NDArray
 
 from companion.core.planner.base import FloatArray, Mode
 
 
-@lru_cache(maxsize=32)
-def _triu(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    iu, ju = np.triu_indices(n, k=1)
-    return iu, ju
-
-
 def tracker_mst_edges(points: FloatArray) -> list[tuple[float, int, int]]:
-    """Kruskal's MST edges ``(length_m, i, j)`` of the complete graph on ``points`` (N, 2), ascending."""
-    n = points.shape[0]
+    """The MST edges ``(length_m, i, j)`` of the complete graph on ``points`` (N, 2), in ascending order
+    (Kruskal's merge order). Prim's algorithm in plain Python: N is a handful, numpy's per-call overhead
+    would dominate."""
+    pts = points.tolist()
+    n = len(pts)
     if n < 2:
         return []
-    iu, ju = _triu(n)
-    w = np.hypot(points[iu, 0] - points[ju, 0], points[iu, 1] - points[ju, 1])
-    parent = list(range(n))
-
-    def find(a: int) -> int:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
+    inf = math.inf
+    best = [inf] * n
+    link = [0] * n
+    done = [False] * n
+    done[0] = True
+    x0, y0 = pts[0]
+    for j in range(1, n):
+        best[j] = math.hypot(pts[j][0] - x0, pts[j][1] - y0)
     edges: list[tuple[float, int, int]] = []
-    for e in np.argsort(w, kind="stable"):
-        a, b = find(int(iu[e])), find(int(ju[e]))
-        if a != b:
-            parent[b] = a
-            edges.append((float(w[e]), int(iu[e]), int(ju[e])))
-            if len(edges) == n - 1:
-                break
+    for _ in range(n - 1):
+        k = -1
+        w = inf
+        for j in range(n):
+            if not done[j] and best[j] < w:
+                w, k = best[j], j
+        done[k] = True
+        a, b = link[k], k
+        edges.append((w, min(a, b), max(a, b)))
+        xk, yk = pts[k]
+        for j in range(n):
+            if not done[j]:
+                d = math.hypot(pts[j][0] - xk, pts[j][1] - yk)
+                if d < best[j]:
+                    best[j], link[j] = d, k
+    edges.sort()
     return edges
 
 
@@ -65,10 +68,18 @@ def needed_range_from_distances(dist: FloatArray, edges: list[tuple[float, int, 
     ``edges`` are :func:`tracker_mst_edges` of the trackers (unused in single-hop mode). The tracker axis
     comes first so every per-tracker row is contiguous.
     """
+    return needed_ranges(dist, edges, mode)[0]
+
+
+def needed_ranges(dist: FloatArray, edges: list[tuple[float, int, int]],
+                  mode: Mode) -> tuple[FloatArray, FloatArray]:
+    """``(R*, R*_star)``: the range the mode's network needs (see the module docstring), and the range a
+    star through the relay needs (``max_i d_i``, equal to R* in single-hop mode)."""
     n = dist.shape[0]
-    best: FloatArray = dist[0].copy() if n == 1 else np.maximum.reduce(dist, axis=0)
+    star: FloatArray = dist[0].copy() if n == 1 else np.maximum.reduce(dist, axis=0)
     if mode == "single" or n < 2:
-        return best
+        return star, star
+    best = star.copy()
     rows = [dist[i] for i in range(n)]  # min distance to each component, by root
     parent = list(range(n))
 
@@ -85,7 +96,7 @@ def needed_range_from_distances(dist: FloatArray, edges: list[tuple[float, int, 
         alive.discard(b)
         f = rows[a] if len(alive) == 1 else np.maximum.reduce([rows[c] for c in alive])
         np.minimum(best, np.maximum(f, w), out=best)
-    return best
+    return best, star
 
 
 def needed_range_m(trackers: FloatArray, candidates: FloatArray, mode: Mode) -> FloatArray:

@@ -19,6 +19,7 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
+from numpy.typing import NDArray
 
 from companion.core.connectivity import relay_connectivity_probability
 from companion.core.link import tracker_link_probability
@@ -26,8 +27,13 @@ from companion.core.planner.base import FloatArray
 
 
 @lru_cache(maxsize=32)
-def _triu(n: int) -> tuple[np.ndarray, np.ndarray]:
-    return np.triu_indices(n, k=1)
+def upper_pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Index arrays (i, j) of the N(N-1)/2 pairs i < j, in ``numpy.triu_indices`` order (cached)."""
+    iu, ju = np.triu_indices(n, k=1)
+    return iu, ju
+
+
+_triu = upper_pairs
 
 
 def tracker_links(pos_m: FloatArray, radius_m: FloatArray, range_m: float) -> FloatArray:
@@ -81,8 +87,10 @@ def _components(n: int, edges: bytes) -> tuple[tuple[int, ...], ...]:
 
 
 @lru_cache(maxsize=8192)
-def _joined(n: int, edges: bytes, relay: bytes) -> bool:
-    """Deterministic test: the relay (linked to the trackers flagged in ``relay``) joins every component."""
+def joined(n: int, edges: bytes, relay: bytes) -> bool:
+    """Deterministic connectivity: trackers with pair links flagged in ``edges`` (upper-triangle order, one
+    byte per pair) plus a relay linked to the trackers flagged in ``relay`` (one byte each) form one
+    connected network iff the relay reaches every component of the trackers' graph."""
     return all(any(relay[i] for i in comp) for comp in _components(n, edges))
 
 
@@ -110,7 +118,7 @@ def network_probability(p_tt: FloatArray, p_rt: FloatArray) -> FloatArray:
     if frac.size == 0 and m_cand == 1:
         row = p_rt[0]
         if np.all((row == 0.0) | (row == 1.0)):  # everything certain: a memoised graph test
-            return np.array([1.0 if _joined(n, base.tobytes(), (row == 1.0).tobytes()) else 0.0])
+            return np.array([1.0 if joined(n, base.tobytes(), (row == 1.0).tobytes()) else 0.0])
     hit: dict[tuple[int, ...], FloatArray] = {}
 
     def joins(comp: tuple[int, ...]) -> FloatArray:

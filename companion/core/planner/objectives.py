@@ -34,7 +34,13 @@ import numpy as np
 
 from companion.core.link import relay_link_probability
 from companion.core.planner.base import FloatArray, Mode
-from companion.core.planner.network import network_probability, tracker_links, tracker_links_many
+from companion.core.planner.network import (
+    joined,
+    network_probability,
+    tracker_links,
+    tracker_links_many,
+    upper_pairs,
+)
 from companion.core.planner.scoring import BoolArray
 from companion.core.planner.tree import Mayer, Stage, TreeContext
 
@@ -77,8 +83,26 @@ def single_hop_stage(range_m: float) -> Stage:
     return stage
 
 
+def _pairs(ctx: TreeContext, range_m: float) -> tuple[BoolArray, BoolArray]:
+    """Tracker-tracker links certain to exist (D, P) and fractional (D, P) per level, P = N(N-1)/2 pairs
+    in upper-triangle order; every level at once, on first use."""
+    key = ("pairs", range_m)
+    got = ctx.cache.get(key)
+    if got is None:
+        p = ctx.trackers_all()
+        iu, ju = upper_pairs(p.shape[1])
+        d = np.hypot(p[:, iu, 0] - p[:, ju, 0], p[:, iu, 1] - p[:, ju, 1])
+        rs = (ctx.view.radius_m[iu] + ctx.view.radius_m[ju])[None, :]
+        one = d + rs <= range_m
+        got = (one, ~one & (d < range_m + rs))
+        ctx.cache[key] = got
+    assert isinstance(got, tuple)
+    return got[0], got[1]
+
+
 def _tracker_matrix(ctx: TreeContext, k: int, range_m: float) -> FloatArray:
-    """Tracker-tracker link matrix at level k; every level's computed in one batch on first use."""
+    """Tracker-tracker link matrix at level k; every level's at once on first use (one quadrature call
+    for all the fractional pairs of the search)."""
     key = ("P_tt", range_m)
     m = ctx.cache.get(key)
     if m is None:
@@ -94,8 +118,13 @@ def multi_hop_stage(range_m: float) -> Stage:
 
     def stage(ctx: TreeContext, k: int) -> float | FloatArray:
         one, zero, p = _certain(ctx, k, range_m)
-        ptt = _tracker_matrix(ctx, k, range_m)
         certain = one | zero
+        pair_one, pair_frac = _pairs(ctx, range_m)
+        if certain.all() and not pair_frac[k - 1].any():
+            # every link certain: a memoised deterministic connectivity test
+            n = p.shape[0]
+            return 1.0 if joined(n, pair_one[k - 1].astype(np.uint8).tobytes(), one.tobytes()) else 0.0
+        ptt = _tracker_matrix(ctx, k, range_m)
         if certain.all():
             return float(network_probability(ptt, one.astype(np.float64)[None, :])[0])
         n_nodes = ctx.tree.off_x[k - 1].shape[0]
@@ -144,7 +173,7 @@ def first_step_probability(ctx: TreeContext, mode: Mode, range_m: float, index: 
     """rho (the mode's) at node ``index`` of level 1, reusing the level's link matrix when cached."""
     ptt = None
     if mode == "multi":
-        ptt = _tracker_matrix(ctx, 1, range_m)
+        ptt = _tracker_matrix(ctx, 1, range_m)  # cached when the search already needed it
     return probability_at(mode, range_m, ctx.node(1, index), ctx.trackers(1), ctx.view.radius_m, ptt)
 
 

@@ -12,7 +12,10 @@ square grid centred on the relay (half-width ``V_max * J * dt``: everything the 
 The first term is the chance of being connected when the true configuration may be off by about u_j: 1/2
 on the predicted boundary, 1 once ``u_j`` inside it. The small shaping term keeps a gradient toward the
 most central point everywhere, so a relay far from any feasible region still flies toward where it will
-be needed. Value iteration, backwards:
+be needed. In multi-hop mode the shaping margin is ``(margin + w * star_margin) / (1 + w)`` with
+``star_margin = R - max_i |x - p_i|`` (``robust_weight`` w): where the network's margin is flat because
+the trackers are connected on their own, it still prefers positions that would survive any tracker link
+breaking. Value iteration, backwards:
 
     V_J = reward_J,    V_j(x) = reward_j(x) + discount * max_{|y - x| <= V_max dt} V_{j+1}(y)
 
@@ -30,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.core.planner.base import FloatArray, LookaheadSettings, Mode, TrackerView
-from companion.core.planner.margin import needed_range_from_distances, tracker_mst_edges
+from companion.core.planner.margin import needed_ranges, tracker_mst_edges
 
 
 @dataclass(frozen=True)
@@ -44,6 +47,7 @@ class ValueGrid:
     y0_m: float
     cell_m: float
     values: FloatArray
+    continuation: FloatArray  # discount * max over the reachable disk of values[j + 1] (0 at the end)
 
     @property
     def n_steps(self) -> int:
@@ -54,9 +58,11 @@ class ValueGrid:
         j = math.ceil((t_s - self.t0_s) / self.step_s - 1e-9)
         return min(max(j, 0), self.n_steps)
 
-    def lookup(self, t_s: float, x_m: FloatArray, y_m: FloatArray) -> FloatArray:
-        """Bilinearly interpolated value (M,) at points (x (M,), y (M,)), coarse time :meth:`index_at`."""
-        v = self.values[self.index_at(t_s)]
+    def lookup(self, t_s: float, x_m: FloatArray, y_m: FloatArray, *,
+               continuation: bool = False) -> FloatArray:
+        """Bilinearly interpolated value (M,) at points (x (M,), y (M,)), coarse time :meth:`index_at`
+        (``continuation``: the value-to-go after that step's reward)."""
+        v = (self.continuation if continuation else self.values)[self.index_at(t_s)]
         ny, nx = v.shape
         fx = np.clip((x_m - self.x0_m) / self.cell_m, 0.0, nx - 1.000001)
         fy = np.clip((y_m - self.y0_m) / self.cell_m, 0.0, ny - 1.000001)
@@ -80,6 +86,20 @@ def disk_offsets(radius_cells: float) -> list[tuple[int, int]]:
     r = radius_cells + 0.25
     k = math.floor(r)
     return [(dy, dx) for dy in range(-k, k + 1) for dx in range(-k, k + 1) if dx * dx + dy * dy <= r * r]
+
+
+def reward_of(need_m: FloatArray, star_m: FloatArray, lead_s: float, range_m: float, mode: Mode,
+              settings: LookaheadSettings) -> FloatArray:
+    """The reward of the module docstring from the needed ranges (network R* and star), at lead time."""
+    margin = range_m - need_m
+    u = settings.margin0_m + settings.margin_rate_mps * lead_s
+    reward: FloatArray = np.clip(0.5 + margin * (0.5 / u), 0.0, 1.0)
+    if mode == "multi" and settings.robust_weight > 0:
+        lam = settings.robust_weight
+        reward += (settings.shaping / (range_m * (1.0 + lam))) * (margin + lam * (range_m - star_m))
+    else:
+        reward += (settings.shaping / range_m) * margin
+    return reward
 
 
 def dilate_valid(a: FloatArray, offsets: list[tuple[int, int]], pad: int) -> FloatArray:
@@ -115,7 +135,7 @@ def solve(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mode, m
     xs = float(relay_xy[0]) + axis
     ys = float(relay_xy[1]) + axis
     values = np.full((n_steps + 1, n, n), -np.inf)
-    inv_range = 1.0 / range_m
+    cont = np.full((n_steps + 1, n, n), -np.inf)
     for j in range(n_steps, -1, -1):
         h = half_at(j)
         lo, hi = half - h, half + h + 1
@@ -128,16 +148,17 @@ def solve(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mode, m
             dy = sy - p[i, 1]
             np.sqrt(dy[:, None] * dy[:, None] + dx[None, :] * dx[None, :], out=dist[i])
         edges = tracker_mst_edges(p) if mode == "multi" else []
-        margin = range_m - needed_range_from_distances(dist, edges, mode)
-        u = settings.margin0_m + settings.margin_rate_mps * lead
-        reward = np.clip(0.5 + margin * (0.5 / u), 0.0, 1.0) + (settings.shaping * inv_range) * margin
+        need, star = needed_ranges(dist, edges, mode)
+        reward = reward_of(need, star, lead, range_m, mode, settings)
         if j == n_steps:
             values[j, lo:hi, lo:hi] = reward
+            cont[j] = 0.0
         else:
             nxt = values[j + 1, lo - pad:hi + pad, lo - pad:hi + pad]
-            values[j, lo:hi, lo:hi] = reward + settings.discount * dilate_valid(nxt, offsets, pad)
-        block = values[j]
-        block[~np.isfinite(block)] = float(np.min(values[j, lo:hi, lo:hi]))
+            cont[j, lo:hi, lo:hi] = settings.discount * dilate_valid(nxt, offsets, pad)
+            values[j, lo:hi, lo:hi] = reward + cont[j, lo:hi, lo:hi]
+        for arr in (values[j], cont[j]):
+            arr[~np.isfinite(arr)] = float(np.min(arr[lo:hi, lo:hi]))
     x0 = float(relay_xy[0]) - half * cell
     y0 = float(relay_xy[1]) - half * cell
-    return ValueGrid(view.t_s, dt, x0, y0, cell, values)
+    return ValueGrid(view.t_s, dt, x0, y0, cell, values, cont)

@@ -29,7 +29,6 @@ from companion.core.planner.objectives import (
     first_step_probability,
     max_distance_mayer,
     mid_point_mayer,
-    mode_stage,
     multi_hop_stage,
     nearest_point_mayer,
     point_mayer,
@@ -57,7 +56,11 @@ def loiter_decision(tree: PlanningTree, relay: RelayState) -> Decision:
 
 
 class TreePlanner:
-    """A planner defined by a stage function and a Mayer function over the control tree."""
+    """A planner defined by a stage function and a Mayer function over the control tree.
+
+    :meth:`objective` returns ``(stage, mayer, stage_is_rho)``; ``stage_is_rho`` says the stage is the
+    mode's connection probability, so the reported first-step probability is read off the search.
+    """
 
     name = "tree"
 
@@ -65,17 +68,20 @@ class TreePlanner:
         self.config = config
         self.tree = PlanningTree(config.control_set, config.depth)
 
-    def objective(self, ctx: TreeContext) -> tuple[Stage | None, Mayer]:
+    def objective(self, ctx: TreeContext) -> tuple[Stage | None, Mayer, bool]:
         raise NotImplementedError
 
     def plan(self, view: TrackerView, relay: RelayState) -> Decision:
         if view.n == 0:
             return loiter_decision(self.tree, relay)
         ctx = self.tree.context(relay, view)
-        stage, mayer = self.objective(ctx)
+        stage, mayer, stage_is_rho = self.objective(ctx)
         result = search(ctx, stage, mayer)
         cfg = self.config
-        rho = first_step_probability(ctx, cfg.mode, cfg.range_m, result.path[0])
+        if stage_is_rho:
+            rho = result.first_stage
+        else:
+            rho = first_step_probability(ctx, cfg.mode, cfg.range_m, result.path[0])
         return decision(ctx, result, rho)
 
 
@@ -84,8 +90,9 @@ class SingleHopPlanner(TreePlanner):
 
     name = "single_hop"
 
-    def objective(self, ctx: TreeContext) -> tuple[Stage | None, Mayer]:
-        return single_hop_stage(self.config.range_m), max_distance_mayer(self.config.eps_per_m)
+    def objective(self, ctx: TreeContext) -> tuple[Stage | None, Mayer, bool]:
+        cfg = self.config
+        return single_hop_stage(cfg.range_m), max_distance_mayer(cfg.eps_per_m), cfg.mode == "single"
 
 
 class NearestPointPlanner(TreePlanner):
@@ -93,8 +100,9 @@ class NearestPointPlanner(TreePlanner):
 
     name = "nearest_point"
 
-    def objective(self, ctx: TreeContext) -> tuple[Stage | None, Mayer]:
-        return multi_hop_stage(self.config.range_m), nearest_point_mayer(self.config.eps_per_m)
+    def objective(self, ctx: TreeContext) -> tuple[Stage | None, Mayer, bool]:
+        cfg = self.config
+        return multi_hop_stage(cfg.range_m), nearest_point_mayer(cfg.eps_per_m), cfg.mode == "multi"
 
 
 class MidPointPlanner(TreePlanner):
@@ -102,8 +110,9 @@ class MidPointPlanner(TreePlanner):
 
     name = "mid_point"
 
-    def objective(self, ctx: TreeContext) -> tuple[Stage | None, Mayer]:
-        return multi_hop_stage(self.config.range_m), mid_point_mayer(self.config.eps_per_m)
+    def objective(self, ctx: TreeContext) -> tuple[Stage | None, Mayer, bool]:
+        cfg = self.config
+        return multi_hop_stage(cfg.range_m), mid_point_mayer(cfg.eps_per_m), cfg.mode == "multi"
 
 
 def single_hop_achievable(points: np.ndarray, range_m: float) -> bool:
@@ -119,11 +128,11 @@ class HybridPlanner(TreePlanner):
 
     name = "hybrid"
 
-    def objective(self, ctx: TreeContext) -> tuple[Stage | None, Mayer]:
+    def objective(self, ctx: TreeContext) -> tuple[Stage | None, Mayer, bool]:
         cfg = self.config
         if single_hop_achievable(ctx.trackers(ctx.depth), cfg.range_m):
-            return single_hop_stage(cfg.range_m), max_distance_mayer(cfg.eps_per_m)
-        return multi_hop_stage(cfg.range_m), mid_point_mayer(cfg.eps_per_m)
+            return single_hop_stage(cfg.range_m), max_distance_mayer(cfg.eps_per_m), cfg.mode == "single"
+        return multi_hop_stage(cfg.range_m), mid_point_mayer(cfg.eps_per_m), cfg.mode == "multi"
 
 
 class CenterOfMassPlanner(TreePlanner):
@@ -135,9 +144,9 @@ class CenterOfMassPlanner(TreePlanner):
 
     name = "center_of_mass"
 
-    def objective(self, ctx: TreeContext) -> tuple[Stage | None, Mayer]:
+    def objective(self, ctx: TreeContext) -> tuple[Stage | None, Mayer, bool]:
         centroid = ctx.trackers(ctx.depth).mean(axis=0)
-        return None, point_mayer(centroid, 1.0)
+        return None, point_mayer(centroid, 1.0), False
 
 
 __all__ = [
@@ -148,6 +157,5 @@ __all__ = [
     "SingleHopPlanner",
     "TreePlanner",
     "loiter_decision",
-    "mode_stage",
     "single_hop_achievable",
 ]

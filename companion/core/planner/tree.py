@@ -140,11 +140,13 @@ class TreeContext:
 
 @dataclass(frozen=True)
 class SearchResult:
-    """Best leaf of a search, its objective, and the index path (one node index per level)."""
+    """Best leaf of a search, its objective, the index path (one node index per level), and the stage
+    value of the path's first node (``nan`` without stages)."""
 
     leaf: int
     objective: float
     path: tuple[int, ...]
+    first_stage: float = math.nan
 
 
 def search(ctx: TreeContext, stages: Stage | None, mayer: Mayer) -> SearchResult:
@@ -157,9 +159,12 @@ def search(ctx: TreeContext, stages: Stage | None, mayer: Mayer) -> SearchResult
     depth = tree.depth
     total = np.array(mayer(ctx), dtype=np.float64, copy=True)
     const = 0.0
+    first: float | FloatArray = math.nan
     if stages is not None:
         for k in range(1, depth + 1):
             s = stages(ctx, k)
+            if k == 1:
+                first = s
             if isinstance(s, float):
                 const += s
             else:
@@ -170,7 +175,8 @@ def search(ctx: TreeContext, stages: Stage | None, mayer: Mayer) -> SearchResult
                     total.reshape(-1, block)[...] += np.asarray(s)[:, None]
     leaf = int(np.argmax(total))
     path = tuple(leaf // b for b in tree.block)
-    return SearchResult(leaf, float(total[leaf]) + const, path)
+    first_value = first if isinstance(first, float) else float(first[path[0]])
+    return SearchResult(leaf, float(total[leaf]) + const, path, first_value)
 
 
 def decision(ctx: TreeContext, result: SearchResult, probability: float) -> Decision:
