@@ -1,0 +1,113 @@
+"""The lookahead planner: its strategic programme, its triage, and pre-positioning in closed loop."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.core.ideal import ideal_series
+from companion.core.planner import LookaheadSettings, PlannerConfig, RelayState, TrackerView, make_planner
+from companion.core.planner.lookahead import LookaheadPlanner
+from companion.core.planner.scoring import connected_series
+from companion.core.planner.strategic import disk_offsets, solve
+
+
+def view(pos: list[list[float]], vel: list[list[float]], t_s: float = 0.0, version: int = 0) -> TrackerView:
+    p = np.array(pos, dtype=float)
+    v = np.array(vel, dtype=float)
+    return TrackerView(t_s, tuple(range(len(p))), p, v, np.full(len(p), 500.0), version)
+
+
+def test_disk_offsets_keep_the_reach_isotropic() -> None:
+    off = disk_offsets(2.0)
+    assert (0, 2) in off and (1, 2) in off and (2, 2) not in off
+    assert len(off) == 21
+
+
+def test_value_prefers_where_connection_lasts() -> None:
+    """A tracker at 60 m/s east outruns the relay (40 m/s): being ahead of it keeps the link longer."""
+    v = view([[0.0, 0.0]], [[60.0, 0.0]])
+    values = {}
+    for x in (9_000.0, -9_000.0):  # the grid is centred on the relay: V_0 is known about it only
+        grid = solve(v, np.array([x, 0.0]), 10_000.0, "single", 40.0, LookaheadSettings(lookahead_s=600.0))
+        values[x] = grid.lookup(0.0, np.array([x]), np.array([0.0]))[0]
+        assert np.all(np.isfinite(grid.values)) and np.all(np.isfinite(grid.continuation))
+        # the value at the last step is that step's reward: the continuation there is 0
+        assert np.all(grid.continuation[-1] == 0.0)
+    # ahead: connected all 10 minutes (catches up while the tracker passes); behind: lost after ~50 s
+    assert values[9_000.0] > values[-9_000.0] + 5.0
+
+
+@pytest.mark.parametrize(("pos", "vel", "relay", "expect"), [
+    # three trackers 10 km from the relay, slow: connected with margin all window long
+    ([[10_000.0, 0.0], [0.0, 10_000.0], [-10_000.0, 0.0]], [[1.0, 0.0]] * 3, (0.0, 0.0), "comfortable"),
+    # trackers 500 km apart flying apart: no position can ever connect them within the window
+    ([[0.0, 0.0], [500_000.0, 0.0]], [[-30.0, 0.0], [30.0, 0.0]], (0.0, 0.0), "hopeless"),
+    # splitting soon: the programme must run
+    ([[0.0, 0.0], [90_000.0, 0.0]], [[-30.0, 0.0], [30.0, 0.0]], (45_000.0, 0.0), "solve"),
+])
+def test_triage(pos: list[list[float]], vel: list[list[float]], relay: tuple[float, float],
+                expect: str) -> None:
+    for mode in ("single", "multi"):
+        planner = LookaheadPlanner(PlannerConfig(range_m=50_000.0, mode=mode))
+        assert planner.triage(view(pos, vel), RelayState(relay[0], relay[1], 0.0)) == expect
+
+
+def _closed_loop(name: str, p0: np.ndarray, vel: np.ndarray, relay: RelayState, range_m: float,
+                 steps: int, mode: str = "multi") -> tuple[np.ndarray, np.ndarray]:
+    cfg = PlannerConfig(range_m=range_m, mode=mode, horizon_steps=4)  # type: ignore[arg-type]
+    planner = make_planner(name, cfg)
+    t = 2.0 * np.arange(steps)
+    truth = p0[:, None, :] + vel[:, None, :] * t[None, :, None]  # (N, T, 2)
+    xy = np.empty((steps, 2))
+    for k in range(steps):
+        xy[k] = relay.x_m, relay.y_m
+        version = int(t[k] // 30.0)  # refreshed every 30 s, as in the bench
+        v = TrackerView(t[k], tuple(range(len(p0))), truth[:, k], vel, np.full(len(p0), 900.0), version)
+        d = planner.plan(v, relay)
+        relay = RelayState(float(d.positions_m[0, 0]), float(d.positions_m[0, 1]), float(d.yaws_rad[0]),
+                           d.speed_mps)
+    return truth, xy
+
+
+def test_lookahead_prepositions_before_a_link_breaks() -> None:
+    """A and B hold still 40 km apart; C leaves B eastwards at 25 m/s. The relay starts between A and B,
+    flying west (connected through them); the B-C link breaks after 400 s, and from then the network needs
+    the relay within 50 km of C and of B: at least 11 km east of where it starts. Flying there only once
+    the link is gone is too late (40 m/s): it has to go beforehand and then follow the lens eastwards."""
+    p0 = np.array([[0.0, 0.0], [40_000.0, 0.0], [80_000.0, 0.0]])
+    vel = np.array([[0.0, 0.0], [0.0, 0.0], [25.0, 0.0]])
+    truth, xy = _closed_loop("lookahead", p0, vel, RelayState(30_000.0, -10_000.0, math.pi), 50_000.0, 900)
+    ideal = ideal_series(truth, 50_000.0, "multi")
+    conn = connected_series(truth, xy, 50_000.0, "multi")
+    assert ideal.all()  # C stays within 2 R of B for these 30 minutes
+    assert conn.all()
+    assert float(np.hypot(*(xy[-1] - truth[1, -1]))) < 50_000.0  # bridging B and C at the end
+
+
+@pytest.mark.parametrize("mode", ["single", "multi"])
+def test_lookahead_holds_a_shrinking_single_hop_region_to_its_end(mode: str) -> None:
+    """Three trackers diverge; single-hop is possible until their SEC radius reaches R. The relay starts
+    20 km off the centre and must stay connected essentially as long as the ideal relay."""
+    p0 = np.array([[0.0, 0.0], [20_000.0, 0.0], [10_000.0, 15_000.0]])
+    vel = np.array([[-20.0, -10.0], [20.0, -10.0], [0.0, 25.0]])
+    truth, xy = _closed_loop("lookahead", p0, vel, RelayState(10_000.0, 25_000.0, 0.0), 40_000.0, 1200,
+                             mode="single")
+    ideal = ideal_series(truth, 40_000.0, "single")
+    conn = connected_series(truth, xy, 40_000.0, "single")
+    assert ideal[:100].all() and not ideal[-1]
+    assert conn.sum() >= ideal.sum() - 3  # at most a few 2 s steps short of the ideal
+
+
+def test_multi_hop_lookahead_waits_where_any_tracker_link_can_break() -> None:
+    """Trackers connected on their own (links 30-40 km, R = 50 km): the network's own margin is the same
+    anywhere near them, so the relay must use the star margin and settle within range of all of them (the
+    SEC centre), ready for whichever link breaks first, instead of idling beside one tracker."""
+    p0 = np.array([[0.0, 0.0], [30_000.0, 0.0], [15_000.0, 35_000.0]])
+    vel = np.zeros((3, 2))
+    truth, xy = _closed_loop("lookahead", p0, vel, RelayState(-20_000.0, -5_000.0, 0.0), 50_000.0, 1200)
+    far = np.hypot(*(truth[:, -1, :] - xy[-1]).T).max()
+    assert np.hypot(*(truth[:, 0, :] - xy[0]).T).max() > 50_000.0  # starts out of reach of C
+    assert far < 22_000.0  # SEC radius ~ 19.5 km: ends within reach of every tracker, near the centre
