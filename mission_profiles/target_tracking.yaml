@@ -1,7 +1,8 @@
 # Thesis section 3.3.2: N = 4 trackers keep 10 Random Waypoint targets (5-60 km/h) covered over a
 # 500 km x 500 km map, re-tasked by the target-coverage ILP (3.12) every 10 minutes (70 km placement grid,
 # 10 km coverage grid, coverage range 100 km, communication range 150 km, at most 3 hops); the relay
-# planner keeps the trackers connected meanwhile. Trackers fly 50-70 km/h. Eight hours at 200x: ~2.5 min.
+# planner keeps the trackers connected meanwhile. Trackers fly 50-70 km/h. Eight hours at 50x: ~10 min
+# (each solve is capped at 10 s of wall time so it fits the 12 s between updates).
 name: target_tracking
 description: section 3.3.2 fleet - 4 ILP-tasked trackers, 10 targets, 500 km square, 8 h
 seed: 3
@@ -21,7 +22,7 @@ ilp:
   hops: 3
   formulation: compact
   solver: cbc
-  time_limit_s: 30.0
+  time_limit_s: 10.0
 vehicles:
   - {sysid: 1, role: relay, kind: fixed_wing, start: {x_m: 150000.0, y_m: 250000.0, alt_m: 1200.0, heading_deg: 90.0}}
   - {sysid: 2, role: tracker, kind: fixed_wing, min_speed_mps: 13.9, cruise_speed_mps: 16.7, max_speed_mps: 19.4,
@@ -43,4 +44,4 @@ vehicles:
   - {sysid: 19, role: target, kind: ground, start: {x_m: 230000.0, y_m: 330000.0, alt_m: 0.0}, motion: {kind: random_waypoint, speed_kmh: [5.0, 60.0]}}
   - {sysid: 20, role: target, kind: ground, start: {x_m: 430000.0, y_m: 250000.0, alt_m: 0.0}, motion: {kind: random_waypoint, speed_kmh: [5.0, 60.0]}}
 endpoints: {mavlink: ["udpin:127.0.0.1:0"]}
-sim: {speedup: 200.0, duration_s: 28800.0, stream_hz: 2.0}
+sim: {speedup: 50.0, duration_s: 28800.0, stream_hz: 2.0}

@@ -57,7 +57,7 @@ class AckResult:
 class CommandTracker:
     """One outstanding command per (target system, command id); see the module docstring."""
 
-    def __init__(self, send: Send, speedup: float = 1.0, *, min_wall_s: float = 0.1) -> None:
+    def __init__(self, send: Send, speedup: float = 1.0, *, min_wall_s: float = 0.25) -> None:
         self._send = send
         self.speedup = speedup
         self.min_wall_s = min_wall_s

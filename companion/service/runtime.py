@@ -13,7 +13,9 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import logging
+import multiprocessing
 import tempfile
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -68,6 +70,7 @@ async def before_run(svc: Service) -> None:
                 p.service.tasking_retries,
             ),
             guidance=tracker_guidance(p.vehicles),
+            executor=_solver_pool(svc),
         )
     if svc.opt.mqtt:
         try:
@@ -121,6 +124,13 @@ def banner(svc: Service) -> str:
     )
 
 
+def _solver_pool(svc: Service) -> ProcessPoolExecutor:
+    """One worker process for the ILP (spawned, not forked from the running loop); shut down after the run."""
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+    svc.executors.append(pool)
+    return pool
+
+
 def _run_dir(svc: Service) -> Path:
     """Where a run's side files go: beside ``--report``, else a fresh temporary directory."""
     if svc.opt.report:
@@ -159,6 +169,8 @@ async def before_stop(svc: Service) -> None:
 
 
 async def after_run(svc: Service) -> None:
+    for pool in svc.executors:
+        pool.shutdown(wait=False, cancel_futures=True)
     if svc.sim is not None:
         await svc.sim.stop()
 

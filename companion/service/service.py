@@ -61,7 +61,7 @@ from companion.service.timebase import VehicleTimebase
 
 log = logging.getLogger("companion.service")
 
-TIMEBASE_MIN_WALL_S = 10.0
+TIMEBASE_MIN_WALL_S = 30.0
 #: Vehicle-time timeouts get a floor of wall time (as the ACK timeouts do): at a large speed-up one vehicle
 #: second is a few ms of wall time, shorter than an ordinary scheduling hiccup, so a vehicle would flap
 #: stale / back and the timebase would re-synchronise on every stall.
@@ -92,7 +92,7 @@ class Service:
         self.tlog = TlogWriter(options.tlog) if options.tlog else None
         self.links = Links(self.router, MavCodec(*self.own), self.tlog)
         s = p.service
-        # the offset window: timebase_window_s of vehicle time, but never under 10 s of wall time (a wall
+        # the offset window: timebase_window_s of vehicle time, but never under 30 s of wall time (a wall
         # hiccup at a large speed-up must not leave only delayed samples in the window)
         window = max(s.timebase_window_s, TIMEBASE_MIN_WALL_S * options.speedup)
         self.fleet = Fleet(
@@ -136,6 +136,7 @@ class Service:
         self.tasking: Any = None  # companion.service.tasking.TrackerTasking with ilp.enabled
         self.mqtt: Any = None  # companion.service.mqtt.MqttPublisher with --mqtt
         self.mqtt_task: asyncio.Task[None] | None = None
+        self.executors: list[Any] = []  # worker pools (the ILP) shut down after the run
         self.truth_path: str | None = options.truth
         self.truth_offset_s: float | None = None  # sim clock - service clock (in-process sim only)
         self._stop = asyncio.Event()

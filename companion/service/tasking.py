@@ -2,7 +2,8 @@
 
 Every update period (vehicle time) the latest target fixes and tracker positions go to the ILP tasker
 (``companion.ilp`` - thesis (3.12): place N connected trackers to cover the most targets); the solve runs
-in a worker thread (``asyncio.to_thread``: CBC/HiGHS can take seconds and the flight loop must not wait);
+in a worker *process* when the service gives one (``executor``; building a PuLP model is seconds of pure
+Python that would hold the GIL and starve the flight loop), else in a thread;
 then each tracker is sent its waypoint:
 
 * ``DO_REPOSITION`` (COMMAND_INT, ``MAV_DO_REPOSITION_FLAGS_CHANGE_MODE``): ArduPilot switches to GUIDED,
@@ -23,6 +24,7 @@ import logging
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -45,11 +47,15 @@ class Tasker(Protocol):
 
 
 def make_tasker(profile: Any) -> Tasker:
-    """The ILP tasker for a profile's ``ilp`` section (``companion.ilp.tasking.TargetTasker``)."""
+    """The ILP tasker for a profile's ``ilp`` section: ``companion.ilp.tasking.TargetTasker`` when the ILP
+    package provides it, else :class:`companion.service.ilp_adapter.CoverageTasker` (same API)."""
     try:
         from companion.ilp.tasking import TargetTasker  # type: ignore[import-not-found,unused-ignore]
-    except ImportError as exc:
-        raise ParameterError("ilp.enabled", f"the target-tasking ILP is not available: {exc}") from exc
+    except ImportError:
+        from companion.service.ilp_adapter import CoverageTasker
+
+        log.info("ilp: companion.ilp.tasking not found, tasking with the service's CoverageTasker adapter")
+        return CoverageTasker.from_profile(profile)
     factory = getattr(TargetTasker, "from_profile", None)
     tasker: Tasker = factory(profile) if callable(factory) else TargetTasker(profile.ilp)
     return tasker
@@ -88,6 +94,7 @@ class TrackerTasking:
         bus: Bus,
         settings: TaskingSettings,
         guidance: dict[int, str] | None = None,
+        executor: Executor | None = None,
     ) -> None:
         self.tasker = tasker
         self.clock = clock
@@ -99,6 +106,7 @@ class TrackerTasking:
         self.bus = bus
         self.settings = settings
         self.guidance = guidance or {}
+        self.executor = executor
         self.counts: Counter[str] = Counter()
         self.last_waypoints: dict[int, tuple[float, float]] = {}
 
@@ -122,7 +130,8 @@ class TrackerTasking:
         tpos = np.array([[f.x_m, f.y_m] for f in targets.values()])
         kpos = np.array([[v.fix.x_m, v.fix.y_m] for v in trackers if v.fix is not None])
         w0 = time.perf_counter()
-        assignment = await asyncio.to_thread(self.tasker.assign, t_s, tpos, kpos)
+        loop = asyncio.get_running_loop()
+        assignment = await loop.run_in_executor(self.executor, self.tasker.assign, t_s, tpos, kpos)
         solve_s = time.perf_counter() - w0
         wps = waypoints_of(assignment, len(ids))
         self.counts["solves"] += 1
