@@ -176,6 +176,38 @@ class MavCodec:
             self.reset()
         return out
 
+    def decode_datagram(self, data: bytes) -> list[MAVLinkMessage]:
+        """One datagram (UDP, memory) -> its messages. Frames never span datagrams, so nothing carries over:
+        a partial frame before or after is forgotten (a truncated frame cannot swallow the next datagram).
+
+        A datagram that is exactly one whole unsigned frame, on a codec without a signing key, goes straight
+        to pymavlink's frame decoder (``MAVLink.decode``: header, CRC, payload), skipping its byte-stream
+        state machine - a third of the cost. Anything else (several frames, garbage, a frame the decoder
+        rejects, signing) goes through :meth:`decode`, so counters and resync are exactly as there.
+        """
+        n = len(data)
+        if self._mav.signing.secret_key is None and n >= 8:
+            head = data[0]
+            whole = n == data[1] + 12 and data[2] == 0 if head == 0xFD else head == 0xFE and n == data[1] + 8
+            if whole:
+                try:
+                    msg = self._mav.decode(bytearray(data))
+                except Exception:  # a bad CRC, an unpack error: decode() below counts why
+                    pass
+                else:
+                    st = self.stats
+                    st.bytes_in += n
+                    if isinstance(msg, mavlink.MAVLink_unknown):
+                        st.unknown_id += 1
+                        st.count("unknown message id")
+                        return []
+                    st.messages += 1
+                    return [msg]
+        self.reset()
+        out = self.decode(data)
+        self.reset()
+        return out
+
     def _bad(self, msg: Any) -> None:
         st = self.stats
         reason = str(getattr(msg, "reason", "bad data"))
@@ -243,6 +275,13 @@ class PeerCodecs:
         if codec is None:
             codec = self.codec(peer)
         return codec.decode(data)
+
+    def decode_datagram(self, data: bytes, peer: Hashable) -> list[MAVLinkMessage]:
+        """:meth:`MavCodec.decode_datagram` with ``peer``'s codec (UDP: nothing carries over)."""
+        codec = self._codecs.get(peer)
+        if codec is None:
+            codec = self.codec(peer)
+        return codec.decode_datagram(data)
 
     def forget(self, peer: Hashable) -> None:
         codec = self._codecs.pop(peer, None)
