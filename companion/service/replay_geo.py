@@ -73,13 +73,18 @@ class FastLocalFrame(LocalFrame):
     def to_enu(self, lat_deg: ArrayLike, lon_deg: ArrayLike, alt_m: ArrayLike = 0.0) -> Triple:
         if not _is_scalar(lat_deg, lon_deg, alt_m):
             return super().to_enu(lat_deg, lon_deg, alt_m)
+        e, n, u = self.enu_floats(float(lat_deg), float(lon_deg), float(alt_m))  # type: ignore[arg-type]
+        return np.float64(e), np.float64(n), np.float64(u)  # type: ignore[return-value]
+
+    def enu_floats(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+        """:meth:`to_enu` of one point as plain floats (east_m, north_m, up_m): the ingest hot path."""
         sp, cp, sl, cl, x0, y0, z0 = _origin_cache(self)
-        x, y, z = geodetic_to_ecef(float(lat_deg), float(lon_deg), float(alt_m))  # type: ignore[arg-type]
+        x, y, z = geodetic_to_ecef(lat_deg, lon_deg, alt_m)
         dx, dy, dz = x - x0, y - y0, z - z0
         e = -sl * dx + cl * dy
         n = -sp * cl * dx - sp * sl * dy + cp * dz
         u = cp * cl * dx + cp * sl * dy + sp * dz
-        return np.float64(e), np.float64(n), np.float64(u)  # type: ignore[return-value]
+        return e, n, u
 
     def to_geodetic(self, east_m: ArrayLike, north_m: ArrayLike, up_m: ArrayLike = 0.0) -> Triple:
         if not _is_scalar(east_m, north_m, up_m):
