@@ -46,12 +46,15 @@ class Links:
         self.tlog = tlog
         self._wall = wall_time
         self.links: list[Link] = []
+        self.observers: list[Endpoint] = []  # the GCS / attach links: where fleet traffic is forwarded
         self._kind_of: dict[int, str] = {}
         self.counts: Counter[str] = Counter()
 
     # --- registry ---------------------------------------------------------------------------------------
     def add(self, endpoint: Endpoint, kind: str) -> None:
         self.links.append(Link(endpoint, kind))
+        if kind != "fleet":
+            self.observers.append(endpoint)
         self._kind_of[id(endpoint)] = kind
         self.router.add_endpoint(endpoint)
 
