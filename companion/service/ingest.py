@@ -1,9 +1,11 @@
 """The receive path: bytes from an endpoint -> validated messages -> fleet, estimator hooks, ACKs, forwarding.
 
 Called synchronously by the endpoints for every datagram (no queue: the endpoint's socket buffer is the
-only buffer, and the kernel drops the newest when it is full). Per datagram: one ``clock.now_s()`` and
-``perf_counter()``; per message: parse (one :class:`~companion.mavlink.codec.MavCodec` per (link, peer)),
-tlog, router, forward, dispatch.
+only buffer, and the kernel drops the newest when it is full). Per datagram: one ``perf_counter()``, one
+parse (one :class:`~companion.mavlink.codec.MavCodec` per (link, peer); datagram links use
+``decode_datagram``, whose one-frame fast path skips pymavlink's byte-stream parser), one ``clock.now_s()``;
+per message: tlog, router, forward (only when a GCS/attach link exists), dispatch by message id. A
+datagram that is exactly one frame is logged and forwarded as the received bytes (no copy).
 
 What is rejected, each with a counter in :attr:`Ingest.counts` (and a rate-limited log line):
 
@@ -40,6 +42,7 @@ from companion.mavlink.units import lat_lon_from_e7
 from companion.service.acks import CommandTracker
 from companion.service.fleet import Fix, Fleet, FleetEvent, FleetVehicle, is_vehicle_heartbeat
 from companion.service.links import Links
+from companion.service.replay_geo import FastLocalFrame
 
 log = logging.getLogger("companion.service")
 
@@ -106,6 +109,20 @@ class Ingest:
         self.counts: Counter[str] = Counter()
         self.by_type: Counter[str] = Counter()
         self._logged: dict[str, float] = {}
+        # plain-float geodesy for the common frame (same results as to_enu, without numpy scalars)
+        self._enu: Callable[[float, float, float], tuple[float, float, float]] = (
+            frame.enu_floats if isinstance(frame, FastLocalFrame) else self._enu_any
+        )
+        # what a discovered vehicle's message does, by message id (HEARTBEAT is handled before)
+        self._handlers: dict[int, Callable[[FleetVehicle, MAVLinkMessage, float, float], None]] = {
+            _GPI: self._position,
+            _ACK: self._command_ack,
+            _MACK: self._mission_ack,
+            _VFR: self._vfr_hud,
+            _TEXT: self._statustext,
+        }
+        for mid in _STAMPED:
+            self._handlers[mid] = self._stamped
 
     # --- logging ----------------------------------------------------------------------------------------
     def _warn(self, key: str, text: str, *args: object) -> None:
@@ -130,31 +147,40 @@ class Ingest:
     def receive(self, endpoint: Endpoint, data: bytes, peer: Address) -> None:
         t_in = time.perf_counter()
         codec = self.codecs.codec((id(endpoint), peer))
-        msgs = codec.decode(data)
-        if endpoint.spec.kind in _DATAGRAM_KINDS:
-            codec.reset()  # a frame never spans datagrams: a truncated one must not swallow the next datagram
+        datagram = endpoint.spec.kind in _DATAGRAM_KINDS
+        # a frame never spans datagrams: a truncated one must not swallow the next datagram
+        msgs = codec.decode_datagram(data) if datagram else codec.decode(data)
         if not msgs:
             return
+        counts = self.counts
+        counts["messages_in"] += len(msgs)
         now = self.clock.now_s()
         kind = self.links.kind_of(endpoint)
-        wall = self._wall()
+        tlog = self.tlog
+        wall = self._wall() if tlog is not None else 0.0
+        observers = bool(self.links.observers)
+        observe = self.router.observe
+        # the datagram is exactly the one frame decoded: log and forward it as is
+        whole = datagram and len(msgs) == 1 and len(msgs[0].get_msgbuf()) == len(data)
         for msg in msgs:
-            self.counts["messages_in"] += 1
-            if self.tlog is not None:
-                self.tlog.write(bytes(msg.get_msgbuf()), wall)
-            if self.router.observe_message(msg, endpoint, peer) is not None:
-                self.counts["sysid_conflict"] += 1
+            header = msg.get_header()
+            frame = data if whole else None
+            if tlog is not None:
+                frame = frame or bytes(msg.get_msgbuf())
+                tlog.write(frame, wall)
+            if observe(header.srcSystem, header.srcComponent, endpoint, peer) is not None:
+                counts["sysid_conflict"] += 1
                 self._warn(
                     "sysid_conflict",
                     "dropped a message from %s claiming system %d, already heard elsewhere",
                     self._where(endpoint, peer),
-                    msg.get_srcSystem(),
+                    header.srcSystem,
                 )
                 continue
             if kind == "fleet":
-                if not self._for_companion(msg):
-                    self.links.forward_to_observers(bytes(msg.get_msgbuf()))
-                self._dispatch(msg, now, t_in)
+                if observers and not self._for_companion(msg):
+                    self.links.forward_to_observers(frame or bytes(msg.get_msgbuf()))
+                self._dispatch(msg, header.msgId, header.srcSystem, now, t_in)
             else:
                 self._from_observer(msg, endpoint, peer, kind, now, t_in)
 
@@ -179,10 +205,8 @@ class Ingest:
             self.hooks.on_operator(int(getattr(msg, "target_system", 0)), msg)
 
     # --- dispatch ---------------------------------------------------------------------------------------
-    def _dispatch(self, msg: MAVLinkMessage, now: float, t_in: float) -> None:
-        mid = msg.get_msgId()
+    def _dispatch(self, msg: MAVLinkMessage, mid: int, sysid: int, now: float, t_in: float) -> None:
         self.by_type[msg.get_type()] += 1
-        sysid = msg.get_srcSystem()
         if mid == _HB:
             self._heartbeat(msg, sysid, now)
             return
@@ -195,26 +219,32 @@ class Ingest:
         ev = self.fleet.touch(v, now)
         if ev is not None:
             self.hooks.on_event(ev)
-        if mid == _GPI:
-            self._position(v, msg, now, t_in)
-        elif mid in _STAMPED:
-            self._stamp(v, msg.time_boot_ms, now)
-        elif mid == _ACK:
-            if msg.target_system in (0, self.own[0]):
-                self.acks.on_command_ack(sysid, int(msg.command), int(msg.result))
-        elif mid == _MACK:
-            if msg.target_system in (0, self.own[0]):
-                self.acks.on_mission_ack(sysid, int(msg.type))
-        elif mid == _VFR:
-            gs = float(msg.groundspeed)
-            if math.isfinite(gs) and math.isfinite(float(msg.airspeed)):
-                v.groundspeed_mps = gs
-            else:
-                self.counts["nonfinite"] += 1
-                self._warn("nonfinite", "system %d: VFR_HUD speed is not a number (ignored)", sysid)
-        elif mid == _TEXT:
-            text = msg.text if isinstance(msg.text, str) else str(msg.text)
-            self.hooks.on_statustext(sysid, text.rstrip("\x00"), int(msg.severity))
+        handler = self._handlers.get(mid)
+        if handler is not None:
+            handler(v, msg, now, t_in)
+
+    def _stamped(self, v: FleetVehicle, msg: MAVLinkMessage, now: float, _t_in: float) -> None:
+        self._stamp(v, msg.time_boot_ms, now)
+
+    def _command_ack(self, v: FleetVehicle, msg: MAVLinkMessage, _now: float, _t_in: float) -> None:
+        if msg.target_system in (0, self.own[0]):
+            self.acks.on_command_ack(v.sysid, int(msg.command), int(msg.result))
+
+    def _mission_ack(self, v: FleetVehicle, msg: MAVLinkMessage, _now: float, _t_in: float) -> None:
+        if msg.target_system in (0, self.own[0]):
+            self.acks.on_mission_ack(v.sysid, int(msg.type))
+
+    def _vfr_hud(self, v: FleetVehicle, msg: MAVLinkMessage, _now: float, _t_in: float) -> None:
+        gs = float(msg.groundspeed)
+        if math.isfinite(gs) and math.isfinite(float(msg.airspeed)):
+            v.groundspeed_mps = gs
+        else:
+            self.counts["nonfinite"] += 1
+            self._warn("nonfinite", "system %d: VFR_HUD speed is not a number (ignored)", v.sysid)
+
+    def _statustext(self, v: FleetVehicle, msg: MAVLinkMessage, _now: float, _t_in: float) -> None:
+        text = msg.text if isinstance(msg.text, str) else str(msg.text)
+        self.hooks.on_statustext(v.sysid, text.rstrip("\x00"), int(msg.severity))
 
     def _heartbeat(self, msg: MAVLinkMessage, sysid: int, now: float) -> None:
         if not is_vehicle_heartbeat(int(msg.type), int(msg.autopilot)):
@@ -258,12 +288,12 @@ class Ingest:
             self._warn("bad_position", "system %d: GLOBAL_POSITION_INT rejected: %s", v.sysid, exc)
             return
         alt = msg.alt / 1000.0
-        e, n, _ = self.frame.to_enu(lat, lon, alt)
+        e, n, _ = self._enu(lat, lon, alt)
         hdg = int(msg.hdg)
         fix = Fix(
             t_s,
-            float(e),
-            float(n),
+            e,
+            n,
             msg.relative_alt / 1000.0,
             msg.vy / 100.0,
             msg.vx / 100.0,
@@ -275,3 +305,7 @@ class Ingest:
         v.fix = fix
         self.counts["positions"] += 1
         self.hooks.on_fix(v, fix, t_in)
+
+    def _enu_any(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+        e, n, u = self.frame.to_enu(lat_deg, lon_deg, alt_m)
+        return float(e), float(n), float(u)
