@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 from companion.mavlink.codec import MavCodec, PeerCodecs
 from companion.mavlink.dialect import MAVLinkMessage, mavlink
 from companion.mavlink.endpoints import Address, UdpInEndpoint, UdpOutEndpoint, open_endpoint
+from companion.mavlink.fastframe import decode_frame
 
 M = mavlink
 ALL_TYPES: list[type[MAVLinkMessage]] = sorted(M.mavlink_map.values(), key=lambda c: c.id)
@@ -80,14 +81,18 @@ def _same(a: Any, b: Any) -> bool:
 
 
 def assert_identical(a: MAVLinkMessage, b: MAVLinkMessage) -> None:
+    """Same type, header, raw bytes, payload, CRC, signing flag and every attribute (NaN == NaN)."""
     assert type(a) is type(b)
-    ha, hb = a.get_header(), b.get_header()
-    assert vars(ha) == vars(hb)
+    assert vars(a.get_header()) == vars(b.get_header())
     assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
     assert a.get_payload() == b.get_payload() and a.get_crc() == b.get_crc()
     assert a.get_signed() == b.get_signed()
-    for name in a.fieldnames:
-        assert _same(getattr(a, name), getattr(b, name)), name
+    va, vb = vars(a), vars(b)
+    assert va.keys() == vb.keys()
+    for name in va:
+        if name != "_header":
+            assert type(va[name]) is type(vb[name]), name
+            assert _same(va[name], vb[name]), name
 
 
 def stats_of(c: MavCodec) -> tuple[Any, ...]:
@@ -122,6 +127,13 @@ def test_datagram_decoder_equals_the_stream_parser_for_every_message(
     if cls.id < 256:
         frames.append(frame_of(msg, v1=True))
     check_datagrams(frames)
+    for f in frames:
+        fast = decode_frame(f)
+        if sum(cls.lengths) == len(cls.lengths):  # no arrays: the fast decoder answers, as pymavlink does
+            assert fast is not None
+            assert_identical(fast, M.MAVLink(None).decode(bytearray(f)))
+        else:
+            assert fast is None
 
 
 _damage = st.sampled_from(["flip", "truncate", "extend", "garbage_before", "garbage_after", "two", "random"])
@@ -153,6 +165,9 @@ def test_datagram_decoder_equals_the_stream_parser_on_damaged_datagrams(
             f = junk
         out.append(f)
         out.append(frame_of(msg))  # a clean frame after each damaged one: nothing may carry over
+        fast = decode_frame(f)
+        if fast is not None:  # it answered: then pymavlink accepts the frame and decodes the same message
+            assert_identical(fast, M.MAVLink(None).decode(bytearray(f)))
     check_datagrams(out)
 
 
@@ -161,6 +176,16 @@ def test_datagram_decoder_unknown_id_and_signing_take_the_general_path() -> None
     f = bytearray(frame_of(hb))
     f[7:10] = (0x0ABCDE).to_bytes(3, "little")  # a message id this dialect does not have
     check_datagrams([bytes(f), frame_of(hb)])
+    # a sender with a newer dialect: extension bytes this dialect does not know (decoded and ignored)
+    gpi = frame_of(M.MAVLink_global_position_int_message(1, 2, 3, 4, 5, 6, 7, 8, 0x0909))  # no zeros to trim
+    longer = bytearray(gpi[:-2]) + b"\x01\x02\x03"
+    longer[1] += 3
+    crc = M.x25crc(bytes(longer[1:]) + bytes([M.MAVLink_global_position_int_message.crc_extra])).crc
+    longer += crc.to_bytes(2, "little")
+    fast = decode_frame(bytes(longer))
+    assert fast is not None and fast.hdg == 0x0909
+    assert_identical(fast, M.MAVLink(None).decode(bytearray(longer)))
+    check_datagrams([bytes(longer)])
     key = bytes(range(32))
     tx = MavCodec(3, 1, signing_key=key)
     rx_fast, rx_ref = MavCodec(255, 190, signing_key=key), MavCodec(255, 190, signing_key=key)
@@ -199,9 +224,7 @@ async def wait_for(cond: Callable[[], bool], timeout_s: float = 3.0) -> None:
 @pytest.mark.parametrize("max_batch", [1, 7, 256])
 async def test_udpin_reads_a_burst_in_order_from_several_peers(max_batch: int) -> None:
     got: list[tuple[bytes, Address]] = []
-    server = await open_endpoint(
-        "udpin:127.0.0.1:0", lambda d, p: got.append((d, p)), max_batch=max_batch
-    )
+    server = await open_endpoint("udpin:127.0.0.1:0", lambda d, p: got.append((d, p)), max_batch=max_batch)
     assert isinstance(server, UdpInEndpoint) and server.local_address is not None
     senders = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3)]
     try:
