@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from companion.mavlink.dialect import MAVLinkMessage, mavlink
+from companion.mavlink.fastframe import decode_frame
 
 # MAVLink 2 signing timestamps count 10 us units since 2015-01-01 00:00:00 UTC.
 _SIGNING_EPOCH_S = 1420070400
@@ -180,10 +181,11 @@ class MavCodec:
         """One datagram (UDP, memory) -> its messages. Frames never span datagrams, so nothing carries over:
         a partial frame before or after is forgotten (a truncated frame cannot swallow the next datagram).
 
-        A datagram that is exactly one whole unsigned frame, on a codec without a signing key, goes straight
-        to pymavlink's frame decoder (``MAVLink.decode``: header, CRC, payload), skipping its byte-stream
-        state machine - a third of the cost. Anything else (several frames, garbage, a frame the decoder
-        rejects, signing) goes through :meth:`decode`, so counters and resync are exactly as there.
+        A datagram that is exactly one whole unsigned frame, on a codec without a signing key, skips the
+        byte-stream state machine: :func:`~companion.mavlink.fastframe.decode_frame` (messages without
+        arrays) or else pymavlink's frame decoder (``MAVLink.decode``) builds the message. Anything else
+        (several frames, garbage, a frame the decoders reject, signing) goes through :meth:`decode`, so
+        counters and resync are exactly as there.
         """
         n = len(data)
         if self._mav.signing.secret_key is None and n >= 8:
@@ -191,7 +193,7 @@ class MavCodec:
             whole = n == data[1] + 12 and data[2] == 0 if head == 0xFD else head == 0xFE and n == data[1] + 8
             if whole:
                 try:
-                    msg = self._mav.decode(bytearray(data))
+                    msg = decode_frame(data) or self._mav.decode(bytearray(data))
                 except Exception:  # a bad CRC, an unpack error: decode() below counts why
                     pass
                 else:
