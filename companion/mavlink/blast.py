@@ -97,7 +97,7 @@ async def measure_ingest(
 ) -> IngestResult:
     """Blast a udpin endpoint from ``senders`` processes and measure the decode rate of this process."""
     codecs = PeerCodecs(255, 190)
-    decode = codecs.decode
+    decode = codecs.decode_datagram  # as the service decodes UDP: one datagram, nothing carried over
     count = 0
 
     def sink(data: bytes, peer: Address) -> None:
