@@ -5,9 +5,12 @@ Throughput and latency: the real service (``Service``: udpin endpoint, codecs, r
 estimator, planner every 2 s of vehicle time, relay driver) in this process, fed by a load generator in
 another process (:mod:`companion.service.loadgen`: a fleet's realistic telemetry mix, one message per
 datagram) at increasing speed-ups. Per step: messages received per wall second and per CPU second of the
-service process (the one-core figure), loss, plans made, and the latency from a relay GLOBAL_POSITION_INT
-entering the service to the setpoint it triggers leaving it (p50 / p99, wall time, includes a plan when
-one is due). ``ingest_msg_s`` is the best received rate with < 1 % loss.
+service process (the one-core figure; "CPU %" is the share of a core the service got: on a shared machine,
+loss with a low share means it was starved, not saturated), loss, plans made, and the latency from a relay
+GLOBAL_POSITION_INT entering the service to the setpoint it triggers leaving it (p50 / p99, wall time,
+includes a plan when one is due). ``ingest_msg_s`` is the best received rate with < 1 % loss.
+``--repeat N`` runs every step N times (a fresh service each time) and reports the medians (each run is
+kept in the JSON); ``--tlog FILE`` also logs every message in and out, as ``companion run --tlog`` does.
 
 Memory: ``--memory-duration S`` of vehicle time of the CI profile with its sim vehicles (``--sim``, a child
 process) at ``--memory-speedup``, the service's RSS sampled every wall second; the slope (MB per hour of
@@ -21,6 +24,7 @@ import argparse
 import asyncio
 import json
 import resource
+import statistics
 import time
 from pathlib import Path
 from typing import Any
@@ -36,8 +40,10 @@ HELP = "service ingest throughput (msg/s on one core while planning), position->
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicles", type=int, default=20, help="vehicles (1 relay + trackers), default 20")
-    p.add_argument("--speedups", default="10,20,40,60", help="load steps as vehicle speed-ups (comma list)")
+    p.add_argument("--speedups", default="20,40,60,80", help="load steps as vehicle speed-ups (comma list)")
     p.add_argument("--window", type=float, default=8.0, help="wall seconds per step")
+    p.add_argument("--repeat", type=int, default=1, help="runs per step; medians are reported (default 1)")
+    p.add_argument("--tlog", metavar="FILE", help="log every message to this tlog while measuring")
     p.add_argument("--position-hz", type=float, default=5.0, help="GLOBAL_POSITION_INT rate per vehicle")
     p.add_argument("--algorithm", default="hybrid", help="planner running meanwhile (default hybrid)")
     p.add_argument("--memory-duration", type=float, default=24 * 3600.0, help="vehicle seconds (0 = skip)")
@@ -62,7 +68,7 @@ def _profile(n: int, algorithm: str) -> Any:
 
 
 async def _step(
-    n: int, speedup: float, window_s: float, position_hz: float, algorithm: str
+    n: int, speedup: float, window_s: float, position_hz: float, algorithm: str, tlog: str | None = None
 ) -> dict[str, Any]:
     from companion.mavlink.base import parse_endpoint  # noqa: F401  (import cost outside the window)
     from companion.service.loadgen import per_vehicle_rate_hz, start_sender
@@ -71,7 +77,11 @@ async def _step(
 
     svc = Service(
         RunOptions(
-            profile=_profile(n, algorithm), mavlink=["udpin:127.0.0.1:0"], speedup=speedup, console=False
+            profile=_profile(n, algorithm),
+            mavlink=["udpin:127.0.0.1:0"],
+            speedup=speedup,
+            console=False,
+            tlog=tlog,
         )
     )
     run = asyncio.create_task(svc.run())
@@ -114,6 +124,21 @@ async def _step(
         "setpoints": int(lat.size),
         "sender_wall_s": sender_wall,
     }
+
+
+def _median_step(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """One row for ``runs`` of the same step: the median of every figure (None where no run has one)."""
+    out: dict[str, Any] = {}
+    for key, first in runs[0].items():
+        values = [r[key] for r in runs if r[key] is not None]
+        if isinstance(first, (int, float)) or first is None:
+            out[key] = statistics.median(values) if values else None
+        else:
+            out[key] = first
+    out["repeat"] = len(runs)
+    if len(runs) > 1:
+        out["runs"] = runs
+    return out
 
 
 def _rss_mb() -> float:
@@ -177,18 +202,28 @@ def run(args: argparse.Namespace) -> int:
         ) from None
     if args.vehicles < 2 or not speedups or any(k <= 0 for k in speedups):
         raise ParameterError("--vehicles/--speedups", "need >= 2 vehicles and speed-ups > 0")
+    if args.repeat < 1:
+        raise ParameterError("--repeat", f"must be >= 1, got {args.repeat}")
     con = Console()
     steps = []
     for k in speedups:
-        st = asyncio.run(_step(args.vehicles, k, args.window, args.position_hz, args.algorithm))
-        steps.append(st)
-        con.print(
-            f"x{k:g}: offered {st['offered_msg_s']:,.0f} msg/s, received {st['received_msg_s']:,.0f}/s "
-            f"({st['msg_per_cpu_s']:,.0f} per CPU s), loss {100 * st['loss']:.2f} %, "
-            f"setpoint p99 {st['setpoint_latency_p99_ms']} ms"
-        )
+        runs = []
+        for _ in range(args.repeat):
+            st = asyncio.run(
+                _step(args.vehicles, k, args.window, args.position_hz, args.algorithm, args.tlog)
+            )
+            runs.append(st)
+            p99 = st["setpoint_latency_p99_ms"]
+            con.print(
+                f"x{k:g}: offered {st['offered_msg_s']:,.0f} msg/s, received {st['received_msg_s']:,.0f}/s "
+                f"({st['msg_per_cpu_s']:,.0f} per CPU s), loss {100 * st['loss']:.2f} %, "
+                f"setpoint p99 {'-' if p99 is None else f'{p99:.2f}'} ms"
+            )
+        steps.append(_median_step(runs))
     ok = [s for s in steps if s["loss"] < 0.01]
     out: dict[str, Any] = {
+        "repeat": args.repeat,
+        "tlog": bool(args.tlog),
         "steps": steps,
         "ingest_msg_s": max((s["received_msg_s"] for s in ok), default=None),
         "msg_per_cpu_s": max((s["msg_per_cpu_s"] for s in steps), default=None),
@@ -196,12 +231,14 @@ def run(args: argparse.Namespace) -> int:
     }
     if args.memory_duration > 0:
         out["memory"] = asyncio.run(_memory(args.memory_duration, args.memory_speedup))
-    t = Table(title="companion bench ingest")
+    title = "companion bench ingest" + (f" (medians of {args.repeat} runs)" if args.repeat > 1 else "")
+    t = Table(title=title + (", tlog on" if args.tlog else ""))
     for c in (
         "speed-up",
         "offered msg/s",
         "received msg/s",
         "msg per CPU s",
+        "CPU %",
         "loss %",
         "plans",
         "setpoint p50 ms",
@@ -214,8 +251,9 @@ def run(args: argparse.Namespace) -> int:
             f"{s['offered_msg_s']:,.0f}",
             f"{s['received_msg_s']:,.0f}",
             f"{s['msg_per_cpu_s']:,.0f}",
+            f"{100 * s['cpu_s'] / max(s['wall_s'], 1e-9):.0f}",
             f"{100 * s['loss']:.2f}",
-            str(s["plans"]),
+            f"{s['plans']:.0f}",
             f"{s['setpoint_latency_p50_ms'] or 0:.2f}",
             f"{s['setpoint_latency_p99_ms'] or 0:.2f}",
         )

@@ -6,8 +6,8 @@ tens of thousands of datagrams per second costs more than the MAVLink work itsel
 drains the socket in a bounded loop instead.
 
 Receive path (the ingest hot path): on readiness, up to ``max_batch`` (default 256) datagrams are read with
-``recvfrom_into`` into one reusable buffer until the socket would block; each is counted, its peer
-remembered and handed to the sink synchronously as ``bytes`` - no queue, no task. The bound keeps one busy
+``recvfrom`` until the socket would block; each is counted, its peer remembered and handed to the sink
+synchronously as ``bytes`` - no queue, no task, no copy. The bound keeps one busy
 socket from starving the loop's timers (256 datagrams are a few milliseconds of work).
 
 Send policy (never blocks): a datagram goes straight to the socket; if the kernel buffer is full
@@ -77,8 +77,6 @@ class _UdpBase:
         self._txq: deque[tuple[bytes, Address | None]] = deque()
         self._txq_bytes = 0
         self._sink_logged = False
-        self._rbuf = bytearray(MAX_DATAGRAM_BYTES)
-        self._rview = memoryview(self._rbuf)
         self.local_address: tuple[str, int] | None = None
 
     @property
@@ -226,24 +224,24 @@ class UdpInEndpoint(_UdpBase):
         sock = self._sock
         if sock is None:
             return
-        recvfrom_into, view, sink, st = sock.recvfrom_into, self._rview, self._sink, self._stats
+        recvfrom, sink, st = sock.recvfrom, self._sink, self._stats
         heard, now = self._heard, time.monotonic()
         for _ in range(self._max_batch):
             try:
-                n, addr = recvfrom_into(self._rbuf)
+                data, addr = recvfrom(MAX_DATAGRAM_BYTES)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError as exc:
                 self._os_error(exc)
                 return
             st.rx_datagrams += 1
-            st.rx_bytes += n
+            st.rx_bytes += len(data)
             peer: Address = addr if len(addr) == 2 else normalize_address(addr)
             if peer not in heard and len(heard) >= self._max_peers:
                 del heard[min(heard, key=heard.__getitem__)]
             heard[peer] = now
             try:
-                sink(bytes(view[:n]), peer)
+                sink(data, peer)
             except Exception:
                 self._sink_failed()
             if self._sock is not sock:
@@ -310,19 +308,19 @@ class UdpOutEndpoint(_UdpBase):
         remote = self.remote
         if sock is None or remote is None:
             return
-        recv_into, view, sink, st = sock.recv_into, self._rview, self._sink, self._stats
+        recv, sink, st = sock.recv, self._sink, self._stats
         for _ in range(self._max_batch):
             try:
-                n = recv_into(self._rbuf)
+                data = recv(MAX_DATAGRAM_BYTES)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError as exc:  # ConnectionRefusedError: ICMP port unreachable from the remote
                 self._os_error(exc)
                 return
             st.rx_datagrams += 1
-            st.rx_bytes += n
+            st.rx_bytes += len(data)
             try:
-                sink(bytes(view[:n]), remote)
+                sink(data, remote)
             except Exception:
                 self._sink_failed()
             if self._sock is not sock:
