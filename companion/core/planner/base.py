@@ -105,13 +105,16 @@ class LookaheadSettings:
         shaping: weight of the margin itself (per range) in the reward, guides the relay when nothing is
             feasible within reach.
         robust_weight: multi-hop only: weight, beside the network's own margin, of the single-hop (star)
-            margin in the shaping term and the tactical tie-break. A relay within range of every tracker
-            keeps the network whatever tracker-tracker link breaks next, so where the network's margin is
-            flat (trackers connected on their own) the relay drifts toward the trackers' SEC centre
-            instead of idling next to one tracker.
+            margin in the shaping term and the tactical tie-break, while a star is achievable. A relay
+            within range of every tracker keeps the network whatever tracker-tracker link breaks next, so
+            where the network's margin is flat (trackers connected on their own) the relay holds the
+            trackers' SEC centre instead of idling next to one tracker or an unthreatened bridge.
         recompute_s: re-solve at least this often even if no estimate changed, s.
         min_resolve_s: re-solve at most this often when estimates change (trackers whose refreshes are
             not simultaneous would otherwise trigger one solve each), s.
+        steps_per_cycle: coarse steps of the programme computed per planning cycle (0: all at once). A
+            solve then spreads over a few cycles, the previous value function serving meanwhile, which
+            bounds the worst cycle's latency.
     """
 
     lookahead_s: float = 600.0
@@ -121,9 +124,10 @@ class LookaheadSettings:
     margin_rate_mps: float = 5.0
     discount: float = 0.95
     shaping: float = 0.05
-    robust_weight: float = 0.25
+    robust_weight: float = 4.0
     recompute_s: float = 30.0
     min_resolve_s: float = 10.0
+    steps_per_cycle: int = 0
 
     def __post_init__(self) -> None:
         for name in ("lookahead_s", "coarse_step_s", "cell_m", "margin0_m", "recompute_s", "min_resolve_s"):
@@ -134,6 +138,9 @@ class LookaheadSettings:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ParameterError(f"lookahead.{name}", f"must be finite and >= 0, got {v!r}")
+        if not (isinstance(self.steps_per_cycle, int) and self.steps_per_cycle >= 0):
+            raise ParameterError("lookahead.steps_per_cycle",
+                                 f"must be an integer >= 0, got {self.steps_per_cycle!r}")
         if not 0 < self.discount <= 1:
             raise ParameterError("lookahead.discount", f"must be in (0, 1], got {self.discount!r}")
 

@@ -1,7 +1,9 @@
 """``lookahead``: a two-level planner that looks minutes ahead on the estimator's predictions.
 
 Strategic level (:mod:`companion.core.planner.strategic`), refreshed when an estimate changes (the view's
-``version``; at most every ``min_resolve_s``, at least every ``recompute_s``): a backward dynamic programme
+``version``; at most every ``min_resolve_s``, at least every ``recompute_s``) and computed over the next
+few planning cycles (``steps_per_cycle`` coarse steps each, the previous value serving meanwhile, so no
+cycle pays for a whole solve): a backward dynamic programme
 over a coarse space-time grid (30 s x 600 m, 10 minutes ahead by default) whose value ``V(t, x)`` is the
 discounted expected connected time from being at x at time t, when the trackers fly on at their estimated
 velocities with an uncertainty growing with lead time. It pre-positions the relay where the network will
@@ -24,15 +26,18 @@ Tactical level, every step: the F-step control tree (every sequence, as the thes
 with rho_k the mode's connection probability (4.32) / (4.38) at step k, V interpolated at the leaf (absent
 when the programme was skipped), ``R*`` the range the network needs with the relay at the leaf
 (:mod:`companion.core.planner.margin`) and ``R*_star = max_i d_i`` the range a star through the relay
-needs (multi-hop only, weight ``robust_weight`` w; in single-hop mode they are the same): a tie-break
-toward the most robust point, which also keeps the relay within reach of every tracker while the trackers
-are connected on their own, ready for whichever of their links breaks next. ``dt_coarse / step``
+needs (multi-hop only, and only while a star is achievable, i.e. the trackers' SEC radius is <= R; weight
+``robust_weight`` w; in single-hop mode they are the same): a tie-break toward the most robust point.
+While a star is possible it holds the relay near the trackers' SEC centre, within reach of all of them
+and so ready for whichever tracker link breaks next (the thesis's hybrid rule, as a preference); when it
+is not, the network's own bottleneck decides where to bridge. ``dt_coarse / step``
 expresses V (counted in coarse steps) in planning steps, the unit of the rho sum.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Generator
 from typing import Literal
 
 import numpy as np
@@ -40,8 +45,8 @@ import numpy as np
 from companion.core.planner.base import Decision, FloatArray, PlannerConfig, RelayState, TrackerView
 from companion.core.planner.margin import needed_range_from_distances, needed_ranges, tracker_mst_edges
 from companion.core.planner.objectives import mode_stage
-from companion.core.planner.strategic import ValueGrid, reward_of, solve
-from companion.core.planner.thesis import loiter_decision
+from companion.core.planner.strategic import ValueGrid, reward_of, solve_steps
+from companion.core.planner.thesis import loiter_decision, single_hop_achievable
 from companion.core.planner.tree import Mayer, PlanningTree, TreeContext, decision, search
 
 Window = Literal["solve", "comfortable", "hopeless"]
@@ -60,6 +65,7 @@ class LookaheadPlanner:
         self._checked_s = -math.inf
         self._version: int | None = None
         self._ids: tuple[object, ...] = ()
+        self._job: Generator[None, None, ValueGrid] | None = None
         self.solves = 0
         self.skips = 0
 
@@ -107,15 +113,31 @@ class LookaheadPlanner:
         cfg = self.config
         self.window = self.triage(view, relay)
         if self.window == "solve":
-            self.grid = solve(view, relay.xy, cfg.range_m, cfg.mode, cfg.control_set.max_speed_mps,
-                              cfg.lookahead)
+            self._job = solve_steps(view, relay.xy, cfg.range_m, cfg.mode, cfg.control_set.max_speed_mps,
+                                    cfg.lookahead)
             self.solves += 1
         else:
             self.grid = None
+            self._job = None
             self.skips += 1
         self._checked_s = view.t_s
         self._version = view.version
         self._ids = tuple(view.ids)
+
+    def _advance(self) -> None:
+        """Run the pending solve for ``steps_per_cycle`` coarse steps (all when 0); swap it in when done."""
+        job = self._job
+        if job is None:
+            return
+        budget = self.config.lookahead.steps_per_cycle or -1
+        while budget != 0:
+            try:
+                next(job)
+            except StopIteration as done:
+                self.grid = done.value
+                self._job = None
+                return
+            budget -= 1
 
     # --- tactical level ----------------------------------------------------------------------------------
     def _mayer(self, grid: ValueGrid | None) -> Mayer:
@@ -129,8 +151,10 @@ class LookaheadPlanner:
             p = c.trackers(depth)
             edges = tracker_mst_edges(p) if cfg.mode == "multi" else []
             need, star = needed_ranges(c.distances(depth, p), edges, cfg.mode)
-            out: FloatArray = (-cfg.eps_per_m / (1.0 + lam)) * (need + lam * star) if lam else (
-                -cfg.eps_per_m * need)
+            if lam and single_hop_achievable(p, cfg.range_m):
+                out: FloatArray = (-cfg.eps_per_m / (1.0 + lam)) * (need + lam * star)
+            else:
+                out = -cfg.eps_per_m * need
             if grid is not None:
                 # the leaf's own reward exactly (its time, its position), then the gridded value-to-go
                 t_leaf = c.view.t_s + depth * c.step_s
@@ -147,6 +171,7 @@ class LookaheadPlanner:
         cfg = self.config
         if self._due(view):
             self._refresh(view, relay)
+        self._advance()
         ctx = self.tree.context(relay, view)
         result = search(ctx, mode_stage(cfg.mode, cfg.range_m), self._mayer(self.grid))
         return decision(ctx, result, result.first_stage)

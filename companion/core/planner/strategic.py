@@ -12,10 +12,11 @@ square grid centred on the relay (half-width ``V_max * J * dt``: everything the 
 The first term is the chance of being connected when the true configuration may be off by about u_j: 1/2
 on the predicted boundary, 1 once ``u_j`` inside it. The small shaping term keeps a gradient toward the
 most central point everywhere, so a relay far from any feasible region still flies toward where it will
-be needed. In multi-hop mode the shaping margin is ``(margin + w * star_margin) / (1 + w)`` with
+be needed. In multi-hop mode, while a single-hop star is achievable (some cell within R of every
+predicted tracker), the shaping margin is ``(margin + w * star_margin) / (1 + w)`` with
 ``star_margin = R - max_i |x - p_i|`` (``robust_weight`` w): where the network's margin is flat because
-the trackers are connected on their own, it still prefers positions that would survive any tracker link
-breaking. Value iteration, backwards:
+the trackers are connected on their own, it prefers the positions that survive whichever tracker link
+breaks next (the trackers' SEC centre). Value iteration, backwards:
 
     V_J = reward_J,    V_j(x) = reward_j(x) + discount * max_{|y - x| <= V_max dt} V_{j+1}(y)
 
@@ -28,6 +29,7 @@ The tactical layer reads it, bilinearly interpolated, at its leaves (:meth:`Valu
 from __future__ import annotations
 
 import math
+from collections.abc import Generator
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,7 +96,8 @@ def reward_of(need_m: FloatArray, star_m: FloatArray, lead_s: float, range_m: fl
     margin = range_m - need_m
     u = settings.margin0_m + settings.margin_rate_mps * lead_s
     reward: FloatArray = np.clip(0.5 + margin * (0.5 / u), 0.0, 1.0)
-    if mode == "multi" and settings.robust_weight > 0:
+    # the star margin counts only while a star is achievable at all (some candidate within R of all)
+    if mode == "multi" and settings.robust_weight > 0 and float(star_m.min()) <= range_m:
         lam = settings.robust_weight
         reward += (settings.shaping / (range_m * (1.0 + lam))) * (margin + lam * (range_m - star_m))
     else:
@@ -113,7 +116,20 @@ def dilate_valid(a: FloatArray, offsets: list[tuple[int, int]], pad: int) -> Flo
 
 def solve(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mode, max_speed_mps: float,
           settings: LookaheadSettings) -> ValueGrid:
-    """Run the backward programme from ``view.t_s`` (see the module docstring).
+    """Run the backward programme from ``view.t_s`` to completion (see :func:`solve_steps`)."""
+    job = solve_steps(view, relay_xy, range_m, mode, max_speed_mps, settings)
+    while True:
+        try:
+            next(job)
+        except StopIteration as done:
+            grid: ValueGrid = done.value
+            return grid
+
+
+def solve_steps(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mode, max_speed_mps: float,
+                settings: LookaheadSettings) -> Generator[None, None, ValueGrid]:
+    """The backward programme from ``view.t_s`` (module docstring) as a generator that yields after each
+    coarse step and returns the :class:`ValueGrid`, so a caller can spread one solve over several cycles.
 
     Only cells the relay can reach by coarse step j are evaluated at step j (a square of half-width
     ``ceil(j * reach) + 2`` cells about the start), about a third of the full space-time grid; cells
@@ -159,6 +175,8 @@ def solve(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mode, m
             values[j, lo:hi, lo:hi] = reward + cont[j, lo:hi, lo:hi]
         for arr in (values[j], cont[j]):
             arr[~np.isfinite(arr)] = float(np.min(arr[lo:hi, lo:hi]))
+        if j:
+            yield
     x0 = float(relay_xy[0]) - half * cell
     y0 = float(relay_xy[1]) - half * cell
     return ValueGrid(view.t_s, dt, x0, y0, cell, values, cont)
