@@ -185,3 +185,14 @@ def test_needed_range_is_the_exact_threshold(seed: int, mode: str) -> None:
             pts = np.vstack([trackers, q])
             assert _connected_at(pts, r * (1 + 1e-9))
             assert not _connected_at(pts, r * (1 - 1e-9))
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_single_hop_achievable_matches_the_sec(seed: int) -> None:
+    from companion.core.geometry import smallest_enclosing_circle
+
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(-80_000, 80_000, size=(int(rng.integers(2, 8)), 2))
+    radius = float(smallest_enclosing_circle(p)[1])
+    for r in (radius * 0.999, radius, radius * 1.001, radius * 1.2, radius * 0.8):
+        assert single_hop_achievable(p, r) == (radius <= r)

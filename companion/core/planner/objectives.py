@@ -65,15 +65,46 @@ def _certain(ctx: TreeContext, k: int, range_m: float) -> tuple[BoolArray, BoolA
     return one[k - 1], zero[k - 1], ctx.trackers(k)
 
 
+def _certain_levels(ctx: TreeContext, range_m: float, mode: Mode) -> list[float | None]:
+    """Per level, the stage value when every link it depends on is certain (else None): one batch of
+    numpy calls and a Python list per search, instead of a handful of small-array calls per level."""
+    key = ("levels", range_m, mode)
+    got = ctx.cache.get(key)
+    if got is None:
+        _certain(ctx, 1, range_m)
+        pair = ctx.cache[("certain", range_m)]
+        assert isinstance(pair, tuple)
+        one_all: BoolArray = pair[0]
+        zero_all: BoolArray = pair[1]
+        out: list[float | None] = []
+        if mode == "single":
+            for z, o in zip(np.any(zero_all, axis=1).tolist(), np.all(one_all, axis=1).tolist(), strict=True):
+                out.append(0.0 if z else 1.0 if o else None)
+        else:
+            pair_one, pair_frac = _pairs(ctx, range_m)
+            sure = np.all(one_all | zero_all, axis=1).tolist()
+            frac = np.any(pair_frac, axis=1).tolist()
+            n = one_all.shape[1]
+            edges = pair_one.astype(np.uint8)
+            for k, (s_k, f_k) in enumerate(zip(sure, frac, strict=True)):
+                if s_k and not f_k:  # every link certain: a memoised deterministic connectivity test
+                    out.append(1.0 if joined(n, edges[k].tobytes(), one_all[k].tobytes()) else 0.0)
+                else:
+                    out.append(None)
+        got = out
+        ctx.cache[key] = got
+    assert isinstance(got, list)
+    return got
+
+
 def single_hop_stage(range_m: float) -> Stage:
     """Stage rho of (4.32) for every node of a level (a float when the level is certain)."""
 
     def stage(ctx: TreeContext, k: int) -> float | FloatArray:
-        one, zero, p = _certain(ctx, k, range_m)
-        if zero.any():
-            return 0.0
-        if one.all():
-            return 1.0
+        known = _certain_levels(ctx, range_m, "single")[k - 1]
+        if known is not None:
+            return known
+        one, _, p = _certain(ctx, k, range_m)
         u = np.flatnonzero(~one)
         d = ctx.distances(k, p[u])  # (|u|, M)
         probs = relay_link_probability(d, range_m, ctx.view.radius_m[u][:, None])
@@ -117,13 +148,11 @@ def multi_hop_stage(range_m: float) -> Stage:
     """Stage rho of (4.38) for every node of a level (a float when every relay link of it is certain)."""
 
     def stage(ctx: TreeContext, k: int) -> float | FloatArray:
+        known = _certain_levels(ctx, range_m, "multi")[k - 1]
+        if known is not None:
+            return known
         one, zero, p = _certain(ctx, k, range_m)
         certain = one | zero
-        pair_one, pair_frac = _pairs(ctx, range_m)
-        if certain.all() and not pair_frac[k - 1].any():
-            # every link certain: a memoised deterministic connectivity test
-            n = p.shape[0]
-            return 1.0 if joined(n, pair_one[k - 1].astype(np.uint8).tobytes(), one.tobytes()) else 0.0
         ptt = _tracker_matrix(ctx, k, range_m)
         if certain.all():
             return float(network_probability(ptt, one.astype(np.float64)[None, :])[0])

@@ -21,6 +21,8 @@ circle has radius <= R (the ideal single-hop test of section 5.3.1 applied to th
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from companion.core.geometry import smallest_enclosing_circle
@@ -116,8 +118,20 @@ class MidPointPlanner(TreePlanner):
 
 
 def single_hop_achievable(points: np.ndarray, range_m: float) -> bool:
-    """True when some point is within ``range_m`` of every one of ``points`` (N, 2): SEC radius <= R."""
-    if points.shape[0] <= 1:
+    """True when some point is within ``range_m`` of every one of ``points`` (N, 2): SEC radius <= R.
+
+    Exact. Jung's bounds settle most calls without the SEC: with D the largest pairwise distance,
+    D / 2 <= SEC radius <= D / sqrt(3).
+    """
+    pts = points.tolist()
+    n = len(pts)
+    if n <= 1:
+        return True
+    diam = max(math.hypot(pts[i][0] - pts[j][0], pts[i][1] - pts[j][1])
+               for i in range(n) for j in range(i + 1, n))
+    if diam > 2.0 * range_m:
+        return False
+    if diam <= math.sqrt(3.0) * range_m * (1.0 - 1e-12):
         return True
     _, radius = smallest_enclosing_circle(points)
     return float(radius) <= range_m

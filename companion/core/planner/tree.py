@@ -183,9 +183,11 @@ def decision(ctx: TreeContext, result: SearchResult, probability: float) -> Deci
     """The :class:`Decision` of a search: first control, planned positions and yaws along the path."""
     tree = ctx.tree
     first = result.path[0]
-    positions = np.stack([ctx.node(k, i) for k, i in enumerate(result.path, start=1)])
-    yaws = np.array([ctx.relay.yaw_rad + tree.tree.yaws[k - 1][i]
-                     for k, i in enumerate(result.path, start=1)])
+    ox = np.array([tree.off_x[k][i] for k, i in enumerate(result.path)])
+    oy = np.array([tree.off_y[k][i] for k, i in enumerate(result.path)])
+    c, s = ctx._c, ctx._s
+    positions = np.stack([ctx.relay.x_m + c * ox - s * oy, ctx.relay.y_m + s * ox + c * oy], axis=1)
+    yaws = ctx.relay.yaw_rad + np.array([tree.tree.yaws[k][i] for k, i in enumerate(result.path)])
     return Decision(
         control_index=first,
         speed_mps=float(tree.speeds_mps[first]),
