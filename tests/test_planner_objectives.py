@@ -196,3 +196,28 @@ def test_single_hop_achievable_matches_the_sec(seed: int) -> None:
     radius = float(smallest_enclosing_circle(p)[1])
     for r in (radius * 0.999, radius, radius * 1.001, radius * 1.2, radius * 0.8):
         assert single_hop_achievable(p, r) == (radius <= r)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_guide_and_robust_ranges(seed: int) -> None:
+    from companion.core.planner.margin import needed_ranges, tracker_mst_edges
+
+    rng = np.random.default_rng(50 + seed)
+    n = int(rng.integers(2, 7))
+    big = 50_000.0
+    trackers = rng.uniform(-70_000, 70_000, size=(n, 2))
+    cands = rng.uniform(-90_000, 90_000, size=(40, 2))
+    dist = np.hypot(cands[None, :, 0] - trackers[:, None, 0], cands[None, :, 1] - trackers[:, None, 1])
+    edges = tracker_mst_edges(trackers)
+    need, robust, guide = needed_ranges(dist, edges, "multi", big)
+    dt = np.hypot(*(trackers[:, None] - trackers[None]).transpose(2, 0, 1))
+    comps = components(dt <= big)
+    g = np.max([dist[c].min(axis=0) for c in comps], axis=0)
+    connected = need <= big
+    np.testing.assert_allclose(guide[connected], need[connected])
+    np.testing.assert_allclose(guide[~connected], g[~connected])
+    assert np.all(robust >= need - 1e-9)  # losing a link never helps
+    assert np.all(robust <= dist.max(axis=0) + 1e-9)  # a star never needs the trackers' links
+    links = [w for w, _, _ in edges if w <= big]
+    if not links:
+        np.testing.assert_allclose(robust, dist.max(axis=0))

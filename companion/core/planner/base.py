@@ -104,11 +104,10 @@ class LookaheadSettings:
         discount: per coarse step.
         shaping: weight of the margin itself (per range) in the reward, guides the relay when nothing is
             feasible within reach.
-        robust_weight: multi-hop only: weight, beside the network's own margin, of the single-hop (star)
-            margin in the shaping term and the tactical tie-break, while a star is achievable. A relay
-            within range of every tracker keeps the network whatever tracker-tracker link breaks next, so
-            where the network's margin is flat (trackers connected on their own) the relay holds the
-            trackers' SEC centre instead of idling next to one tracker or an unthreatened bridge.
+        robust_weight: multi-hop only: weight, beside the network's own margin, of its margin should the
+            trackers' weakest link fail, in the shaping term and the tactical tie-break (connected
+            positions only). Where the network's margin is flat (trackers connected on their own) the
+            relay holds the position that bridges their next break instead of idling beside a tracker.
         recompute_s: re-solve at least this often even if no estimate changed, s.
         min_resolve_s: re-solve at most this often when estimates change (trackers whose refreshes are
             not simultaneous would otherwise trigger one solve each), s.

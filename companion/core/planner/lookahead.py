@@ -21,16 +21,16 @@ steers to the most robust point.
 
 Tactical level, every step: the F-step control tree (every sequence, as the thesis planners), maximising
 
-    sum_k rho_k  +  (dt_coarse / step) * V(t + D step, leaf)  -  eps * (R* + w R*_star)(leaf) / (1 + w)
+    sum_k rho_k  +  (dt_coarse / step) * V(t + D step, leaf)  +  eps * shaping_margin(leaf)
 
 with rho_k the mode's connection probability (4.32) / (4.38) at step k, V interpolated at the leaf (absent
-when the programme was skipped), ``R*`` the range the network needs with the relay at the leaf
-(:mod:`companion.core.planner.margin`) and ``R*_star = max_i d_i`` the range a star through the relay
-needs (multi-hop only, and only while a star is achievable, i.e. the trackers' SEC radius is <= R; weight
-``robust_weight`` w; in single-hop mode they are the same): a tie-break toward the most robust point.
-While a star is possible it holds the relay near the trackers' SEC centre, within reach of all of them
-and so ready for whichever tracker link breaks next (the thesis's hybrid rule, as a preference); when it
-is not, the network's own bottleneck decides where to bridge. ``dt_coarse / step``
+when the programme was skipped; the leaf's own reward is computed exactly at its position and time, only
+the value-to-go after it comes from the grid), and the tie-break
+:func:`~companion.core.planner.strategic.shaping_margin`: the network's margin blended with its margin
+should the trackers' weakest link fail (multi-hop), or where it is not connected the distance still to
+cover to reach every component. It keeps a relay whose trackers are connected on their own near the
+position that bridges their next break (the trackers' SEC centre when a star is possible) instead of
+idling beside one tracker, and gives a relay far from any feasible region a direction. ``dt_coarse / step``
 expresses V (counted in coarse steps) in planning steps, the unit of the rho sum.
 """
 
@@ -45,8 +45,8 @@ import numpy as np
 from companion.core.planner.base import Decision, FloatArray, PlannerConfig, RelayState, TrackerView
 from companion.core.planner.margin import needed_range_from_distances, needed_ranges, tracker_mst_edges
 from companion.core.planner.objectives import mode_stage
-from companion.core.planner.strategic import ValueGrid, reward_of, solve_steps
-from companion.core.planner.thesis import loiter_decision, single_hop_achievable
+from companion.core.planner.strategic import ValueGrid, reward_of, shaping_margin, solve_steps
+from companion.core.planner.thesis import loiter_decision
 from companion.core.planner.tree import Mayer, PlanningTree, TreeContext, decision, search
 
 Window = Literal["solve", "comfortable", "hopeless"]
@@ -150,16 +150,14 @@ class LookaheadPlanner:
             depth = c.depth
             p = c.trackers(depth)
             edges = tracker_mst_edges(p) if cfg.mode == "multi" else []
-            need, star = needed_ranges(c.distances(depth, p), edges, cfg.mode)
-            if lam and single_hop_achievable(p, cfg.range_m):
-                out: FloatArray = (-cfg.eps_per_m / (1.0 + lam)) * (need + lam * star)
-            else:
-                out = -cfg.eps_per_m * need
+            need, robust, guide = needed_ranges(c.distances(depth, p), edges, cfg.mode, cfg.range_m)
+            out: FloatArray = cfg.eps_per_m * shaping_margin(need, robust, guide, cfg.range_m, cfg.mode, lam)
             if grid is not None:
                 # the leaf's own reward exactly (its time, its position), then the gridded value-to-go
                 t_leaf = c.view.t_s + depth * c.step_s
                 lx, ly = c.nodes_xy(depth)
-                exact = reward_of(need, star, t_leaf - grid.t0_s, cfg.range_m, cfg.mode, cfg.lookahead)
+                exact = reward_of(need, robust, guide, t_leaf - grid.t0_s, cfg.range_m, cfg.mode,
+                                  cfg.lookahead)
                 out += weight * (exact + grid.lookup(t_leaf, lx, ly, continuation=True))
             return out
 

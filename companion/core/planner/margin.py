@@ -14,6 +14,10 @@ iff it is within tau of a member of each: ``f_k(x) = max_{C in C^k} min_{i in C}
     R*(x) = min over k = 0..N-1 of max(w_k, f_k(x)),  w_0 = 0,
 
 computed by merging the per-component minimum-distance rows along Kruskal's order (O(N^2 M) work).
+
+:func:`needed_ranges` also returns the star's range and a *guide* that equals R* where the network is
+connected and, where it is not, the distance still to cover to reach every component of the trackers'
+graph at the actual range (R* is flat there; the guide is not).
 """
 
 from __future__ import annotations
@@ -22,7 +26,28 @@ import math
 
 import numpy as np
 
+from companion.core.geometry import smallest_enclosing_circle
 from companion.core.planner.base import FloatArray, Mode
+
+
+def single_hop_possible(points: FloatArray, range_m: float) -> bool:
+    """True when some point is within ``range_m`` of every one of ``points`` (N, 2): SEC radius <= R.
+
+    Exact. Jung's bounds settle most calls without the SEC: with D the largest pairwise distance,
+    D / 2 <= SEC radius <= D / sqrt(3).
+    """
+    pts = points.tolist()
+    n = len(pts)
+    if n <= 1:
+        return True
+    diam = max(math.hypot(pts[i][0] - pts[j][0], pts[i][1] - pts[j][1])
+               for i in range(n) for j in range(i + 1, n))
+    if diam > 2.0 * range_m:
+        return False
+    if diam <= math.sqrt(3.0) * range_m * (1.0 - 1e-12):
+        return True
+    _, radius = smallest_enclosing_circle(points)
+    return float(radius) <= range_m
 
 
 def tracker_mst_edges(points: FloatArray) -> list[tuple[float, int, int]]:
@@ -71,15 +96,30 @@ def needed_range_from_distances(dist: FloatArray, edges: list[tuple[float, int, 
     return needed_ranges(dist, edges, mode)[0]
 
 
-def needed_ranges(dist: FloatArray, edges: list[tuple[float, int, int]],
-                  mode: Mode) -> tuple[FloatArray, FloatArray]:
-    """``(R*, R*_star)``: the range the mode's network needs (see the module docstring), and the range a
-    star through the relay needs (``max_i d_i``, equal to R* in single-hop mode)."""
+def needed_ranges(dist: FloatArray, edges: list[tuple[float, int, int]], mode: Mode,
+                  range_m: float | None = None) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``(R*, R*_robust, R*_guide)`` for candidates with tracker distances ``dist (N, ...)``.
+
+    * ``R*``: the range the mode's network needs (module docstring).
+    * ``R*_robust``: the range it would need if the trackers' weakest link failed: with ``k*`` the last
+      MST edge that is a link (``w <= range_m``; the last MST edge without ``range_m``), ``min over
+      k < k* of max(w_k, f_k)`` - the relay must then join the components that edge merged, the
+      longer MST edges being no links anyway (conservative: a non-MST link across the split is
+      ignored). A relay that keeps it within R survives the next tracker-tracker link to break; with no
+      tracker link, and in single-hop mode, it is the star's ``max_i d_i``.
+    * ``R*_guide = max(R*, g)`` with ``g = max over the components K of the trackers' own graph at range
+      ``range_m`` of min_{i in K} d_i``. Where the network is connected (R* <= R) it equals R*; where it is
+      not, it equals g, the distance still to cover to reach every component. R* alone is flat there (a
+      tracker-tracker gap the relay is too far to bridge sets it), g is not: it points at the bridge.
+      Without ``range_m``, ``R*_guide = R*``.
+    """
     n = dist.shape[0]
     star: FloatArray = dist[0].copy() if n == 1 else np.maximum.reduce(dist, axis=0)
     if mode == "single" or n < 2:
-        return star, star
+        return star, star, star
     best = star.copy()
+    robust = star
+    bridge = star
     rows = [dist[i] for i in range(n)]  # min distance to each component, by root
     parent = list(range(n))
 
@@ -89,14 +129,21 @@ def needed_ranges(dist: FloatArray, edges: list[tuple[float, int, int]],
         return a
 
     alive = set(range(n))
-    for w, i, j in edges:
+    links = [e for e, (w, _, _) in enumerate(edges) if range_m is None or w <= range_m]
+    weakest = links[-1] if links else -1
+    for e, (w, i, j) in enumerate(edges):
+        if e == weakest:
+            robust = best.copy()  # the levels before the weakest link merges: that link removed
         a, b = find(i), find(j)
         parent[b] = a
         rows[a] = np.minimum(rows[a], rows[b])
         alive.discard(b)
         f = rows[a] if len(alive) == 1 else np.maximum.reduce([rows[c] for c in alive])
         np.minimum(best, np.maximum(f, w), out=best)
-    return best, star
+        if range_m is not None and w <= range_m:
+            bridge = f
+    guide = best if range_m is None else np.maximum(best, bridge)
+    return best, robust, guide
 
 
 def needed_range_m(trackers: FloatArray, candidates: FloatArray, mode: Mode) -> FloatArray:

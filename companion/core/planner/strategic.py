@@ -10,13 +10,11 @@ square grid centred on the relay (half-width ``V_max * J * dt``: everything the 
     reward_j(x) = clip(1/2 + margin_j(x) / (2 u_j), 0, 1) + shaping * margin_j(x) / R
 
 The first term is the chance of being connected when the true configuration may be off by about u_j: 1/2
-on the predicted boundary, 1 once ``u_j`` inside it. The small shaping term keeps a gradient toward the
-most central point everywhere, so a relay far from any feasible region still flies toward where it will
-be needed. In multi-hop mode, while a single-hop star is achievable (some cell within R of every
-predicted tracker), the shaping margin is ``(margin + w * star_margin) / (1 + w)`` with
-``star_margin = R - max_i |x - p_i|`` (``robust_weight`` w): where the network's margin is flat because
-the trackers are connected on their own, it prefers the positions that survive whichever tracker link
-breaks next (the trackers' SEC centre). Value iteration, backwards:
+on the predicted boundary, 1 once ``u_j`` inside it. The small shaping term (:func:`shaping_margin`)
+keeps a gradient everywhere: where the network is connected it prefers positions that would also survive
+the trackers' weakest link failing (multi-hop, ``robust_weight``), where it is not it points at the
+nearest way to connect every component, so a relay far from any feasible region still flies toward where
+it will be needed. Value iteration, backwards:
 
     V_J = reward_J,    V_j(x) = reward_j(x) + discount * max_{|y - x| <= V_max dt} V_{j+1}(y)
 
@@ -90,18 +88,31 @@ def disk_offsets(radius_cells: float) -> list[tuple[int, int]]:
     return [(dy, dx) for dy in range(-k, k + 1) for dx in range(-k, k + 1) if dx * dx + dy * dy <= r * r]
 
 
-def reward_of(need_m: FloatArray, star_m: FloatArray, lead_s: float, range_m: float, mode: Mode,
-              settings: LookaheadSettings) -> FloatArray:
-    """The reward of the module docstring from the needed ranges (network R* and star), at lead time."""
-    margin = range_m - need_m
+def shaping_margin(need_m: FloatArray, robust_m: FloatArray, guide_m: FloatArray, range_m: float,
+                   mode: Mode, robust_weight: float) -> FloatArray:
+    """The margin (m) the shaping term and the tactical tie-break rank positions by.
+
+    Where the network is connected: ``((R - R*) + w (R - R*_robust)) / (1 + w)``, so among connected
+    positions the ones that would also survive the next tracker link to fail rank higher; elsewhere the
+    guide margin ``R - R*_guide`` (negative, pointing at the nearest way to connect). Near the boundary
+    the probability terms dominate by orders of magnitude, so the switch does not matter there.
+    """
+    if mode == "single" or robust_weight <= 0:
+        out: FloatArray = range_m - guide_m
+        return out
+    connected = need_m <= range_m
+    mixed = ((range_m - need_m) + robust_weight * (range_m - robust_m)) / (1.0 + robust_weight)
+    out = np.where(connected, mixed, range_m - guide_m)
+    return out
+
+
+def reward_of(need_m: FloatArray, robust_m: FloatArray, guide_m: FloatArray, lead_s: float, range_m: float,
+              mode: Mode, settings: LookaheadSettings) -> FloatArray:
+    """The reward of the module docstring from the needed ranges (:func:`needed_ranges`), at lead time."""
     u = settings.margin0_m + settings.margin_rate_mps * lead_s
-    reward: FloatArray = np.clip(0.5 + margin * (0.5 / u), 0.0, 1.0)
-    # the star margin counts only while a star is achievable at all (some candidate within R of all)
-    if mode == "multi" and settings.robust_weight > 0 and float(star_m.min()) <= range_m:
-        lam = settings.robust_weight
-        reward += (settings.shaping / (range_m * (1.0 + lam))) * (margin + lam * (range_m - star_m))
-    else:
-        reward += (settings.shaping / range_m) * margin
+    reward: FloatArray = np.clip(0.5 + (range_m - need_m) * (0.5 / u), 0.0, 1.0)
+    reward += (settings.shaping / range_m) * shaping_margin(need_m, robust_m, guide_m, range_m, mode,
+                                                            settings.robust_weight)
     return reward
 
 
@@ -164,8 +175,8 @@ def solve_steps(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: M
             dy = sy - p[i, 1]
             np.sqrt(dy[:, None] * dy[:, None] + dx[None, :] * dx[None, :], out=dist[i])
         edges = tracker_mst_edges(p) if mode == "multi" else []
-        need, star = needed_ranges(dist, edges, mode)
-        reward = reward_of(need, star, lead, range_m, mode, settings)
+        need, robust, guide = needed_ranges(dist, edges, mode, range_m)
+        reward = reward_of(need, robust, guide, lead, range_m, mode, settings)
         if j == n_steps:
             values[j, lo:hi, lo:hi] = reward
             cont[j] = 0.0

@@ -21,12 +21,10 @@ circle has radius <= R (the ideal single-hop test of section 5.3.1 applied to th
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from companion.core.geometry import smallest_enclosing_circle
 from companion.core.planner.base import Decision, PlannerConfig, RelayState, TrackerView
+from companion.core.planner.margin import single_hop_possible
 from companion.core.planner.objectives import (
     first_step_probability,
     max_distance_mayer,
@@ -117,24 +115,7 @@ class MidPointPlanner(TreePlanner):
         return multi_hop_stage(cfg.range_m), mid_point_mayer(cfg.eps_per_m), cfg.mode == "multi"
 
 
-def single_hop_achievable(points: np.ndarray, range_m: float) -> bool:
-    """True when some point is within ``range_m`` of every one of ``points`` (N, 2): SEC radius <= R.
-
-    Exact. Jung's bounds settle most calls without the SEC: with D the largest pairwise distance,
-    D / 2 <= SEC radius <= D / sqrt(3).
-    """
-    pts = points.tolist()
-    n = len(pts)
-    if n <= 1:
-        return True
-    diam = max(math.hypot(pts[i][0] - pts[j][0], pts[i][1] - pts[j][1])
-               for i in range(n) for j in range(i + 1, n))
-    if diam > 2.0 * range_m:
-        return False
-    if diam <= math.sqrt(3.0) * range_m * (1.0 - 1e-12):
-        return True
-    _, radius = smallest_enclosing_circle(points)
-    return float(radius) <= range_m
+single_hop_achievable = single_hop_possible
 
 
 class HybridPlanner(TreePlanner):
