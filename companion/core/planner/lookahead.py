@@ -43,7 +43,12 @@ from typing import Literal
 import numpy as np
 
 from companion.core.planner.base import Decision, FloatArray, PlannerConfig, RelayState, TrackerView
-from companion.core.planner.margin import needed_range_from_distances, needed_ranges, tracker_mst_edges
+from companion.core.planner.margin import (
+    needed_range_from_distances,
+    needed_ranges,
+    single_hop_possible,
+    tracker_mst_edges,
+)
 from companion.core.planner.objectives import mode_stage
 from companion.core.planner.strategic import ValueGrid, reward_of, shaping_margin, solve_steps
 from companion.core.planner.thesis import loiter_decision
@@ -150,7 +155,9 @@ class LookaheadPlanner:
             depth = c.depth
             p = c.trackers(depth)
             edges = tracker_mst_edges(p) if cfg.mode == "multi" else []
-            need, robust, guide = needed_ranges(c.distances(depth, p), edges, cfg.mode, cfg.range_m)
+            star_ok = cfg.mode == "multi" and single_hop_possible(p, cfg.range_m)
+            need, robust, guide = needed_ranges(c.distances(depth, p), edges, cfg.mode, cfg.range_m,
+                                                star_robust=star_ok)
             out: FloatArray = cfg.eps_per_m * shaping_margin(need, robust, guide, cfg.range_m, cfg.mode, lam)
             if grid is not None:
                 # the leaf's own reward exactly (its time, its position), then the gridded value-to-go

@@ -97,7 +97,8 @@ def needed_range_from_distances(dist: FloatArray, edges: list[tuple[float, int, 
 
 
 def needed_ranges(dist: FloatArray, edges: list[tuple[float, int, int]], mode: Mode,
-                  range_m: float | None = None) -> tuple[FloatArray, FloatArray, FloatArray]:
+                  range_m: float | None = None, *,
+                  star_robust: bool = False) -> tuple[FloatArray, FloatArray, FloatArray]:
     """``(R*, R*_robust, R*_guide)`` for candidates with tracker distances ``dist (N, ...)``.
 
     * ``R*``: the range the mode's network needs (module docstring).
@@ -106,7 +107,9 @@ def needed_ranges(dist: FloatArray, edges: list[tuple[float, int, int]], mode: M
       k < k* of max(w_k, f_k)`` - the relay must then join the components that edge merged, the
       longer MST edges being no links anyway (conservative: a non-MST link across the split is
       ignored). A relay that keeps it within R survives the next tracker-tracker link to break; with no
-      tracker link, and in single-hop mode, it is the star's ``max_i d_i``.
+      tracker link, and in single-hop mode, it is the star's ``max_i d_i``. With ``star_robust`` (for
+      when a single-hop star is achievable at all) it is the star's range: a relay within R of every
+      tracker survives any tracker links failing.
     * ``R*_guide = max(R*, g)`` with ``g = max over the components K of the trackers' own graph at range
       ``range_m`` of min_{i in K} d_i``. Where the network is connected (R* <= R) it equals R*; where it is
       not, it equals g, the distance still to cover to reach every component. R* alone is flat there (a
@@ -143,7 +146,7 @@ def needed_ranges(dist: FloatArray, edges: list[tuple[float, int, int]], mode: M
         if range_m is not None and w <= range_m:
             bridge = f
     guide = best if range_m is None else np.maximum(best, bridge)
-    return best, robust, guide
+    return best, star if star_robust else robust, guide
 
 
 def needed_range_m(trackers: FloatArray, candidates: FloatArray, mode: Mode) -> FloatArray:

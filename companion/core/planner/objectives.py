@@ -175,12 +175,21 @@ def mode_stage(mode: Mode, range_m: float) -> Stage:
 def relay_links(relay_xy: FloatArray, trackers: FloatArray, radius_m: FloatArray,
                 range_m: float) -> FloatArray:
     """Relay-tracker link probabilities (N,) for one relay position (2,) (4.31), certain links inline."""
-    d = np.hypot(trackers[:, 0] - relay_xy[0], trackers[:, 1] - relay_xy[1])
-    one: BoolArray = d + radius_m <= range_m
-    out: FloatArray = one.astype(np.float64)
-    frac = ~one & (d < range_m + radius_m)
-    if frac.any():
-        out[frac] = relay_link_probability(d[frac], range_m, radius_m[frac])
+    x, y = float(relay_xy[0]), float(relay_xy[1])
+    out = np.empty(trackers.shape[0])
+    frac: list[int] = []
+    for i, ((px, py), r) in enumerate(zip(trackers.tolist(), radius_m.tolist(), strict=True)):
+        d = math.hypot(px - x, py - y)
+        if d + r <= range_m:
+            out[i] = 1.0
+        elif d >= range_m + r:
+            out[i] = 0.0
+        else:
+            frac.append(i)
+    if frac:
+        idx = np.array(frac)
+        d = np.hypot(trackers[idx, 0] - x, trackers[idx, 1] - y)
+        out[idx] = relay_link_probability(d, range_m, radius_m[idx])
     return out
 
 

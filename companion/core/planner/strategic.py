@@ -12,7 +12,8 @@ square grid centred on the relay (half-width ``V_max * J * dt``: everything the 
 The first term is the chance of being connected when the true configuration may be off by about u_j: 1/2
 on the predicted boundary, 1 once ``u_j`` inside it. The small shaping term (:func:`shaping_margin`)
 keeps a gradient everywhere: where the network is connected it prefers positions that would also survive
-the trackers' weakest link failing (multi-hop, ``robust_weight``), where it is not it points at the
+the trackers' weakest link failing (multi-hop, ``robust_weight``; any of their links failing, i.e. within
+R of every tracker, while a single-hop star is achievable at all), where it is not it points at the
 nearest way to connect every component, so a relay far from any feasible region still flies toward where
 it will be needed. Value iteration, backwards:
 
@@ -33,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.core.planner.base import FloatArray, LookaheadSettings, Mode, TrackerView
-from companion.core.planner.margin import needed_ranges, tracker_mst_edges
+from companion.core.planner.margin import needed_ranges, single_hop_possible, tracker_mst_edges
 
 
 @dataclass(frozen=True)
@@ -175,7 +176,8 @@ def solve_steps(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: M
             dy = sy - p[i, 1]
             np.sqrt(dy[:, None] * dy[:, None] + dx[None, :] * dx[None, :], out=dist[i])
         edges = tracker_mst_edges(p) if mode == "multi" else []
-        need, robust, guide = needed_ranges(dist, edges, mode, range_m)
+        star_ok = mode == "multi" and single_hop_possible(p, range_m)
+        need, robust, guide = needed_ranges(dist, edges, mode, range_m, star_robust=star_ok)
         reward = reward_of(need, robust, guide, lead, range_m, mode, settings)
         if j == n_steps:
             values[j, lo:hi, lo:hi] = reward

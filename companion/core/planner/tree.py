@@ -183,17 +183,21 @@ def decision(ctx: TreeContext, result: SearchResult, probability: float) -> Deci
     """The :class:`Decision` of a search: first control, planned positions and yaws along the path."""
     tree = ctx.tree
     first = result.path[0]
-    ox = np.array([tree.off_x[k][i] for k, i in enumerate(result.path)])
-    oy = np.array([tree.off_y[k][i] for k, i in enumerate(result.path)])
     c, s = ctx._c, ctx._s
-    positions = np.stack([ctx.relay.x_m + c * ox - s * oy, ctx.relay.y_m + s * ox + c * oy], axis=1)
-    yaws = ctx.relay.yaw_rad + np.array([tree.tree.yaws[k][i] for k, i in enumerate(result.path)])
+    rx, ry, ryaw = ctx.relay.x_m, ctx.relay.y_m, ctx.relay.yaw_rad
+    xy: list[list[float]] = []
+    yaws: list[float] = []
+    for k, i in enumerate(result.path):  # D <= 8 points: plain floats beat numpy's per-call overhead
+        ox = float(tree.off_x[k][i])
+        oy = float(tree.off_y[k][i])
+        xy.append([rx + c * ox - s * oy, ry + s * ox + c * oy])
+        yaws.append(ryaw + float(tree.tree.yaws[k][i]))
     return Decision(
         control_index=first,
         speed_mps=float(tree.speeds_mps[first]),
         yaw_change_rad=float(tree.yaw_changes_rad[first]),
-        positions_m=positions,
-        yaws_rad=yaws,
+        positions_m=np.array(xy),
+        yaws_rad=np.array(yaws),
         probability=probability,
         objective=result.objective,
     )
