@@ -1,0 +1,107 @@
+"""Solving a PuLP model with CBC (bundled with PuLP, the default) or HiGHS (``pulp.HiGHS`` over highspy).
+
+The outcome says whether the optimum is *proven*: PuLP reports "Optimal" for CBC even when it stopped on
+its time limit with an incumbent, so the solution status (``LpProblem.sol_status``) is what is read here:
+
+* ``optimal``     the solver proved optimality with a zero gap (``optimal=True``);
+* ``within_gap``  proven within a non-zero relative gap the caller asked for;
+* ``feasible``    stopped (time limit) with an integer solution that is not proven optimal;
+* ``infeasible``  no placement satisfies the constraints;
+* ``no_solution`` stopped before finding any integer solution.
+
+The relative gap defaults to 0 for both solvers (HiGHS would otherwise stop at 1e-4, which is larger than
+the epsilon-scaled hop term on big grids).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import pulp
+
+from companion.errors import ParameterError, SolverError
+
+SolverName = Literal["cbc", "highs"]
+SOLVERS: tuple[SolverName, ...] = ("cbc", "highs")
+
+
+@dataclass(frozen=True, slots=True)
+class SolverOptions:
+    """Which MILP solver, and its limits. ``time_limit_s=None`` means no limit."""
+
+    name: SolverName = "cbc"
+    time_limit_s: float | None = None
+    gap_rel: float = 0.0
+    threads: int | None = None
+    msg: bool = False
+
+    def __post_init__(self) -> None:
+        if self.name not in SOLVERS:
+            raise ParameterError("solver", f"must be one of {', '.join(SOLVERS)}, got {self.name!r}")
+        if self.time_limit_s is not None and not (math.isfinite(self.time_limit_s) and self.time_limit_s > 0):
+            raise ParameterError("time_limit_s", f"must be > 0 s, got {self.time_limit_s!r}")
+        if not (math.isfinite(self.gap_rel) and 0.0 <= self.gap_rel < 1.0):
+            raise ParameterError("gap", f"relative gap must be in [0, 1), got {self.gap_rel!r}")
+        if self.threads is not None and self.threads < 1:
+            raise ParameterError("threads", f"must be >= 1, got {self.threads!r}")
+
+
+def make_solver(options: SolverOptions) -> Any:
+    """The PuLP solver object for ``options``; SolverError if that solver is not available here."""
+    kwargs: dict[str, Any] = {"msg": options.msg, "gapRel": options.gap_rel}
+    if options.time_limit_s is not None:
+        kwargs["timeLimit"] = options.time_limit_s
+    if options.threads is not None:
+        kwargs["threads"] = options.threads
+    try:
+        solver = pulp.PULP_CBC_CMD(**kwargs) if options.name == "cbc" else pulp.HiGHS(**kwargs)
+        available = bool(solver.available())
+    except (pulp.PulpSolverError, OSError, ImportError) as exc:  # pragma: no cover - broken install
+        raise SolverError(f"solver {options.name!r} cannot be set up: {exc}") from exc
+    if not available:
+        hint = "PuLP's bundled CBC binary" if options.name == "cbc" else "the highspy package"
+        raise SolverError(f"solver {options.name!r} is not available (install {hint})")
+    return solver
+
+
+@dataclass(frozen=True, slots=True)
+class SolveOutcome:
+    status: str  #: optimal | within_gap | feasible | infeasible | no_solution | unbounded
+    optimal: bool  #: proven optimal with zero gap
+    has_solution: bool  #: variable values are an integer-feasible solution
+    solve_s: float  #: wall time of the solver call (writing/reading files for CBC included)
+    model_objective: float | None  #: the solver's objective value (None without a solution)
+
+
+def solve_model(prob: pulp.LpProblem, options: SolverOptions) -> SolveOutcome:
+    """Solve ``prob`` in place and classify the result (see the module docstring)."""
+    solver = make_solver(options)
+    t0 = time.perf_counter()
+    try:
+        prob.solve(solver)
+    except pulp.PulpSolverError as exc:
+        raise SolverError(f"solver {options.name!r} failed: {exc}") from exc
+    solve_s = time.perf_counter() - t0
+    sol = prob.sol_status
+    if sol == pulp.LpSolutionOptimal:
+        status = "optimal" if options.gap_rel == 0.0 else "within_gap"
+    elif sol == pulp.LpSolutionIntegerFeasible:
+        status = "feasible"
+    elif sol == pulp.LpSolutionInfeasible or prob.status == pulp.LpStatusInfeasible:
+        status = "infeasible"
+    elif sol == pulp.LpSolutionUnbounded:
+        status = "unbounded"
+    else:
+        status = "no_solution"
+    has_solution = status in ("optimal", "within_gap", "feasible")
+    obj = pulp.value(prob.objective) if has_solution else None
+    return SolveOutcome(
+        status=status,
+        optimal=status == "optimal",
+        has_solution=has_solution,
+        solve_s=solve_s,
+        model_objective=None if obj is None else float(obj),
+    )
