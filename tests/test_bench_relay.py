@@ -13,13 +13,22 @@ from companion.bench.relay import (
     BenchSettings,
     RunSpec,
     Task,
+    _measurements,
+    _tracks,
     aggregate,
+    engine_config,
     parse_numbers,
     parse_scenarios,
+    relay_start,
     run_specs,
     run_task,
+    simulate,
+    simulate_views,
+    tracker_views,
 )
 from companion.cli import main
+from companion.core.engine import RelayEngine
+from companion.core.planner import Mode
 from companion.core.tracks import Tracks
 from companion.tracks_io import save_tracks_csv
 
@@ -147,12 +156,31 @@ def test_tracks_file_with_five_trackers_in_a_pool(tmp_path: Path, capsys: pytest
     assert max(float(r["ideal_s"]) for r in runs) > 0
 
 
+@pytest.mark.parametrize(("algorithm", "horizon", "mode"), [
+    ("lookahead", 2, "multi"), ("hybrid", 2, "multi"), ("center_of_mass", 0, "multi"),
+    ("single_hop", 1, "single"),
+])
+def test_shared_views_fly_exactly_as_the_engine_alone(algorithm: str, horizon: int, mode: Mode) -> None:
+    """The bench predicts once per scenario and plans every algorithm from those views: the relay must fly
+    exactly as with an engine observing the measurements itself."""
+    settings = BenchSettings(duration_s=1200.0)
+    tracks = _tracks(6, None, 1200.0)
+    pos, vel = _measurements(6, None, 1200.0, 0, 3.0, 0.3)
+    config = engine_config(RunSpec(algorithm, horizon), 40.0, mode, settings)
+    start = relay_start(tracks, settings.control_set)
+    alone, _ = simulate(RelayEngine(config), tracks, pos, vel, start)
+    views = tracker_views(config, tracks, pos, vel)
+    shared, _ = simulate_views(RelayEngine(config), tracks, views, start)
+    assert np.array_equal(alone, shared)
+    assert float(np.ptp(alone[:, 0])) > 100.0  # it flew
+
+
 def test_runs_are_deterministic_and_scored_below_ideal() -> None:
     specs = (RunSpec("mid_point", 2), RunSpec("lookahead", 2))
     task = Task(4, 30.0, "multi", specs, BenchSettings(duration_s=900.0))
     a = run_task(task)
     b = run_task(task)
-    timing = ("runtime_s", "plan_p50_ms", "plan_p99_ms")
+    timing = ("runtime_s", "cpu_s", "plan_p50_ms", "plan_p99_ms")
     assert [{k: v for k, v in r.items() if k not in timing} for r in a] == \
         [{k: v for k, v in r.items() if k not in timing} for r in b]
     _check_runs(a)

@@ -17,7 +17,7 @@ from companion.core.link import tracker_link_matrix
 from companion.core.planner import PlannerConfig, RelayState, TrackerView, make_planner
 from companion.core.planner.margin import needed_range_m
 from companion.core.planner.network import network_probability, tracker_links
-from companion.core.planner.objectives import isolated_index
+from companion.core.planner.objectives import isolated_index, probability_at, relay_links
 from companion.core.planner.thesis import single_hop_achievable
 
 
@@ -221,3 +221,21 @@ def test_guide_and_robust_ranges(seed: int) -> None:
     links = [w for w, _, _ in edges if w <= big]
     if not links:
         np.testing.assert_allclose(robust, dist.max(axis=0))
+
+
+def test_one_point_probability_fast_path_matches_the_general_network_probability() -> None:
+    """probability_at settles all-certain configurations in plain Python: same value as the general path,
+    over configurations mixing certain and fractional links (uncertainty radii 0 or up to 900 m)."""
+    rng = np.random.default_rng(11)
+    certain = 0
+    for _ in range(1500):
+        n = int(rng.integers(2, 7))
+        p = rng.uniform(0.0, 300e3, (n, 2))
+        r = rng.choice([0.0, 900.0], n) * rng.uniform(0.0, 1.0, n)
+        x = rng.uniform(0.0, 300e3, 2)
+        fast = probability_at("multi", 100e3, x, p, r)
+        prt = relay_links(x, p, r, 100e3)
+        slow = float(network_probability(tracker_links(p, r, 100e3), prt[None, :])[0])
+        assert fast == pytest.approx(slow, abs=1e-12)
+        certain += fast in (0.0, 1.0)
+    assert 100 < certain < 1500  # both paths were exercised

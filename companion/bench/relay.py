@@ -15,7 +15,9 @@ plans every step; the relay flies the first control of each plan with the thesis
   ``measurement_rng(scenario, run)``), and its settings. Every algorithm of a scenario sees the same noise.
 
 Work is grouped in tasks of one (scenario, range, mode) so the tracks, noise and ideal series are made
-once for all the algorithms that share them; tasks run in a process pool.
+once for all the algorithms that share them; tasks run in a process pool. The estimator's views are made
+once per scenario (:func:`tracker_views`; range, mode and algorithm do not change them) and every run
+plans from them with :meth:`RelayEngine.plan_view`, so ``runtime_s`` is the planning loop alone.
 """
 
 from __future__ import annotations
@@ -33,7 +35,14 @@ import numpy as np
 from companion.core.engine import EngineConfig, RelayEngine
 from companion.core.ideal import ideal_series
 from companion.core.kinematics import ControlSet
-from companion.core.planner import HORIZON_PLANNERS, LookaheadSettings, Mode, PlannerConfig, RelayState
+from companion.core.planner import (
+    HORIZON_PLANNERS,
+    LookaheadSettings,
+    Mode,
+    PlannerConfig,
+    RelayState,
+    TrackerView,
+)
 from companion.core.planner.scoring import connected_series
 from companion.core.scenario import chapter5_scenario, measurement_rng, scenario_measurements
 from companion.core.tracks import Tracks
@@ -143,6 +152,51 @@ def simulate(engine: RelayEngine, tracks: Tracks, meas_pos: list[list[Any]], mea
     return xy, lat
 
 
+def simulate_views(engine: RelayEngine, tracks: Tracks, views: Sequence[TrackerView],
+                   relay: RelayState) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`simulate` from views made once by :func:`tracker_views` (the same estimates every algorithm
+    of a scenario sees: the measurements and the estimator are deterministic and do not depend on the
+    relay). Latencies count the planner alone."""
+    n_t = len(views)
+    xy = np.empty((n_t, 2))
+    lat = np.empty(n_t)
+    dt = tracks.step_s
+    plan_view = engine.plan_view
+    for k, view in enumerate(views):
+        xy[k, 0] = relay.x_m
+        xy[k, 1] = relay.y_m
+        plan = plan_view(view, relay)
+        lat[k] = plan.latency_s
+        relay = plan.apply(relay, dt)
+    return xy, lat
+
+
+def tracker_views(config: EngineConfig, tracks: Tracks, meas_pos: list[list[Any]],
+                  meas_vel: list[list[Any]]) -> list[TrackerView]:
+    """The planner's view of the trackers at every sample: a :class:`RelayEngine` observes each step's
+    measurements, then predicts to the sample time (what :meth:`RelayEngine.plan` does first)."""
+    engine = RelayEngine(config)
+    names = tracks.names
+    observe = engine.observe
+    out: list[TrackerView] = []
+    for k, t in enumerate(tracks.t_s.tolist()):
+        mp, mv = meas_pos[k], meas_vel[k]
+        for i, name in enumerate(names):
+            observe(name, t, mp[i], mv[i])
+        out.append(engine.view(t))
+    return out
+
+
+@lru_cache(maxsize=2)
+def _views(scenario: int, settings: BenchSettings) -> list[TrackerView]:
+    """Views per (scenario, settings): range, mode and algorithm do not change the estimates."""
+    tracks = _tracks(scenario, settings.tracks_path, settings.duration_s)
+    pos, vel = _measurements(scenario, settings.tracks_path, settings.duration_s, settings.measurement_run,
+                             settings.gps_sigma_m, settings.vel_sigma_mps)
+    config = engine_config(RunSpec("center_of_mass", 0), 1.0, "multi", settings)
+    return tracker_views(config, tracks, pos, vel)
+
+
 def engine_config(spec: RunSpec, range_km: float, mode: Mode, settings: BenchSettings) -> EngineConfig:
     planner = PlannerConfig(
         range_m=range_km * 1000.0,
@@ -159,8 +213,7 @@ def run_task(task: Task) -> list[dict[str, Any]]:
     """Every run of one task, as JSON-ready dicts (``trajectory_m`` only when ``keep_trajectory``)."""
     s = task.settings
     tracks = _tracks(task.scenario, s.tracks_path, s.duration_s)
-    pos, vel = _measurements(task.scenario, s.tracks_path, s.duration_s, s.measurement_run, s.gps_sigma_m,
-                             s.vel_sigma_mps)
+    views = _views(task.scenario, s)
     range_m = task.range_km * 1000.0
     dt = tracks.step_s
     scored = slice(0, max(tracks.n_samples - 1, 1))  # each step counts by the state at its start
@@ -169,9 +222,9 @@ def run_task(task: Task) -> list[dict[str, Any]]:
     out: list[dict[str, Any]] = []
     for spec in task.runs:
         engine = RelayEngine(engine_config(spec, task.range_km, task.mode, s))
-        t0 = time.perf_counter()
-        xy, lat = simulate(engine, tracks, pos, vel, relay_start(tracks, s.control_set))
-        runtime = time.perf_counter() - t0
+        t0, c0 = time.perf_counter(), time.process_time()
+        xy, lat = simulate_views(engine, tracks, views, relay_start(tracks, s.control_set))
+        runtime, cpu = time.perf_counter() - t0, time.process_time() - c0
         conn = connected_series(tracks.pos_m, xy, range_m, task.mode)
         connected_s = float(np.count_nonzero(conn[scored])) * dt
         run: dict[str, Any] = {
@@ -185,6 +238,7 @@ def run_task(task: Task) -> list[dict[str, Any]]:
             "ratio": connected_s / ideal_s if ideal_s > 0 else None,
             "connected_not_ideal_steps": int(np.count_nonzero(conn[scored] & ~ideal[scored])),
             "runtime_s": runtime,
+            "cpu_s": cpu,
             "plan_p50_ms": float(np.median(lat)) * 1e3,
             "plan_p99_ms": float(np.percentile(lat, 99)) * 1e3,
             "strategic_solves": int(getattr(engine.planner, "solves", 0)),

@@ -135,11 +135,10 @@ def run(args: argparse.Namespace) -> int:
 
     settings, scenarios, ranges, modes, algorithms, horizons = _settings(args)
     workers = args.workers or os.cpu_count() or 1
-    tasks: list[Task] = []
-    for mode in modes:
-        specs = run_specs(algorithms[mode], horizons, settings.lookahead_horizon)
-        tasks.extend(Task(sc, rng, mode, specs, settings, keep_trajectory=(sc == scenarios[0]))
-                     for sc in scenarios for rng in ranges)
+    specs = {mode: run_specs(algorithms[mode], horizons, settings.lookahead_horizon) for mode in modes}
+    # scenario-major: a worker makes a scenario's estimator views once (cached) for all its tasks
+    tasks = [Task(sc, rng, mode, specs[mode], settings, keep_trajectory=(sc == scenarios[0]))
+             for sc in scenarios for mode in modes for rng in ranges]
     n_runs = sum(len(t.runs) for t in tasks)
     console = Console()
     console.print(f"bench relay: {len(scenarios)} scenario(s) x {len(ranges)} range(s) x modes {modes}: "
@@ -163,14 +162,16 @@ def run(args: argparse.Namespace) -> int:
     bad = [r for r in runs if r["connected_s"] > r["ideal_s"]]
     if bad:  # impossible by construction; shout rather than hide it
         console.print(f"[red]{len(bad)} run(s) score above the ideal bound[/red]")
-    cpu = sum(r["runtime_s"] for r in runs)
-    timing = {"wall_s": wall, "workers": workers, "runs": len(runs), "cpu_s_sum": cpu}
+    run_sum = sum(r["runtime_s"] for r in runs)
+    cpu = sum(r["cpu_s"] for r in runs)
+    timing = {"wall_s": wall, "workers": workers, "runs": len(runs), "run_s_sum": run_sum, "cpu_s_sum": cpu}
     for alg in sorted({r["algorithm"] for r in runs}):
         for h in sorted({r["horizon_steps"] for r in runs if r["algorithm"] == alg}):
-            sel = [r["runtime_s"] for r in runs if r["algorithm"] == alg and r["horizon_steps"] == h]
-            timing[f"run_s_mean_{alg}_F{h}"] = sum(sel) / len(sel)
-    per_run = ", ".join(f"{k[11:]} {v:.2f} s/run" for k, v in timing.items() if k.startswith("run_s_mean_"))
-    console.print(f"wall {wall:.1f} s on {workers} worker(s); sum of run times {cpu:.1f} s; {per_run}")
+            sel = [r["cpu_s"] for r in runs if r["algorithm"] == alg and r["horizon_steps"] == h]
+            timing[f"cpu_s_mean_{alg}_F{h}"] = sum(sel) / len(sel)
+    per_run = ", ".join(f"{k[11:]} {v:.2f}" for k, v in timing.items() if k.startswith("cpu_s_mean_"))
+    console.print(f"wall {wall:.1f} s on {workers} worker(s); runs' wall sum {run_sum:.1f} s, CPU sum "
+                  f"{cpu:.1f} s (planning loops; estimator views once per scenario); CPU s/run: {per_run}")
     plots: list[str] = []
     if not args.no_plots:
         trackers = tracker_trajectories(scenarios[0], settings)

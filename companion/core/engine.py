@@ -192,7 +192,17 @@ class RelayEngine:
     def plan(self, t_s: float, relay: RelayState, ids: Sequence[Hashable] | None = None) -> RelayPlan:
         """Plan from ``relay`` at vehicle time ``t_s`` against the trackers ``ids`` (default: all known)."""
         t0 = time.perf_counter()
-        view = self.view(t_s, ids)
+        return self._plan(self.view(t_s, ids), relay, t0)
+
+    def plan_view(self, view: TrackerView, relay: RelayState) -> RelayPlan:
+        """Plan from ``relay`` against a view made earlier by :meth:`view` (of this engine or of one fed
+        the same measurements: the estimator is deterministic, so the view is the same). The offline bench
+        predicts once per scenario and plans every algorithm from the same views; ``latency_s`` then
+        counts the planner alone."""
+        return self._plan(view, relay, time.perf_counter())
+
+    def _plan(self, view: TrackerView, relay: RelayState, t0: float) -> RelayPlan:
+        t_s = view.t_s
         d = self.planner.plan(view, relay)
         latency = time.perf_counter() - t0
         self.last_plan_s = float(t_s)

@@ -203,15 +203,49 @@ def probability_at(mode: Mode, range_m: float, relay_xy: FloatArray, trackers: F
     prt = relay_links(relay_xy, trackers, radius_m, range_m)
     if mode == "single":
         return float(np.prod(prt))
+    if p_tt is None:
+        known = _certain_network(prt, trackers, radius_m, range_m)
+        if known is not None:
+            return known
     ptt = tracker_links(trackers, radius_m, range_m) if p_tt is None else p_tt
     return float(network_probability(ptt, prt[None, :])[0])
+
+
+def _certain_network(prt: FloatArray, trackers: FloatArray, radius_m: FloatArray,
+                     range_m: float) -> float | None:
+    """1.0 / 0.0 when every link (relay links ``prt`` and the tracker pairs) is certain, else None.
+
+    Plain Python over the handful of pairs (numpy's per-call overhead would dominate); the same
+    inequalities as :func:`~companion.core.planner.network.tracker_links_many`, then the memoised
+    deterministic connectivity test."""
+    links = prt.tolist()
+    if any(0.0 < v < 1.0 for v in links):
+        return None
+    pts = trackers.tolist()
+    rad = radius_m.tolist()
+    n = len(pts)
+    edges = bytearray()
+    for i in range(n):
+        xi, yi = pts[i]
+        for j in range(i + 1, n):
+            d = math.hypot(pts[j][0] - xi, pts[j][1] - yi)
+            rs = rad[i] + rad[j]
+            if d + rs <= range_m:
+                edges.append(1)
+            elif d >= range_m + rs:
+                edges.append(0)
+            else:
+                return None
+    return 1.0 if joined(n, bytes(edges), bytes(1 if v == 1.0 else 0 for v in links)) else 0.0
 
 
 def first_step_probability(ctx: TreeContext, mode: Mode, range_m: float, index: int) -> float:
     """rho (the mode's) at node ``index`` of level 1, reusing the level's link matrix when cached."""
     ptt = None
     if mode == "multi":
-        ptt = _tracker_matrix(ctx, 1, range_m)  # cached when the search already needed it
+        cached = ctx.cache.get(("P_tt", range_m))  # when the search already needed it
+        if isinstance(cached, np.ndarray):
+            ptt = cached[0]
     return probability_at(mode, range_m, ctx.node(1, index), ctx.trackers(1), ctx.view.radius_m, ptt)
 
 
