@@ -96,7 +96,7 @@ class _Sub:
     @classmethod
     def of(cls, problem: CoverageProblem, active: BoolArray | None) -> _Sub:
         geo = problem.geometry
-        cells = np.arange(problem.grid.n_drone_cells) if active is None else np.flatnonzero(active)
+        cells = np.arange(problem.geometry.n_sites) if active is None else np.flatnonzero(active)
         comm = geo.comm[np.ix_(cells, cells)]
         nbrs = tuple(tuple(int(j) for j in np.flatnonzero(row)) for row in comm)
         return cls(cells, comm, geo.cover[cells], nbrs, hop_distances(comm))
@@ -117,13 +117,15 @@ def build_compact(problem: CoverageProblem, trackers: TrackerLayer | None = None
     t0 = time.perf_counter()
     n = problem.n_drones
     if trackers is not None:
-        trackers.check(n, problem.grid.n_drone_cells)
+        trackers.check(n, problem.geometry.n_sites)
     sub = _Sub.of(problem, None if trackers is None else np.asarray(trackers.allowed.any(axis=0)))
     prob = pulp.LpProblem("coverage_compact", pulp.LpMaximize)
-    x = [pulp.LpVariable(f"x_{int(c)}", cat=pulp.LpBinary) for c in sub.cells]
+    x = [prob.add_variable(f"x_{int(c)}", cat=pulp.LpBinary) for c in sub.cells]
     add(prob, affine((v, 1.0) for v in x), EQ, n, "n_drones")
     objective = pulp.LpAffineExpression()
-    arcs = _tree(prob, sub, n, x) if n >= 2 else {}
+    # Labelled trackers: the label reach below enforces connectivity itself, so no tree (and the plain
+    # coverage bound y_g <= sum x); its relaxation is much tighter than the tree's on few, close sites.
+    arcs = _tree(prob, sub, n, x) if n >= 2 and trackers is None else {}
     _coverage(prob, problem, sub, x, arcs, objective)
     built = BuiltModel("compact", prob, x, cells=tuple(int(c) for c in sub.cells))
     if trackers is not None:
@@ -140,7 +142,7 @@ def build_compact(problem: CoverageProblem, trackers: TrackerLayer | None = None
 def _tree(prob: pulp.LpProblem, sub: _Sub, n: int, x: list[Var]) -> dict[Arc, Var]:
     """Root, arborescence arcs and the single-commodity flow; returns the arc variables."""
     m = len(x)
-    rho = [pulp.LpVariable(f"rho_{i}", lowBound=0, upBound=1) for i in range(m)]
+    rho = [prob.add_variable(f"rho_{i}", lowBound=0, upBound=1) for i in range(m)]
     add(prob, affine((v, 1.0) for v in rho), EQ, 1, "root")
     for i in range(m):
         below = [(x[j], 1.0) for j in range(i)]
@@ -149,8 +151,8 @@ def _tree(prob: pulp.LpProblem, sub: _Sub, n: int, x: list[Var]) -> dict[Arc, Va
         if below:
             add(prob, affine([*below, (rho[i], float(n))]), LE, n, f"rup_{i}")
     links = [(int(i), int(j)) for i, j in zip(*np.nonzero(sub.comm), strict=True)]
-    arcs = {e: pulp.LpVariable(f"a_{e[0]}_{e[1]}", lowBound=0, upBound=1) for e in links}
-    flow = {e: pulp.LpVariable(f"phi_{e[0]}_{e[1]}", lowBound=0) for e in links}
+    arcs = {e: prob.add_variable(f"a_{e[0]}_{e[1]}", lowBound=0, upBound=1) for e in links}
+    flow = {e: prob.add_variable(f"phi_{e[0]}_{e[1]}", lowBound=0) for e in links}
     into: list[list[Arc]] = [[] for _ in range(m)]
     out: list[list[Arc]] = [[] for _ in range(m)]
     for e in links:
@@ -177,7 +179,7 @@ def _coverage(
     """One y per covering set, bounded by the forest (Hunter) inequality."""
     cols, wg = group_cover_columns(sub.cover, problem.w)
     for g in range(wg.size):
-        y = pulp.LpVariable(f"y_{g}", lowBound=0, upBound=1)
+        y = prob.add_variable(f"y_{g}", lowBound=0, upBound=1)
         inside = cols[:, g]
         terms: list[tuple[Var, float]] = [(y, 1.0)]
         terms.extend((x[int(i)], -1.0) for i in np.flatnonzero(inside))
@@ -198,6 +200,8 @@ def _reach(
     t = problem.hops_eff
     binding = problem.hops < n - 1
     top = t if binding else t - 1  # the last layer is only needed to enforce the limit
+    if not binding and eps == 0:
+        return  # no limit to enforce and no hop term: the tree alone is the model
     objective.constant = -eps * t * n * (n - 1)
     balls = sub.balls(t)
     for k in range(len(x)):
@@ -205,7 +209,7 @@ def _reach(
         for h in range(1, top + 1):
             cur: dict[int, Var] = {k: x[k]}
             for j in balls[k][h]:
-                r = pulp.LpVariable(f"r_{k}_{h}_{j}", lowBound=0, upBound=1)
+                r = prob.add_variable(f"r_{k}_{h}_{j}", lowBound=0, upBound=1)
                 cur[j] = r
                 add(prob, affine([(r, 1.0), (x[j], -1.0)]), LE, 0, f"ro_{k}_{h}_{j}")
                 terms: list[tuple[Var, float]] = [(r, 1.0)]
@@ -246,10 +250,10 @@ def _label_reach(
     link: dict[tuple[int, int], Var] = {}
     for d in range(n):
         for e in range(d + 1, n):
-            lv = pulp.LpVariable(f"L_{d}_{e}", lowBound=0, upBound=1)
+            lv = prob.add_variable(f"L_{d}_{e}", lowBound=0, upBound=1)
             link[(d, e)] = link[(e, d)] = lv
             pairs = [(int(k), int(m)) for k in cells[d] for m in cells[e] if comm[k, m]]
-            w = {kl: pulp.LpVariable(f"w_{d}_{e}_{kl[0]}_{kl[1]}", lowBound=0) for kl in pairs}
+            w = {kl: prob.add_variable(f"w_{d}_{e}_{kl[0]}_{kl[1]}", lowBound=0) for kl in pairs}
             add(prob, affine([(lv, 1.0)] + [(v, -1.0) for v in w.values()]), LE, 0, f"L_{d}_{e}")
             for side, dd in ((0, d), (1, e)):
                 rows: dict[int, list[tuple[Var, float]]] = {}
@@ -262,14 +266,14 @@ def _label_reach(
         layer_h: dict[tuple[int, int], Var] = {}
         for d in range(n):
             for e in range(d + 1, n):
-                v = pulp.LpVariable(f"R_{h}_{d}_{e}", lowBound=0, upBound=1)
+                v = prob.add_variable(f"R_{h}_{d}_{e}", lowBound=0, upBound=1)
                 layer_h[(d, e)] = layer_h[(e, d)] = v
                 for a, b in ((d, e), (e, d)):
                     terms: list[tuple[Var, float]] = [(v, 1.0), (reach[h - 1][(a, b)], -1.0)]
                     for c in range(n):
                         if c in (a, b):
                             continue
-                        z = pulp.LpVariable(f"z_{h}_{a}_{c}_{b}", lowBound=0, upBound=1)
+                        z = prob.add_variable(f"z_{h}_{a}_{c}_{b}", lowBound=0, upBound=1)
                         add(
                             prob,
                             affine([(z, 1.0), (reach[h - 1][(a, c)], -1.0)]),
@@ -286,8 +290,8 @@ def _label_reach(
         for e in range(d + 1, n):
             for h in range(1, t):
                 objective[reach[h][(d, e)]] = 2.0 * eps
-            if problem.hops < n - 1:
-                add(prob, affine([(reach[t][(d, e)], 1.0)]), GE, 1, f"hop_{d}_{e}")
+            # t' = min(t, N - 1): within t' hops of each other for every pair <=> connected within t hops
+            add(prob, affine([(reach[t][(d, e)], 1.0)]), GE, 1, f"hop_{d}_{e}")
 
 
 def _add_trackers(
@@ -304,7 +308,7 @@ def _add_trackers(
     for d in range(layer.allowed.shape[0]):
         row: list[tuple[Var, float]] = []
         for c in np.flatnonzero(layer.allowed[d]):
-            u = pulp.LpVariable(f"u_{d}_{int(c)}", cat=pulp.LpBinary)
+            u = prob.add_variable(f"u_{d}_{int(c)}", cat=pulp.LpBinary)
             built.assign[(d, int(c))] = u
             row.append((u, 1.0))
             per_cell[local[int(c)]].append((u, -1.0))

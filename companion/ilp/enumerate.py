@@ -35,7 +35,7 @@ def enumerate_optimum(
     problem: CoverageProblem, max_placements: int = 3_000_000, chunk: int = 50_000
 ) -> EnumerationResult:
     """Best placement(s) by checking all C(N_G, N); ParameterError if that exceeds ``max_placements``."""
-    n_cells, n = problem.grid.n_drone_cells, problem.n_drones
+    n_cells, n = problem.geometry.n_sites, problem.n_drones
     total = math.comb(n_cells, n)
     if total > max_placements:
         raise ParameterError(

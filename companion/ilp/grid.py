@@ -158,19 +158,35 @@ class Geometry:
     the (N_G, N_G) hop distance between placement cells in the graph E over *all* cells: a lower bound on
     the hop distance between two drones, whose paths may only pass through cells that hold drones.
     Unreachable pairs hold :data:`UNREACHABLE`.
+
+    Drone *sites* are the placement-cell centres unless ``sites_m`` (K, 2) gives other points (map frame
+    metres): the target tasker's reach model puts each tracker's candidate positions there. Everything
+    downstream (A, E, both formulations, the enumeration) indexes sites ``0 .. n_sites - 1``.
     """
 
     grid: GridSpec
     r_cov_m: float
     r_com_m: float
+    sites_m: FloatArray | None = field(default=None, repr=False)
     drone_xy_m: FloatArray = field(init=False, repr=False)
     cover_xy_m: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "r_cov_m", _positive("r_cov_m", self.r_cov_m))
         object.__setattr__(self, "r_com_m", _positive("r_com_m", self.r_com_m))
-        object.__setattr__(self, "drone_xy_m", self.grid.drone_centres_m())
+        if self.sites_m is None:
+            sites = self.grid.drone_centres_m()
+        else:
+            sites = np.array(self.sites_m, dtype=float)
+            if sites.ndim != 2 or sites.shape[1] != 2 or sites.shape[0] < 1 or not np.isfinite(sites).all():
+                raise ParameterError("sites_m", f"need a finite (K >= 1, 2) array, got shape {sites.shape}")
+        object.__setattr__(self, "drone_xy_m", sites)
         object.__setattr__(self, "cover_xy_m", self.grid.cover_centres_m())
+
+    @property
+    def n_sites(self) -> int:
+        """Number of drone sites (N_G, the placement cells, unless ``sites_m`` was given)."""
+        return int(self.drone_xy_m.shape[0])
 
     @cached_property
     def cover(self) -> BoolArray:

@@ -34,7 +34,7 @@ MAX_FLOW_VARS = 400_000
 
 def literal_size(problem: CoverageProblem) -> int:
     """Number of flow variables f^{kl}_{ij} the literal model needs."""
-    n_cells = problem.grid.n_drone_cells
+    n_cells = problem.geometry.n_sites
     if problem.n_drones < 2:
         return 0
     return n_cells * (n_cells - 1) * int(problem.geometry.comm.sum())
@@ -49,16 +49,16 @@ def build_literal(problem: CoverageProblem, max_flow_vars: int = MAX_FLOW_VARS) 
         )
     t0 = time.perf_counter()
     geo = problem.geometry
-    n_cells = problem.grid.n_drone_cells
+    n_cells = problem.geometry.n_sites
     eps = problem.eps
     prob = pulp.LpProblem("coverage_literal", pulp.LpMaximize)
-    x = [pulp.LpVariable(f"x_{i}", cat=pulp.LpBinary) for i in range(n_cells)]
+    x = [prob.add_variable(f"x_{i}", cat=pulp.LpBinary) for i in range(n_cells)]
     add(prob, affine((v, 1.0) for v in x), pulp.LpConstraintEQ, problem.n_drones, "c3_2")
 
     objective = pulp.LpAffineExpression()
     w = problem.w
     for m in range(problem.grid.n_cover_cells):
-        y = pulp.LpVariable(f"y_{m}", cat=pulp.LpBinary)
+        y = prob.add_variable(f"y_{m}", cat=pulp.LpBinary)
         coverers = np.flatnonzero(geo.cover[:, m])
         for c in coverers:
             add(prob, affine([(y, 1.0), (x[int(c)], -1.0)]), pulp.LpConstraintGE, 0, f"c3_3_{m}_{int(c)}")
@@ -76,7 +76,7 @@ def build_literal(problem: CoverageProblem, max_flow_vars: int = MAX_FLOW_VARS) 
         z: dict[tuple[int, int], pulp.LpVariable] = {}
         for i in range(n_cells):
             for j in range(i + 1, n_cells):
-                v = pulp.LpVariable(f"z_{i}_{j}", cat=pulp.LpBinary)
+                v = prob.add_variable(f"z_{i}_{j}", cat=pulp.LpBinary)
                 z[(i, j)] = v
                 add(prob, affine([(v, 1.0), (x[i], -1.0)]), pulp.LpConstraintLE, 0, f"c3_5_{i}_{j}")
                 add(prob, affine([(v, 1.0), (x[j], -1.0)]), pulp.LpConstraintLE, 0, f"c3_6_{i}_{j}")
@@ -115,7 +115,7 @@ def _commodity(
     balance: list[list[tuple[object, float]]] = [[] for _ in range(n_cells)]
     total: list[tuple[object, float]] = []
     for i, j in links:
-        f = pulp.LpVariable(f"f_{k}_{l}_{i}_{j}", cat=pulp.LpBinary)
+        f = prob.add_variable(f"f_{k}_{l}_{i}_{j}", cat=pulp.LpBinary)
         add(
             prob,
             affine([(f, 1.0), (z[(min(i, j), max(i, j))], -1.0)]),

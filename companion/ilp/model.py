@@ -41,7 +41,7 @@ class BuiltModel:
 
     @property
     def n_constraints(self) -> int:
-        return len(self.prob.constraints)
+        return int(self.prob.numConstraints())
 
     def chosen_cells(self) -> tuple[int, ...]:
         """Placement cells holding a drone in the solver's solution (x > 0.5)."""

@@ -45,7 +45,7 @@ class CoverageProblem:
     epsilon: float | None = None
 
     def __post_init__(self) -> None:
-        n_cells = self.geometry.grid.n_drone_cells
+        n_cells = self.geometry.n_sites
         if isinstance(self.n_drones, bool) or int(self.n_drones) != self.n_drones or self.n_drones < 1:
             raise ParameterError("n_drones", f"must be an integer >= 1, got {self.n_drones!r}")
         if self.n_drones > n_cells:
@@ -126,8 +126,8 @@ class CoverageProblem:
         c = np.asarray(cells, dtype=np.int64).ravel()
         if c.size != self.n_drones or np.unique(c).size != c.size:
             raise ParameterError("cells", f"need {self.n_drones} distinct placement cells, got {c.tolist()}")
-        if c.min() < 0 or c.max() >= self.grid.n_drone_cells:
-            raise ParameterError("cells", f"cell index out of range [0, {self.grid.n_drone_cells})")
+        if c.min() < 0 or c.max() >= self.geometry.n_sites:
+            raise ParameterError("cells", f"cell index out of range [0, {self.geometry.n_sites})")
         covered = self.geometry.cover[c].any(axis=0)
         hop = placement_hops(self.geometry.comm, c)[0]
         off = ~np.eye(c.size, dtype=bool)

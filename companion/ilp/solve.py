@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -57,7 +58,11 @@ def make_solver(options: SolverOptions) -> Any:
     if options.threads is not None:
         kwargs["threads"] = options.threads
     try:
-        solver = pulp.PULP_CBC_CMD(**kwargs) if options.name == "cbc" else pulp.HiGHS(**kwargs)
+        with warnings.catch_warnings():
+            # PuLP 3.3 deprecates PULP_CBC_CMD in favour of a separately installed CBC; the bundled binary
+            # is the one this project relies on, so silence that notice only.
+            warnings.simplefilter("ignore", DeprecationWarning)
+            solver = pulp.PULP_CBC_CMD(**kwargs) if options.name == "cbc" else pulp.HiGHS(**kwargs)
         available = bool(solver.available())
     except (pulp.PulpSolverError, OSError, ImportError) as exc:  # pragma: no cover - broken install
         raise SolverError(f"solver {options.name!r} cannot be set up: {exc}") from exc

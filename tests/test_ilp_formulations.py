@@ -1,0 +1,154 @@
+"""Both ILP formulations against exhaustive enumeration of every placement, and against each other."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.ilp.coverage import solve_coverage
+from companion.ilp.enumerate import enumerate_optimum
+from companion.ilp.literal import build_literal, literal_size
+from companion.ilp.model import ModelTooLargeError
+from companion.ilp.problem import CoverageProblem
+from companion.ilp.solve import SolverOptions
+
+KM = 1000.0
+
+
+def problem(nx: int, ny: int, n: int, hops: int, r_cov_km: float, r_com_km: float, *, g_km: float = 2.0,
+            weights: np.ndarray | None = None, epsilon: float | None = None) -> CoverageProblem:
+    return CoverageProblem.build(
+        width_m=nx * 10 * KM, length_m=ny * 10 * KM, drone_grid_m=10 * KM, cover_grid_m=g_km * KM,
+        n_drones=n, r_cov_m=r_cov_km * KM, r_com_m=r_com_km * KM, hops=hops, weights=weights, epsilon=epsilon,
+    )
+
+
+def random_instances(seed: int, count: int, max_cells: int) -> list[CoverageProblem]:
+    rng = np.random.default_rng(seed)
+    out: list[CoverageProblem] = []
+    while len(out) < count:
+        nx, ny = int(rng.integers(2, 5)), int(rng.integers(2, 5))
+        if nx * ny > max_cells:
+            continue
+        g = float(rng.choice([2.0, 5.0, 10.0]))
+        n = int(rng.integers(1, min(4, nx * ny) + 1))
+        w = None
+        if rng.random() < 0.5:
+            n_cover = round(nx * 10 / g) * round(ny * 10 / g)
+            w = rng.integers(0, 4, n_cover).astype(float)
+        out.append(problem(nx, ny, n, int(rng.integers(1, 4)), float(rng.uniform(3, 20)),
+                           float(rng.uniform(10, 25)), g_km=g, weights=w))
+    return out
+
+
+def check_against(sol: object, truth: object) -> None:
+    from companion.ilp.coverage import CoverageSolution
+    from companion.ilp.enumerate import EnumerationResult
+
+    assert isinstance(sol, CoverageSolution) and isinstance(truth, EnumerationResult)
+    if truth.best_objective == -math.inf:
+        assert sol.status == "infeasible" and not sol.cells
+        return
+    assert sol.optimal and sol.status == "optimal"
+    assert sol.objective == pytest.approx(truth.best_objective, abs=1e-6)
+    assert sol.model_objective == pytest.approx(sol.objective, abs=1e-6)  # the model means what we say
+    assert sol.cells in truth.best_cells
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_compact_matches_exhaustive_enumeration(seed: int) -> None:
+    for p in random_instances(seed, 8, max_cells=16):
+        check_against(solve_coverage(p, "compact"), enumerate_optimum(p))
+
+
+def test_literal_matches_exhaustive_enumeration_and_compact() -> None:
+    for p in random_instances(7, 6, max_cells=8):
+        truth = enumerate_optimum(p)
+        lit = solve_coverage(p, "literal")
+        check_against(lit, truth)
+        com = solve_coverage(p, "compact")
+        assert com.objective == pytest.approx(lit.objective, abs=1e-6)
+
+
+def test_highs_gives_the_same_optima() -> None:
+    for p in random_instances(11, 4, max_cells=12):
+        check_against(solve_coverage(p, "compact", SolverOptions("highs")), enumerate_optimum(p))
+    p = random_instances(12, 1, max_cells=6)[0]
+    check_against(solve_coverage(p, "literal", SolverOptions("highs")), enumerate_optimum(p))
+
+
+def test_hop_limit_binds_where_it_should() -> None:
+    # 2 x 4 cells, links only to the 8 neighbours (14.2 km > 10 sqrt 2): 4 drones pairwise linked must
+    # bunch up; allowing 2 and then 3 hops lets them spread. Each limit is met, and the looser limit's
+    # optimum breaks the tighter one.
+    covered = {}
+    for t in (1, 2, 3):
+        p = problem(2, 4, 4, t, 7.5, 14.2)
+        sol = solve_coverage(p, "compact")
+        truth = enumerate_optimum(p)
+        check_against(sol, truth)
+        assert sol.max_hops <= t
+        covered[t] = sol.covered_cells
+        if t > 1:
+            assert not problem(2, 4, 4, t - 1, 7.5, 14.2).evaluate(sol.cells).feasible
+    assert covered[1] < covered[2] < covered[3]
+    lit = solve_coverage(problem(2, 4, 4, 1, 7.5, 14.2), "literal")
+    assert lit.covered_cells == covered[1]
+
+
+def test_infeasible_instance_is_reported_by_both() -> None:
+    # 3 drones on a 1 x 3 strip whose links reach the next cell only: no triangle exists, so t = 1 fails.
+    p = CoverageProblem.build(width_m=30 * KM, length_m=10 * KM, drone_grid_m=10 * KM, cover_grid_m=10 * KM,
+                              n_drones=3, r_cov_m=5 * KM, r_com_m=10 * KM, hops=1)
+    assert enumerate_optimum(p).best_objective == -math.inf
+    for form in ("compact", "literal"):
+        sol = solve_coverage(p, form)
+        assert sol.status == "infeasible" and not sol.has_solution and not sol.optimal
+    assert solve_coverage(CoverageProblem(p.geometry, 3, 2), "compact").optimal
+
+
+def test_weights_move_the_chosen_cells() -> None:
+    base = problem(4, 4, 2, 1, 7.5, 15.0)
+    n_cover = base.grid.n_cover_cells
+    centres = base.geometry.cover_xy_m
+    sw = np.where((centres[:, 0] < 10 * KM) & (centres[:, 1] < 10 * KM), 10.0, 0.0)
+    ne = np.where((centres[:, 0] > 30 * KM) & (centres[:, 1] > 30 * KM), 10.0, 0.0)
+    assert sw.size == n_cover
+    cells = {}
+    for name, w in (("sw", sw), ("ne", ne)):
+        p = CoverageProblem(base.geometry, 2, 1, w)
+        sol = solve_coverage(p, "compact")
+        check_against(sol, enumerate_optimum(p))
+        cells[name] = sol.cells
+        assert sol.weighted_coverage == pytest.approx(w.sum())  # the weighted corner is fully watched
+    assert 0 in cells["sw"] and 15 in cells["ne"]
+    assert not set(cells["sw"]) & set(cells["ne"])
+
+
+def test_epsilon_is_a_strict_tie_breaker() -> None:
+    p = problem(3, 3, 3, 2, 5.0, 15.0)
+    assert p.eps == pytest.approx(1.0 / (3 * 2 * 2 + 1))
+    assert p.eps * p.max_total_hops < 1.0
+    sol = solve_coverage(p, "compact")
+    best_cov = max(p.evaluate(c).weighted_coverage for c in enumerate_optimum(p).best_cells)
+    assert sol.weighted_coverage == best_cov
+    # among placements with the best coverage, the solution has the fewest total hops
+    ex = enumerate_optimum(CoverageProblem(p.geometry, 3, 2, None, 0.0))
+    assert sol.total_hops == min(p.evaluate(c).total_hops for c in ex.best_cells)
+
+
+def test_literal_refuses_models_above_the_cap() -> None:
+    p = problem(5, 10, 4, 3, 7.5, 25.0)
+    assert literal_size(p) > 1_000_000
+    with pytest.raises(ModelTooLargeError, match="flow variables"):
+        build_literal(p, max_flow_vars=400_000)
+
+
+def test_one_drone_needs_no_network() -> None:
+    p = problem(3, 2, 1, 1, 7.5, 10.0)
+    for form in ("compact", "literal"):
+        sol = solve_coverage(p, form)
+        check_against(sol, enumerate_optimum(p))
+        assert sol.total_hops == 0
