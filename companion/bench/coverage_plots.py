@@ -42,9 +42,13 @@ def draw_cells(
 
     grid, geo = problem.grid, problem.geometry
     nx, ny = grid.cover_shape
-    covered = (
-        geo.cover[list(drone_cells)].any(axis=0) if len(drone_cells) else np.zeros(grid.n_cover_cells, bool)
-    )
+    if drone_xy_m is not None and len(drone_xy_m):  # drones off the cell centres: cover from where they are
+        d = np.linalg.norm(geo.cover_xy_m[:, None, :] - np.asarray(drone_xy_m)[None, :, :], axis=2)
+        covered = (d <= geo.r_cov_m).any(axis=1)
+    elif len(drone_cells):
+        covered = geo.cover[list(drone_cells)].any(axis=0)
+    else:
+        covered = np.zeros(grid.n_cover_cells, bool)
     state = covered.astype(int)
     state[list(target_cells)] = 2
     img = state.reshape(ny, nx)

@@ -2,16 +2,16 @@
 
 Two modes, both through :class:`~companion.ilp.tracking.TargetTasker`:
 
-* ``fly`` (the product): the tasker's reach rule (one placement cell per assignment) and trackers that
-  really fly to their waypoints at a per-tracker cruise speed drawn once from [50, 70] km/h, straight
-  line, holding at the waypoint. ``targets_tracked`` of an update is the number of targets within R_cov
-  (exact distance) of the trackers' *actual* positions at the update instant, i.e. what the trackers see
+* ``fly`` (the product): the tasker's reach rule (every waypoint within one period's flight at the
+  tracker's speed, see :mod:`companion.ilp.tracking`) and trackers that really fly to their waypoints at
+  a per-tracker cruise speed drawn once from [50, 70] km/h, straight line, holding at the waypoint.
+  ``targets_tracked`` of an update is the number of targets within R_cov (exact distance) of the trackers'
+  *actual* positions at the update instant, i.e. what the trackers see
   when the tasker is called; the time average over 1-minute samples and the fraction of samples at which
   the actual network meets the hop limit are reported too.
 * ``teleport`` (the thesis's assumption): no reach rule, trackers are at their assigned cells at once;
   ``targets_tracked`` is the optimum of (3.12) on the grid's terms (target cell centre within R_cov of a
-  drone cell centre). The count does not depend on how ties are broken, so this mode solves the coverage
-  term only (epsilon = 0) to stay fast.
+  drone cell centre); the tasker's goal step alone (coverage term only, epsilon = 0).
 
 Start (both modes, as Figure 3.9): trackers sit at the teleport optimum for the targets at t = 0.
 Seeds: targets use ``random_waypoint_tracks(seed=seed)``; tracker speeds
@@ -57,7 +57,6 @@ class TargetsBench:
     target_pause_s: tuple[float, float] = (0.0, 0.0)
     tracker_speed_kmh: tuple[float, float] = (50.0, 70.0)
     sample_s: float = 60.0
-    max_cell_step: int = 1
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.hours) and self.hours > 0):
@@ -85,12 +84,11 @@ class TargetsBench:
             drone_grid_m=self.drone_grid_km * KM,
             cover_grid_m=self.cover_grid_km * KM,
             drone_fit="centred",
-            n_trackers=self.trackers,
             r_cov_m=self.r_cov_km * KM,
             r_com_m=self.r_com_km * KM,
             hops=self.hops,
-            max_cell_step=None if teleport else self.max_cell_step,
-            epsilon=0.0 if teleport else None,
+            period_s=self.period_s,
+            tracker_speed_mps=None if teleport else self.tracker_speed_kmh[0] * KMH,
             solver=solver,
         )
 
@@ -126,6 +124,7 @@ def _update_row(k: int, a: Assignment, tracked: int, extra: dict[str, Any]) -> d
         "t_s": a.t_s,
         "targets_tracked": tracked,
         "planned_targets": a.targets_watched,
+        "goal_targets": a.goal_targets_watched,
         "solve_s": a.solve_s,
         "build_s": a.build_s,
         "optimal": a.optimal,
@@ -165,7 +164,7 @@ def run_seed(bench: TargetsBench, seed: int, mode: str, solver: SolverOptions) -
             positions.append(pos.copy())
             continue
         seen_now = _seen(pos, targets, r_cov)
-        a = tasker.assign(float(tracks.t_s[i0]), targets, pos)
+        a = tasker.assign(float(tracks.t_s[i0]), targets, pos, tracker_speeds_mps=speeds)
         goal = np.array(a.waypoints_m)
         for j in range(per):
             step = goal - pos
@@ -199,6 +198,7 @@ def run_seed(bench: TargetsBench, seed: int, mode: str, solver: SolverOptions) -
         out["time_avg_targets_tracked"] = float(np.mean(samples_seen)) if samples_seen else None
         out["connected_fraction"] = float(np.mean(samples_ok)) if samples_ok else None
         out["avg_planned_targets"] = float(np.mean([u["planned_targets"] for u in updates]))
+        out["avg_goal_targets"] = float(np.mean([u["goal_targets"] for u in updates]))
     return out
 
 
