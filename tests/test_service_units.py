@@ -263,23 +263,25 @@ def test_console_renders_every_vehicle_and_the_status_line() -> None:
     assert "engaged" in summary_line(status) and "connected=1" in summary_line(status)
 
 
-# --- tasking adapter ------------------------------------------------------------------------------------
-def test_coverage_tasker_places_connected_trackers_over_the_targets() -> None:
+# --- tasking: the service's tasker is the ILP package's TargetTasker ------------------------------------
+def test_service_tasker_is_the_ilp_target_tasker_with_its_reach_rule() -> None:
+    from companion.ilp.tracking import TargetTasker
     from companion.profiles import parse_profile
-    from companion.service.ilp_adapter import CoverageTasker
+    from companion.service.tasking import make_tasker, waypoints_of
 
     p = parse_profile({
         "name": "t", "origin": {"lat_deg": 47.0, "lon_deg": 8.0}, "vehicles": [{"sysid": 1, "role": "relay"}],
         "ilp": {"enabled": True, "width_km": 100, "length_km": 100, "drone_grid_km": 20, "cover_grid_km": 10,
                 "r_cov_km": 15, "r_com_km": 30, "hops": 2, "time_limit_s": 20},
     })  # fmt: skip
+    tasker = make_tasker(p)
+    assert isinstance(tasker, TargetTasker)
     targets = np.array([[15e3, 15e3], [25e3, 15e3], [85e3, 85e3], [50e3, 50e3]])
     trackers = np.array([[0.0, 0.0], [100e3, 100e3], [50e3, 0.0]])
-    a = CoverageTasker.from_profile(p).assign(0.0, targets, trackers)
-    assert a.waypoints_m.shape == (3, 2) and a.status in ("optimal", "feasible")
-    d = np.hypot(*(a.waypoints_m[:, None, :] - a.waypoints_m[None, :, :]).transpose(2, 0, 1))
-    assert all((d[i] <= 30e3 + 1e-6).sum() >= 2 for i in range(3))  # every tracker has a neighbour in range
-    # the connected trio cannot reach both the pair near (20, 15) km and the far corner: it takes the pair
-    assert a.covered_targets == 2
-    near_pair = np.hypot(*(a.waypoints_m[:, None, :] - targets[None, :2, :]).transpose(2, 0, 1)) <= 15e3
-    assert near_pair.any(axis=0).all()
+    a = tasker.assign(0.0, targets, trackers)
+    wp = waypoints_of(a, 3)
+    # every waypoint is within one 600 s period at 70 km/h (no tracker in the profile: the default speed)
+    assert (np.hypot(*(wp - trackers).T) <= 600.0 * 70 / 3.6 + 1e-6).all()
+    # scattered trackers cannot link up in one period: they head towards the thesis's placement, whose
+    # connected trio cannot reach both the pair near (20, 15) km and the far corner: it takes the pair
+    assert a.reach_relaxed and a.goal_targets_watched == 2

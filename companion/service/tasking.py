@@ -1,7 +1,8 @@
 """Tracker tasking: the target-coverage ILP every ``ilp.update_period_s``, each tracker sent its waypoint.
 
 Every update period (vehicle time) the latest target fixes and tracker positions go to the ILP tasker
-(``companion.ilp`` - thesis (3.12): place N connected trackers to cover the most targets); the solve runs
+(:class:`companion.ilp.tracking.TargetTasker` - thesis (3.12): place N connected trackers to cover the
+most targets, each waypoint within one period's flight of its tracker); the solve runs
 in a worker *process* when the service gives one (``executor``; building a PuLP model is seconds of pure
 Python that would hold the GIL and starve the flight loop), else in a thread;
 then each tracker is sent its waypoint:
@@ -47,18 +48,11 @@ class Tasker(Protocol):
 
 
 def make_tasker(profile: Any) -> Tasker:
-    """The ILP tasker for a profile's ``ilp`` section: ``companion.ilp.tasking.TargetTasker`` when the ILP
-    package provides it, else :class:`companion.service.ilp_adapter.CoverageTasker` (same API)."""
-    try:
-        from companion.ilp.tasking import TargetTasker  # type: ignore[import-not-found,unused-ignore]
-    except ImportError:
-        from companion.service.ilp_adapter import CoverageTasker
+    """The ILP tasker for a profile: :class:`companion.ilp.tracking.TargetTasker` (the one the bench uses)
+    from the ``ilp`` section, with the reach rule at the slowest tracker's cruise speed."""
+    from companion.ilp.tracking import TargetTasker
 
-        log.info("ilp: companion.ilp.tasking not found, tasking with the service's CoverageTasker adapter")
-        return CoverageTasker.from_profile(profile)
-    factory = getattr(TargetTasker, "from_profile", None)
-    tasker: Tasker = factory(profile) if callable(factory) else TargetTasker(profile.ilp)
-    return tasker
+    return TargetTasker.from_profile(profile)
 
 
 def waypoints_of(assignment: Any, n: int) -> np.ndarray:
