@@ -12,6 +12,7 @@ from companion.core.planner import LookaheadSettings, PlannerConfig, RelayState,
 from companion.core.planner.lookahead import LookaheadPlanner
 from companion.core.planner.scoring import connected_series
 from companion.core.planner.strategic import disk_offsets, solve
+from companion.errors import ParameterError
 
 
 def view(pos: list[list[float]], vel: list[list[float]], t_s: float = 0.0, version: int = 0) -> TrackerView:
@@ -111,3 +112,41 @@ def test_multi_hop_lookahead_waits_where_any_tracker_link_can_break() -> None:
     far = np.hypot(*(truth[:, -1, :] - xy[-1]).T).max()
     assert np.hypot(*(truth[:, 0, :] - xy[0]).T).max() > 50_000.0  # starts out of reach of C
     assert far < 22_000.0  # SEC radius ~ 19.5 km: ends within reach of every tracker, near the centre
+
+
+def test_weakest_link_at_risk() -> None:
+    """The robust margin's link (the longest MST edge within R) is at risk when it is, or at constant
+    velocity will be, within the slack of R; a closing pair is safe; no link within R is never at risk."""
+    from companion.core.planner.margin import tracker_mst_edges, weakest_link_at_risk
+
+    p = np.array([[0.0, 0.0], [40_000.0, 0.0]])
+    edges = tracker_mst_edges(p)
+    closing = np.array([[5.0, 0.0], [-5.0, 0.0]])
+    parting = -closing
+    assert not weakest_link_at_risk(p, closing, edges, 50_000.0, 1800.0, 3000.0)
+    assert weakest_link_at_risk(p, parting, edges, 50_000.0, 1800.0, 3000.0)  # 40 + 18 km > 50 km
+    assert not weakest_link_at_risk(p, parting, edges, 50_000.0, 300.0, 3000.0)  # 43 + 3 km <= 50 km
+    assert weakest_link_at_risk(p, np.zeros((2, 2)), edges, 42_000.0, 1800.0, 3000.0)  # within slack now
+    assert not weakest_link_at_risk(p, parting, edges, 30_000.0, 1800.0, 3000.0)  # no link at all
+    # three trackers: only the longest link within R counts (A-B 20 km parting, B-C 45 km still)
+    p3 = np.array([[0.0, 0.0], [20_000.0, 0.0], [65_000.0, 0.0]])
+    v3 = np.array([[-5.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    e3 = tracker_mst_edges(p3)
+    assert not weakest_link_at_risk(p3, v3, e3, 50_000.0, 1800.0, 3000.0)
+    assert weakest_link_at_risk(p3, v3[::-1] * -1, e3, 50_000.0, 1800.0, 3000.0)  # C leaves B at 5 m/s
+
+
+def test_robust_weight_applies_while_the_weakest_link_is_at_risk() -> None:
+    from companion.core.planner.margin import tracker_mst_edges
+    from companion.core.planner.strategic import robust_weight_for
+
+    p = np.array([[0.0, 0.0], [40_000.0, 0.0]])
+    edges = tracker_mst_edges(p)
+    closing = np.array([[5.0, 0.0], [-5.0, 0.0]])
+    s = LookaheadSettings(robust_weight=4.0, safe_robust_weight=0.05, risk_horizon_s=1800.0)
+    assert robust_weight_for(p, closing, edges, 50_000.0, s) == 0.05
+    assert robust_weight_for(p, -closing, edges, 50_000.0, s) == 4.0
+    always = LookaheadSettings(robust_weight=4.0, risk_horizon_s=0.0)
+    assert robust_weight_for(p, closing, edges, 50_000.0, always) == 4.0
+    with pytest.raises(ParameterError, match="safe_robust_weight"):
+        LookaheadSettings(safe_robust_weight=-1.0)

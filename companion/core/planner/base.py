@@ -108,6 +108,12 @@ class LookaheadSettings:
             trackers' weakest link fail, in the shaping term and the tactical tie-break (connected
             positions only). Where the network's margin is flat (trackers connected on their own) the
             relay holds the position that bridges their next break instead of idling beside a tracker.
+        risk_horizon_s: ``robust_weight`` applies while the trackers' weakest link may break within this
+            long (its length now or this far ahead at the estimated velocities, plus the uncertainty
+            ``margin0 + margin_rate * risk_horizon_s``, exceeds R); 0: always.
+        safe_robust_weight: the weight otherwise: small, so the robust margin still settles plateaus (the
+            trackers connected on their own) but no longer pulls the relay to the far tip of a region
+            that is about to shrink away for a link (e.g. of two trackers closing in) that is not at risk.
         recompute_s: re-solve at least this often even if no estimate changed, s.
         min_resolve_s: re-solve at most this often when estimates change (trackers whose refreshes are
             not simultaneous would otherwise trigger one solve each), s.
@@ -124,6 +130,8 @@ class LookaheadSettings:
     discount: float = 0.95
     shaping: float = 0.05
     robust_weight: float = 4.0
+    risk_horizon_s: float = 1800.0
+    safe_robust_weight: float = 0.05
     recompute_s: float = 30.0
     min_resolve_s: float = 10.0
     steps_per_cycle: int = 0
@@ -133,7 +141,8 @@ class LookaheadSettings:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ParameterError(f"lookahead.{name}", f"must be finite and > 0, got {v!r}")
-        for name in ("margin_rate_mps", "shaping", "robust_weight"):
+        for name in ("margin_rate_mps", "shaping", "robust_weight", "risk_horizon_s",
+                     "safe_robust_weight"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ParameterError(f"lookahead.{name}", f"must be finite and >= 0, got {v!r}")

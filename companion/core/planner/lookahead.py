@@ -50,7 +50,13 @@ from companion.core.planner.margin import (
     tracker_mst_edges,
 )
 from companion.core.planner.objectives import mode_stage
-from companion.core.planner.strategic import ValueGrid, reward_of, shaping_margin, solve_steps
+from companion.core.planner.strategic import (
+    ValueGrid,
+    reward_of,
+    robust_weight_for,
+    shaping_margin,
+    solve_steps,
+)
 from companion.core.planner.thesis import loiter_decision
 from companion.core.planner.tree import Mayer, PlanningTree, TreeContext, decision, search
 
@@ -149,13 +155,13 @@ class LookaheadPlanner:
         cfg = self.config
         weight = cfg.lookahead.coarse_step_s / cfg.step_s
 
-        lam = cfg.lookahead.robust_weight if cfg.mode == "multi" else 0.0
-
         def mayer(c: TreeContext) -> FloatArray:
             depth = c.depth
             p = c.trackers(depth)
             edges = tracker_mst_edges(p) if cfg.mode == "multi" else []
             star_ok = cfg.mode == "multi" and single_hop_possible(p, cfg.range_m)
+            lam = (robust_weight_for(p, c.view.vel_mps, edges, cfg.range_m, cfg.lookahead)
+                   if cfg.mode == "multi" else 0.0)
             need, robust, guide = needed_ranges(c.distances(depth, p), edges, cfg.mode, cfg.range_m,
                                                 star_robust=star_ok)
             out: FloatArray = cfg.eps_per_m * shaping_margin(need, robust, guide, cfg.range_m, cfg.mode, lam)
@@ -164,7 +170,7 @@ class LookaheadPlanner:
                 t_leaf = c.view.t_s + depth * c.step_s
                 lx, ly = c.nodes_xy(depth)
                 exact = reward_of(need, robust, guide, t_leaf - grid.t0_s, cfg.range_m, cfg.mode,
-                                  cfg.lookahead)
+                                  cfg.lookahead, lam)
                 out += weight * (exact + grid.lookup(t_leaf, lx, ly, continuation=True))
             return out
 

@@ -86,6 +86,25 @@ def tracker_mst_edges(points: FloatArray) -> list[tuple[float, int, int]]:
     return edges
 
 
+def weakest_link_at_risk(points: FloatArray, vel_mps: FloatArray, edges: list[tuple[float, int, int]],
+                         range_m: float, horizon_s: float, slack_m: float) -> bool:
+    """Whether the trackers' weakest link (the longest MST edge within ``range_m``, the one
+    :func:`needed_ranges`'s robust margin protects) may break within ``horizon_s``: its length now or
+    after ``horizon_s`` of constant-velocity flight, plus ``slack_m`` of prediction uncertainty, exceeds
+    the range. The length of a pair on straight lines is convex in time, so the two ends bound it over
+    the interval. False when the trackers have no link within range (the robust margin is the star's then
+    and equals the network's)."""
+    links = [e for e in edges if e[0] <= range_m]
+    if not links:
+        return False
+    w, i, j = links[-1]
+    if w + slack_m > range_m:
+        return True
+    dx = float(points[i, 0] - points[j, 0] + (vel_mps[i, 0] - vel_mps[j, 0]) * horizon_s)
+    dy = float(points[i, 1] - points[j, 1] + (vel_mps[i, 1] - vel_mps[j, 1]) * horizon_s)
+    return math.hypot(dx, dy) + slack_m > range_m
+
+
 def needed_range_from_distances(dist: FloatArray, edges: list[tuple[float, int, int]],
                                 mode: Mode) -> FloatArray:
     """:func:`needed_range_m` from the distances ``dist (N, ...)`` of each tracker to the candidates.

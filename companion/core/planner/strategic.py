@@ -13,9 +13,11 @@ The first term is the chance of being connected when the true configuration may 
 on the predicted boundary, 1 once ``u_j`` inside it. The small shaping term (:func:`shaping_margin`)
 keeps a gradient everywhere: where the network is connected it prefers positions that would also survive
 the trackers' weakest link failing (multi-hop, ``robust_weight``; any of their links failing, i.e. within
-R of every tracker, while a single-hop star is achievable at all), where it is not it points at the
-nearest way to connect every component, so a relay far from any feasible region still flies toward where
-it will be needed. Value iteration, backwards:
+R of every tracker, while a single-hop star is achievable at all) - with the full weight only while that
+link may break within ``risk_horizon_s`` (:func:`robust_weight_for`; a safe link, e.g. of two trackers
+closing in, must not pull the relay to the far tip of a region about to shrink away) - and where it is
+not it points at the nearest way to connect every component, so a relay far from any feasible region
+still flies toward where it will be needed. Value iteration, backwards:
 
     V_J = reward_J,    V_j(x) = reward_j(x) + discount * max_{|y - x| <= V_max dt} V_{j+1}(y)
 
@@ -34,7 +36,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.core.planner.base import FloatArray, LookaheadSettings, Mode, TrackerView
-from companion.core.planner.margin import needed_ranges, single_hop_possible, tracker_mst_edges
+from companion.core.planner.margin import (
+    needed_ranges,
+    single_hop_possible,
+    tracker_mst_edges,
+    weakest_link_at_risk,
+)
 
 
 @dataclass(frozen=True)
@@ -107,13 +114,25 @@ def shaping_margin(need_m: FloatArray, robust_m: FloatArray, guide_m: FloatArray
     return out
 
 
+def robust_weight_for(points: FloatArray, vel_mps: FloatArray, edges: list[tuple[float, int, int]],
+                      range_m: float, settings: LookaheadSettings) -> float:
+    """The robust margin's weight for trackers at ``points``: ``robust_weight`` while their weakest link
+    may break within ``risk_horizon_s`` (:func:`weakest_link_at_risk`), ``safe_robust_weight`` otherwise."""
+    h = settings.risk_horizon_s
+    if h <= 0 or weakest_link_at_risk(points, vel_mps, edges, range_m, h,
+                                      settings.margin0_m + settings.margin_rate_mps * h):
+        return settings.robust_weight
+    return settings.safe_robust_weight
+
+
 def reward_of(need_m: FloatArray, robust_m: FloatArray, guide_m: FloatArray, lead_s: float, range_m: float,
-              mode: Mode, settings: LookaheadSettings) -> FloatArray:
-    """The reward of the module docstring from the needed ranges (:func:`needed_ranges`), at lead time."""
+              mode: Mode, settings: LookaheadSettings, robust_weight: float | None = None) -> FloatArray:
+    """The reward of the module docstring from the needed ranges (:func:`needed_ranges`), at lead time
+    (``robust_weight``: :func:`robust_weight_for`, default ``settings.robust_weight``)."""
     u = settings.margin0_m + settings.margin_rate_mps * lead_s
+    lam = settings.robust_weight if robust_weight is None else robust_weight
     reward: FloatArray = np.clip(0.5 + (range_m - need_m) * (0.5 / u), 0.0, 1.0)
-    reward += (settings.shaping / range_m) * shaping_margin(need_m, robust_m, guide_m, range_m, mode,
-                                                            settings.robust_weight)
+    reward += (settings.shaping / range_m) * shaping_margin(need_m, robust_m, guide_m, range_m, mode, lam)
     return reward
 
 
@@ -177,8 +196,9 @@ def solve_steps(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: M
             np.sqrt(dy[:, None] * dy[:, None] + dx[None, :] * dx[None, :], out=dist[i])
         edges = tracker_mst_edges(p) if mode == "multi" else []
         star_ok = mode == "multi" and single_hop_possible(p, range_m)
+        lam = robust_weight_for(p, view.vel_mps, edges, range_m, settings) if mode == "multi" else 0.0
         need, robust, guide = needed_ranges(dist, edges, mode, range_m, star_robust=star_ok)
-        reward = reward_of(need, robust, guide, lead, range_m, mode, settings)
+        reward = reward_of(need, robust, guide, lead, range_m, mode, settings, lam)
         if j == n_steps:
             values[j, lo:hi, lo:hi] = reward
             cont[j] = 0.0
