@@ -95,6 +95,7 @@ def test_tasked_trackers_fly_to_their_waypoints() -> None:
     rep = r.report()
     assert tasker.calls == 16  # every 60 s of 900 s, t = 0 included
     assert rep["counters"]["tasking"]["waypoints_accepted"] == 2 * tasker.calls
+    assert rep["counters"]["tasking"]["targets_watched"] == 2 * tasker.calls  # summed over the solves
     for sysid, goal in ((2, (-8000.0, 3000.0)), (3, (8000.0, -3000.0))):
         tr = r.sim.by_sysid(sysid).vehicle.truth()
         assert math.dist((tr.x_m, tr.y_m), goal) < 1500.0  # arrived and loitering around the waypoint

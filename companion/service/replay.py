@@ -268,12 +268,16 @@ class ProfileReplay:
         tpos = np.array([[f.x_m, f.y_m] for f in targets.values()])
         kpos = np.array([[v.fix.x_m, v.fix.y_m] for v in trackers if v.fix is not None])
         try:
-            wps = waypoints_of(self.tasker.assign(t, tpos, kpos), len(trackers))
+            assignment = self.tasker.assign(t, tpos, kpos)
+            wps = waypoints_of(assignment, len(trackers))
         except CompanionError as exc:
             self.tasking["errors"] += 1
             self.event(f"Tasking failed: {exc}", mav.MAV_SEVERITY_ERROR)
             return
         self.tasking["solves"] += 1
+        watched = getattr(assignment, "covered_targets", None)
+        if watched is not None:
+            self.tasking["targets_watched"] += int(watched)  # sum over solves (as TrackerTasking)
         alt = self.profile.planner.altitude_m
         guidance = {v.sysid: v.guidance for v in self.profile.vehicles}
         for v, (x, y) in zip(trackers, wps.tolist(), strict=True):

@@ -337,6 +337,11 @@ def report_table(report: Mapping[str, Any]) -> Any:
         ),
         ("estimator RMSE", fmt((report.get("estimator") or {}).get("rmse_m"), " m")),
     ]
+    tasking = (report.get("counters") or {}).get("tasking") or {}
+    if tasking.get("solves"):
+        solves = int(tasking["solves"])
+        mean = tasking.get("targets_watched", 0) / solves
+        rows.append(("ILP updates, targets watched", f"{solves}, {mean:.2f} per update (planned)"))
     for k, v in rows:
         t.add_row(k, v)
     return t

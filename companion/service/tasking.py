@@ -129,6 +129,9 @@ class TrackerTasking:
         solve_s = time.perf_counter() - w0
         wps = waypoints_of(assignment, len(ids))
         self.counts["solves"] += 1
+        watched = getattr(assignment, "covered_targets", None)
+        if watched is not None:
+            self.counts["targets_watched"] += int(watched)  # sum over solves; / solves = mean per update
         self.bus.publish(
             "ilp/assignment",
             {
