@@ -71,7 +71,8 @@ def test_broadcasting_and_shapes() -> None:
 def test_area_bounded_symmetric_finite(r1: float, r2: float, d: float) -> None:
     a = float(circle_intersection_area(d, r1, r2))
     assert math.isfinite(a)
-    assert 0.0 <= a <= math.pi * min(r1, r2) ** 2 * (1 + 1e-15)
+    # 1e-300 absolute: for radii near 1e-160 m the area is a subnormal float with few significant bits
+    assert 0.0 <= a <= math.pi * min(r1, r2) ** 2 * (1 + 1e-15) + 1e-300
     assert a == float(circle_intersection_area(d, r2, r1))
 
 
