@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import pytest
 
-from companion.ilp.coverage import solve_coverage
+from companion.errors import ParameterError
+from companion.ilp.bounds import coverage_conflicts, mirror_halves
+from companion.ilp.coverage import lexicographic_is_exact, solve_coverage
 from companion.ilp.enumerate import enumerate_optimum
 from companion.ilp.literal import build_literal, literal_size
 from companion.ilp.model import ModelTooLargeError
@@ -152,3 +155,64 @@ def test_one_drone_needs_no_network() -> None:
         sol = solve_coverage(p, form)
         check_against(sol, enumerate_optimum(p))
         assert sol.total_hops == 0
+
+
+@pytest.mark.parametrize("solver", ["cbc", "highs"])
+def test_lexicographic_and_single_solves_match_exhaustive_enumeration(solver: str) -> None:
+    opts = SolverOptions(solver)  # type: ignore[arg-type]
+    for p in random_instances(21, 6, max_cells=16):
+        truth = enumerate_optimum(p)
+        lex = solve_coverage(p, "compact", opts, method="auto")
+        check_against(lex, truth)
+        if p.n_drones >= 2 and lexicographic_is_exact(p):
+            assert lex.method == "lexicographic"
+        single = solve_coverage(p, "compact", opts, method="single")
+        check_against(single, truth)
+        assert single.method == "single"
+
+
+def test_lexicographic_solve_on_a_thesis_like_strip() -> None:
+    # 2 x 5 cells of 10 km (C(10, 4) = 210 placements), thesis ranges: stage 2 has conflicts to use
+    for r_cov in (7.5, 15.0):
+        p = problem(2, 5, 4, 3, r_cov, 25.0)
+        sol = solve_coverage(p, "compact", method="lexicographic")
+        check_against(sol, enumerate_optimum(p))
+
+
+def test_coverage_conflicts_never_cut_a_placement_that_reaches_the_threshold() -> None:
+    rng = np.random.default_rng(5)
+    for p in random_instances(31, 10, max_cells=12):
+        if p.n_drones < 2:
+            continue
+        best = enumerate_optimum(CoverageProblem(p.geometry, p.n_drones, p.n_drones - 1, p.weights, 0.0))
+        threshold = best.best_weighted_coverage - float(rng.integers(0, 3))
+        conf = coverage_conflicts(p.geometry.cover, p.w, p.n_drones, threshold)
+        pairs, triples = set(conf.pairs), set(conf.triples)
+        for cells in itertools.combinations(range(p.geometry.n_sites), p.n_drones):
+            if p.evaluate(cells).weighted_coverage < threshold:
+                continue
+            assert conf.alive[list(cells)].all()
+            assert not pairs & set(itertools.combinations(cells, 2))
+            assert not triples & set(itertools.combinations(cells, 3))
+
+
+def test_mirror_rows_only_for_symmetric_instances() -> None:
+    p = problem(4, 3, 2, 1, 7.5, 15.0)
+    geo, grid = p.geometry, p.grid
+    extent = (grid.width_m, grid.length_m)
+    assert len(mirror_halves(geo.drone_xy_m, geo.cover_xy_m, p.w, extent)) == 2
+    w = np.zeros(grid.n_cover_cells)
+    w[0] = 1.0  # one weighted corner: no mirror keeps the weights
+    assert mirror_halves(geo.drone_xy_m, geo.cover_xy_m, w, extent) == []
+
+
+def test_non_integer_weights_keep_the_single_eps_model() -> None:
+    base = problem(3, 2, 2, 1, 7.5, 15.0)
+    w = np.linspace(0.1, 1.3, base.grid.n_cover_cells)
+    p = CoverageProblem(base.geometry, 2, 1, w)
+    assert not lexicographic_is_exact(p)
+    sol = solve_coverage(p, "compact")
+    assert sol.method == "single"
+    check_against(sol, enumerate_optimum(p))
+    with pytest.raises(ParameterError, match="lexicographic"):
+        solve_coverage(p, "compact", method="lexicographic")

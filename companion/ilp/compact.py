@@ -43,19 +43,30 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pulp
 
 from companion.errors import ParameterError
+from companion.ilp.bounds import Conflicts, mirror_halves
 from companion.ilp.grid import BoolArray, FloatArray, IntArray, group_cover_columns, hop_distances
 from companion.ilp.model import BuiltModel, add, affine
 from companion.ilp.problem import CoverageProblem
 
 Var = Any
+CompactObjective = Literal["eps", "hops"]
 Arc = tuple[int, int]
 LE, GE, EQ = pulp.LpConstraintLE, pulp.LpConstraintGE, pulp.LpConstraintEQ
+
+
+@dataclass(frozen=True, eq=False)
+class Restriction:
+    """Second stage of the lexicographic solve: weighted coverage >= ``min_coverage``, and the cells,
+    pairs and triples of ``conflicts`` (which cannot reach it, :mod:`companion.ilp.bounds`) excluded."""
+
+    min_coverage: float
+    conflicts: Conflicts
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,34 +120,83 @@ class _Sub:
         ]
 
 
-def build_compact(problem: CoverageProblem, trackers: TrackerLayer | None = None) -> BuiltModel:
+def build_compact(
+    problem: CoverageProblem,
+    trackers: TrackerLayer | None = None,
+    *,
+    objective: CompactObjective = "eps",
+    restriction: Restriction | None = None,
+    break_symmetry: bool = False,
+) -> BuiltModel:
     """The compact MILP of ``problem`` (see the module docstring).
 
-    With ``trackers``, cells no tracker may reach are left out of the model altogether.
+    With ``trackers``, cells no tracker may reach are left out of the model altogether. ``objective``
+    ``"eps"`` is the problem's ``coverage - epsilon * H``; ``"hops"`` maximises ``-H`` alone (the second
+    stage of the lexicographic solve, used with a ``restriction``: coverage >= its ``min_coverage``,
+    dead cells left out, conflicting pairs/triples forbidden). ``break_symmetry`` adds one row per
+    mirror symmetry of the map (:func:`companion.ilp.bounds.mirror_halves`; not with trackers): some
+    optimum always satisfies them, so the optimal value is unchanged.
     """
     t0 = time.perf_counter()
     n = problem.n_drones
     if trackers is not None:
         trackers.check(n, problem.geometry.n_sites)
-    sub = _Sub.of(problem, None if trackers is None else np.asarray(trackers.allowed.any(axis=0)))
+        if restriction is not None:
+            raise ParameterError("restriction", "not available with labelled trackers")
+    if objective not in ("eps", "hops"):
+        raise ParameterError("objective", f"must be 'eps' or 'hops', got {objective!r}")
+    active = None if trackers is None else np.asarray(trackers.allowed.any(axis=0))
+    if restriction is not None:
+        active = restriction.conflicts.alive
+    sub = _Sub.of(problem, active)
     prob = pulp.LpProblem("coverage_compact", pulp.LpMaximize)
     x = [prob.add_variable(f"x_{int(c)}", cat=pulp.LpBinary) for c in sub.cells]
     add(prob, affine((v, 1.0) for v in x), EQ, n, "n_drones")
-    objective = pulp.LpAffineExpression()
+    obj = pulp.LpAffineExpression()
     # Labelled trackers: the label reach below enforces connectivity itself, so no tree (and the plain
     # coverage bound y_g <= sum x); its relaxation is much tighter than the tree's on few, close sites.
     arcs = _tree(prob, sub, n, x) if n >= 2 and trackers is None else {}
-    _coverage(prob, problem, sub, x, arcs, objective)
+    cover = _coverage(prob, problem, sub, x, arcs)
     built = BuiltModel("compact", prob, x, cells=tuple(int(c) for c in sub.cells))
+    if objective == "eps":
+        for v, c in cover.items():
+            obj[v] = c
+    if restriction is not None:
+        add(prob, cover, GE, restriction.min_coverage, "min_coverage")
+        _conflicts(prob, sub, x, restriction.conflicts)
+    if break_symmetry and trackers is None:
+        _mirror_rows(prob, problem, sub, x)
     if trackers is not None:
-        _add_trackers(prob, objective, sub, x, trackers, built)
+        _add_trackers(prob, obj, sub, x, trackers, built)
+    hop_weight = problem.eps if objective == "eps" else 1.0
     if n >= 2 and trackers is None:
-        _reach(prob, problem, sub, x, objective)
+        _reach(prob, problem, sub, x, obj, hop_weight, None if restriction is None else restriction.conflicts)
     elif n >= 2 and trackers is not None:
-        _label_reach(prob, problem, trackers, built, objective)
-    prob.setObjective(objective)
+        _label_reach(prob, problem, trackers, built, obj)
+    prob.setObjective(obj)
     built.build_s = time.perf_counter() - t0
     return built
+
+
+def _mirror_rows(prob: pulp.LpProblem, problem: CoverageProblem, sub: _Sub, x: list[Var]) -> None:
+    """sum_{low half} x >= sum_{high half} x for each mirror symmetry of the instance."""
+    geo, grid = problem.geometry, problem.grid
+    local = {int(c): i for i, c in enumerate(sub.cells)}
+    halves = mirror_halves(geo.drone_xy_m, geo.cover_xy_m, problem.w, (grid.width_m, grid.length_m))
+    for q, (low, high) in enumerate(halves):
+        terms = [(x[local[int(c)]], 1.0) for c in low if int(c) in local]
+        terms += [(x[local[int(c)]], -1.0) for c in high if int(c) in local]
+        if terms:
+            add(prob, affine(terms), GE, 0, f"mirror_{q}")
+
+
+def _conflicts(prob: pulp.LpProblem, sub: _Sub, x: list[Var], conflicts: Conflicts) -> None:
+    """x_i + x_j <= 1 and x_i + x_j + x_k <= 2 for the sets :mod:`companion.ilp.bounds` rules out."""
+    local = {int(c): i for i, c in enumerate(sub.cells)}
+    for q, pair in enumerate(conflicts.pairs):
+        add(prob, affine((x[local[c]], 1.0) for c in pair), LE, 1, f"cf2_{q}")
+    for q, triple in enumerate(conflicts.triples):
+        add(prob, affine((x[local[c]], 1.0) for c in triple), LE, 2, f"cf3_{q}")
 
 
 def _tree(prob: pulp.LpProblem, sub: _Sub, n: int, x: list[Var]) -> dict[Arc, Var]:
@@ -174,10 +234,10 @@ def _coverage(
     sub: _Sub,
     x: list[Var],
     arcs: dict[Arc, Var],
-    objective: pulp.LpAffineExpression,
-) -> None:
-    """One y per covering set, bounded by the forest (Hunter) inequality."""
+) -> pulp.LpAffineExpression:
+    """One y per covering set, bounded by the forest (Hunter) inequality; returns sum_g w_g y_g."""
     cols, wg = group_cover_columns(sub.cover, problem.w)
+    total = pulp.LpAffineExpression()
     for g in range(wg.size):
         y = prob.add_variable(f"y_{g}", lowBound=0, upBound=1)
         inside = cols[:, g]
@@ -185,7 +245,8 @@ def _coverage(
         terms.extend((x[int(i)], -1.0) for i in np.flatnonzero(inside))
         terms.extend((v, 1.0) for (i, j), v in arcs.items() if inside[i] and inside[j])
         add(prob, affine(terms), LE, 0, f"cov_{g}")
-        objective[y] = float(wg[g])
+        total[y] = float(wg[g])
+    return total
 
 
 def _reach(
@@ -194,9 +255,22 @@ def _reach(
     sub: _Sub,
     x: list[Var],
     objective: pulp.LpAffineExpression,
+    eps: float,
+    conflicts: Conflicts | None = None,
 ) -> None:
-    """Hop-indexed reachability: the hop limit (if binding) and the total-hops term."""
-    n, eps = problem.n_drones, problem.eps
+    """Hop-indexed reachability: the hop limit (if binding) and ``- eps * H`` added to ``objective``.
+
+    With ``conflicts`` (cells that cannot hold drones together), ``r^k_j`` is left out (0) when k and j
+    conflict, and a neighbour i is left out of j's recurrence when k, i, j conflict: reaching j through
+    i would put drones on all three.
+    """
+    n = problem.n_drones
+    local = {int(c): i for i, c in enumerate(sub.cells)}
+    pairs: set[tuple[int, ...]] = set()
+    triples: set[tuple[int, ...]] = set()
+    if conflicts is not None:
+        pairs = {tuple(sorted(local[c] for c in q)) for q in conflicts.pairs}
+        triples = {tuple(sorted(local[c] for c in q)) for q in conflicts.triples}
     t = problem.hops_eff
     binding = problem.hops < n - 1
     top = t if binding else t - 1  # the last layer is only needed to enforce the limit
@@ -209,17 +283,23 @@ def _reach(
         for h in range(1, top + 1):
             cur: dict[int, Var] = {k: x[k]}
             for j in balls[k][h]:
+                if (min(k, j), max(k, j)) in pairs:
+                    continue
                 r = prob.add_variable(f"r_{k}_{h}_{j}", lowBound=0, upBound=1)
                 cur[j] = r
                 add(prob, affine([(r, 1.0), (x[j], -1.0)]), LE, 0, f"ro_{k}_{h}_{j}")
                 terms: list[tuple[Var, float]] = [(r, 1.0)]
                 if j in prev:
                     terms.append((prev[j], -1.0))
-                terms.extend((prev[i], -1.0) for i in sub.nbrs[j] if i in prev)
+                terms.extend(
+                    (prev[i], -1.0)
+                    for i in sub.nbrs[j]
+                    if i in prev and (i == k or tuple(sorted((k, i, j))) not in triples)
+                )
                 add(prob, affine(terms), LE, 0, f"rp_{k}_{h}_{j}")
                 if h < t and eps > 0:
                     objective[r] = eps
-            reached = [(cur[j], 1.0) for j in balls[k][h]]
+            reached = [(v, 1.0) for j, v in cur.items() if j != k]
             if reached:
                 add(prob, affine([*reached, (x[k], -(n - 1.0))]), LE, 0, f"cap_{k}_{h}")
             if binding and h == t:

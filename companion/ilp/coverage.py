@@ -9,18 +9,24 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, replace
 from typing import Literal
 
+import numpy as np
+
 from companion.errors import ParameterError, SolverError
-from companion.ilp.compact import TrackerLayer, build_compact
+from companion.ilp.bounds import coverage_conflicts
+from companion.ilp.compact import Restriction, TrackerLayer, build_compact
 from companion.ilp.literal import MAX_FLOW_VARS, build_literal
 from companion.ilp.model import BuiltModel
 from companion.ilp.problem import CoverageProblem
-from companion.ilp.solve import SolverOptions, solve_model
+from companion.ilp.solve import SolveOutcome, SolverOptions, solve_model
 
 Formulation = Literal["literal", "compact"]
 FORMULATIONS: tuple[Formulation, ...] = ("literal", "compact")
+Method = Literal["auto", "single", "lexicographic"]
+METHODS: tuple[Method, ...] = ("auto", "single", "lexicographic")
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,6 +52,7 @@ class CoverageSolution:
     n_binaries: int
     n_constraints: int
     tracker_cells: tuple[int, ...] = ()  #: per labelled tracker (only with a TrackerLayer)
+    method: str = "single"  #: "single" (one eps model) or "lexicographic" (two stages, see solve_coverage)
 
     @property
     def has_solution(self) -> bool:
@@ -75,6 +82,16 @@ def build(
     raise ParameterError("formulation", f"must be 'literal' or 'compact', got {formulation!r}")
 
 
+def lexicographic_is_exact(problem: CoverageProblem) -> bool:
+    """True when "most coverage, then fewest total hops" is exactly the optimum of coverage - eps * H.
+
+    That holds when every weight is an integer (coverage differences are >= 1) and eps * H < 1 for every
+    feasible placement (eps * N (N - 1) min(t, N - 1) < 1; the default epsilon satisfies it).
+    """
+    w = problem.w
+    return bool(np.all(w == np.round(w))) and problem.eps * problem.max_total_hops < 1.0
+
+
 def solve_coverage(
     problem: CoverageProblem,
     formulation: Formulation = "compact",
@@ -82,21 +99,67 @@ def solve_coverage(
     *,
     max_flow_vars: int = MAX_FLOW_VARS,
     trackers: TrackerLayer | None = None,
+    method: Method = "auto",
 ) -> CoverageSolution:
     """Build and solve; an infeasible instance comes back with ``status='infeasible'`` and no cells.
 
-    Raises ModelTooLargeError (a SolverError) when the literal model exceeds ``max_flow_vars``, and
-    SolverError when the solver is missing or returns a placement that violates the model.
+    ``method``: ``"single"`` solves the one model ``coverage - eps * H``; ``"lexicographic"`` (compact,
+    no trackers, needs :func:`lexicographic_is_exact`) solves (1) max coverage alone, then (2) min H among
+    placements covering at least the proven optimum C* (cells/pairs/triples that cannot reach C* excluded,
+    :mod:`companion.ilp.bounds`; stage 1's placement as MIP start) - the same optimum, usually much faster.
+    ``"auto"`` picks the lexicographic solve whenever it is exact and there is a hop term, else single.
+    ``optimal`` is True only when every stage was proven optimal. Raises ModelTooLargeError (a
+    SolverError) when the literal model exceeds ``max_flow_vars``, and SolverError when the solver is
+    missing or returns a placement that violates the model.
     """
     opts = options or SolverOptions()
+    lex_possible = (
+        formulation == "compact" and trackers is None and problem.n_drones >= 2 and problem.eps > 0
+    )
+    if method == "lexicographic" and not (lex_possible and lexicographic_is_exact(problem)):
+        raise ParameterError(
+            "method",
+            "the lexicographic solve needs the compact formulation, no trackers, N >= 2, integer weights "
+            "and 0 < eps * max H < 1",
+        )
+    if method not in METHODS:
+        raise ParameterError("method", f"must be one of {', '.join(METHODS)}, got {method!r}")
+    if method != "single" and lex_possible and lexicographic_is_exact(problem):
+        return _solve_lexicographic(problem, opts)
     built = build(problem, formulation, max_flow_vars=max_flow_vars, trackers=trackers)
     out = solve_model(built.prob, opts)
+    return _result(problem, formulation, opts, built, out, "single")
+
+
+def _result(
+    problem: CoverageProblem,
+    formulation: str,
+    opts: SolverOptions,
+    built: BuiltModel,
+    out: SolveOutcome,
+    method: str,
+    *,
+    build_s: float | None = None,
+    solve_s: float | None = None,
+    status: str | None = None,
+    optimal: bool | None = None,
+    model_objective: float | None = None,
+) -> CoverageSolution:
+    """The solution record of ``built`` after ``out`` (timings/status overridable for staged solves)."""
     sizes = _Sizes(built.n_vars, built.n_binaries, built.n_constraints)
+    common = {
+        "formulation": formulation,
+        "solver": opts.name,
+        "status": out.status if status is None else status,
+        "build_s": built.build_s if build_s is None else build_s,
+        "solve_s": out.solve_s if solve_s is None else solve_s,
+        "n_vars": sizes.n_vars,
+        "n_binaries": sizes.n_binaries,
+        "n_constraints": sizes.n_constraints,
+        "method": method,
+    }
     if not out.has_solution:
         return CoverageSolution(
-            formulation=formulation,
-            solver=opts.name,
-            status=out.status,
             optimal=False,
             cells=(),
             covered_cells=0,
@@ -106,11 +169,7 @@ def solve_coverage(
             max_hops=0,
             objective=float("-inf"),
             model_objective=None,
-            build_s=built.build_s,
-            solve_s=out.solve_s,
-            n_vars=sizes.n_vars,
-            n_binaries=sizes.n_binaries,
-            n_constraints=sizes.n_constraints,
+            **common,  # type: ignore[arg-type]
         )
     cells = built.chosen_cells()
     if len(cells) != problem.n_drones:
@@ -120,10 +179,7 @@ def solve_coverage(
         raise SolverError(f"{opts.name} returned a placement {cells} that breaks the hop limit")
     g = problem.grid.cover_grid_m
     return CoverageSolution(
-        formulation=formulation,
-        solver=opts.name,
-        status=out.status,
-        optimal=out.optimal,
+        optimal=out.optimal if optimal is None else optimal,
         cells=score.cells,
         covered_cells=score.covered_cells,
         covered_m2=score.covered_cells * g * g,
@@ -131,11 +187,61 @@ def solve_coverage(
         total_hops=score.total_hops,
         max_hops=score.max_hops,
         objective=score.objective,
-        model_objective=out.model_objective,
-        build_s=built.build_s,
-        solve_s=out.solve_s,
-        tracker_cells=built.tracker_cells(problem.n_drones) if trackers is not None else (),
-        n_vars=sizes.n_vars,
-        n_binaries=sizes.n_binaries,
-        n_constraints=sizes.n_constraints,
+        model_objective=out.model_objective if model_objective is None else model_objective,
+        tracker_cells=built.tracker_cells(problem.n_drones) if built.assign else (),
+        **common,  # type: ignore[arg-type]
     )
+
+
+def _solve_lexicographic(
+    problem: CoverageProblem, opts: SolverOptions, symmetry: bool = True
+) -> CoverageSolution:
+    """Stage 1: max coverage (eps = 0: no reach rows unless the hop limit binds). Stage 2: min H with
+    coverage >= C* - 1/2 (exact for integer weights), warm-started from stage 1's placement."""
+    n = problem.n_drones
+    p1 = CoverageProblem(problem.geometry, n, problem.hops, problem.weights, 0.0)
+    b1 = build_compact(p1, break_symmetry=symmetry)
+    out1 = solve_model(b1.prob, opts)
+    first = _result(problem, "compact", opts, b1, out1, "lexicographic")
+    if not out1.has_solution or not out1.optimal or first.total_hops == n * (n - 1):
+        # infeasible / not proven / already the fewest hops any placement can have (all pairs linked)
+        if not first.has_solution or out1.model_objective is None:
+            return first
+        return replace(first, model_objective=out1.model_objective - problem.eps * first.total_hops)
+    t0 = time.perf_counter()
+    c_star = first.weighted_coverage
+    conflicts = coverage_conflicts(problem.geometry.cover, problem.w, n, c_star)
+    prep_s = time.perf_counter() - t0
+    b2 = build_compact(
+        problem,
+        objective="hops",
+        restriction=Restriction(c_star - 0.5, conflicts),
+        break_symmetry=symmetry,
+    )
+    start = {v: float(c in first.cells) for v, c in zip(b2.x, b2.cells or (), strict=True)}
+    left = None if opts.time_limit_s is None else opts.time_limit_s - out1.solve_s - prep_s - b2.build_s
+    if left is not None and left <= 0:
+        return replace(first, status="feasible", optimal=False)
+    out2 = solve_model(b2.prob, replace(opts, time_limit_s=left), start)
+    build_s = b1.build_s + prep_s + b2.build_s
+    solve_s = out1.solve_s + out2.solve_s
+    if not out2.has_solution:  # stage 1's placement is feasible for stage 2: only a time-out gets here
+        return replace(first, status="feasible", optimal=False, build_s=build_s, solve_s=solve_s)
+    both = out1.optimal and out2.optimal
+    h_model = -(out2.model_objective or 0.0)
+    sol = _result(
+        problem,
+        "compact",
+        opts,
+        b2,
+        out2,
+        "lexicographic",
+        build_s=build_s,
+        solve_s=solve_s,
+        status="optimal" if both else out2.status,
+        optimal=both,
+        model_objective=(out1.model_objective or 0.0) - problem.eps * h_model,
+    )
+    if sol.weighted_coverage < c_star - 0.5:
+        raise SolverError(f"{opts.name} stage 2 lost coverage ({sol.weighted_coverage} < {c_star})")
+    return sol

@@ -21,6 +21,7 @@ import warnings
 from dataclasses import dataclass
 from typing import Any, Literal
 
+import numpy as np
 import pulp
 
 from companion.errors import ParameterError, SolverError
@@ -50,8 +51,25 @@ class SolverOptions:
             raise ParameterError("threads", f"must be >= 1, got {self.threads!r}")
 
 
-def make_solver(options: SolverOptions) -> Any:
-    """The PuLP solver object for ``options``; SolverError if that solver is not available here."""
+def _highs_with_start(kwargs: dict[str, Any], start: dict[Any, float]) -> Any:
+    """pulp.HiGHS that hands HiGHS a (partial) MIP start before solving (highspy ``setSolution``)."""
+
+    class _HiGHSStart(pulp.HiGHS):  # type: ignore[misc]
+        def callSolver(self, lp: Any) -> None:
+            idx = np.array([v.index for v in start], dtype=np.int32)
+            val = np.array(list(start.values()), dtype=np.float64)
+            lp.solverModel.setSolution(int(idx.size), idx, val)
+            super().callSolver(lp)
+
+    return _HiGHSStart(**kwargs)
+
+
+def make_solver(options: SolverOptions, start: dict[Any, float] | None = None) -> Any:
+    """The PuLP solver object for ``options``; SolverError if that solver is not available here.
+
+    ``start`` (variable -> value, e.g. the x of a known placement) is passed as a MIP start: CBC through
+    PuLP's ``warmStart`` (initial values), HiGHS through ``setSolution``; the solvers complete it.
+    """
     kwargs: dict[str, Any] = {"msg": options.msg, "gapRel": options.gap_rel}
     if options.time_limit_s is not None:
         kwargs["timeLimit"] = options.time_limit_s
@@ -62,7 +80,15 @@ def make_solver(options: SolverOptions) -> Any:
             # PuLP 3.3 deprecates PULP_CBC_CMD in favour of a separately installed CBC; the bundled binary
             # is the one this project relies on, so silence that notice only.
             warnings.simplefilter("ignore", DeprecationWarning)
-            solver = pulp.PULP_CBC_CMD(**kwargs) if options.name == "cbc" else pulp.HiGHS(**kwargs)
+            if options.name == "cbc":
+                if start:
+                    for var, value in start.items():
+                        var.setInitialValue(value)
+                solver = pulp.PULP_CBC_CMD(warmStart=bool(start), **kwargs)
+            elif start and hasattr(pulp, "HiGHS") and pulp.HiGHS().available():
+                solver = _highs_with_start(kwargs, start)
+            else:
+                solver = pulp.HiGHS(**kwargs)
         available = bool(solver.available())
     except (pulp.PulpSolverError, OSError, ImportError) as exc:  # pragma: no cover - broken install
         raise SolverError(f"solver {options.name!r} cannot be set up: {exc}") from exc
@@ -81,9 +107,11 @@ class SolveOutcome:
     model_objective: float | None  #: the solver's objective value (None without a solution)
 
 
-def solve_model(prob: pulp.LpProblem, options: SolverOptions) -> SolveOutcome:
-    """Solve ``prob`` in place and classify the result (see the module docstring)."""
-    solver = make_solver(options)
+def solve_model(
+    prob: pulp.LpProblem, options: SolverOptions, start: dict[Any, float] | None = None
+) -> SolveOutcome:
+    """Solve ``prob`` in place and classify the result (see the module docstring); ``start``: a MIP start."""
+    solver = make_solver(options, start)
     t0 = time.perf_counter()
     try:
         prob.solve(solver)
