@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 from companion.errors import ParameterError
-from companion.ilp.coverage import CoverageSolution, Formulation, solve_coverage
+from companion.ilp.coverage import CoverageSolution, Formulation, Method, solve_coverage
 from companion.ilp.enumerate import enumerate_optimum
 from companion.ilp.literal import MAX_FLOW_VARS, literal_size
 from companion.ilp.model import ModelTooLargeError
@@ -100,6 +100,7 @@ def _solution_dict(inst: Instance, problem: CoverageProblem, sol: CoverageSoluti
     xy = problem.geometry.drone_xy_m
     return {
         "formulation": sol.formulation,
+        "method": sol.method,
         "solver": sol.solver,
         "status": sol.status,
         "optimal": sol.optimal,
@@ -132,6 +133,7 @@ def run_instance(
     max_flow_vars: int = MAX_FLOW_VARS,
     exhaustive: bool = True,
     max_placements: int = 3_000_000,
+    method: Method = "auto",
 ) -> tuple[dict[str, Any], CoverageProblem, CoverageSolution | None]:
     """Solve one instance; the dict also holds the parameters, epsilon and (optionally) the exhaustive
     optimum over every placement, to show the solver's answer is the true optimum."""
@@ -147,7 +149,8 @@ def run_instance(
     }
     sol: CoverageSolution | None = None
     try:
-        sol = solve_coverage(problem, formulation, options, max_flow_vars=max_flow_vars)
+        method_used: Method = method if formulation == "compact" else "single"
+        sol = solve_coverage(problem, formulation, options, max_flow_vars=max_flow_vars, method=method_used)
         base.update(_solution_dict(inst, problem, sol))
     except ModelTooLargeError as exc:
         base.update(

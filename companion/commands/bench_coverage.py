@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import time
 from pathlib import Path
 from statistics import median
 from typing import Any
@@ -38,8 +39,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--r-com-km", type=float, help="communication range R_com (default 25)")
     g.add_argument("--hops", type=int, help="hop limit t between any two drones (default N - 1: any route)")
     p.add_argument("--formulation", choices=("literal", "compact"), default="compact")
-    p.add_argument("--solver", choices=("cbc", "highs"), default="cbc")
-    p.add_argument("--time-limit-s", type=float, default=120.0, help="per solve (default 120)")
+    p.add_argument(
+        "--solver",
+        choices=("cbc", "highs"),
+        default="cbc",
+        help="MILP solver (default cbc; highs is several times faster on these models and recommended here)",
+    )
+    p.add_argument(
+        "--method",
+        choices=("auto", "single", "lexicographic"),
+        default="auto",
+        help="compact solve: one eps model, or max coverage then min hops (auto: lexicographic when exact)",
+    )
+    p.add_argument("--time-limit-s", type=float, default=120.0, help="per table/posed solve (default 120)")
+    p.add_argument(
+        "--sweep-time-limit-s",
+        type=float,
+        default=30.0,
+        help="per sweep and comparison solve (default 30; a stopped solve is reported as not proven)",
+    )
     p.add_argument("--gap", type=float, default=0.0, help="relative MIP gap (default 0: prove optimality)")
     p.add_argument(
         "--max-flow-vars",
@@ -64,8 +82,10 @@ def _check_flags(args: argparse.Namespace) -> None:
         raise ParameterError("--drones", f"must be >= 1, got {args.drones}")
     if args.hops is not None and args.hops < 1:
         raise ParameterError("--hops", f"the hop limit must be >= 1, got {args.hops}")
-    if not (math.isfinite(args.time_limit_s) and args.time_limit_s > 0):
-        raise ParameterError("--time-limit-s", f"must be > 0, got {args.time_limit_s:g}")
+    for flag in ("time_limit_s", "sweep_time_limit_s"):
+        v = getattr(args, flag)
+        if not (math.isfinite(v) and v > 0):
+            raise ParameterError("--" + flag.replace("_", "-"), f"must be > 0, got {v:g}")
     if not (math.isfinite(args.gap) and 0 <= args.gap < 1):
         raise ParameterError("--gap", f"must be in [0, 1), got {args.gap:g}")
 
@@ -80,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
 
     _check_flags(args)
     options = SolverOptions(args.solver, args.time_limit_s, args.gap)
+    quick = SolverOptions(args.solver, min(args.time_limit_s, args.sweep_time_limit_s), args.gap)
     make_solver(options)  # fail early, one line, if the solver is missing
     console = Console()
     custom = any(getattr(args, f) is not None for f in _INSTANCE_FLAGS)
@@ -97,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
             for inst in cb.comparison_instances():
                 jobs += [("comparison", inst, "compact"), ("comparison", inst, "literal")]
     rows: dict[str, list[dict[str, Any]]] = {"tables": [], "sweep": [], "comparison": []}
+    t_start = time.perf_counter()
     with Progress(console=console, transient=True) as progress:
         task = progress.add_task("solving", total=len(jobs))
         for group, inst, form in jobs:
@@ -104,9 +126,10 @@ def run(args: argparse.Namespace) -> int:
             row, problem, sol = cb.run_instance(
                 inst,
                 form,
-                options,
+                options if group == "tables" else quick,
                 max_flow_vars=args.max_flow_vars,
                 exhaustive=not args.no_exhaustive,
+                method=args.method,
             )
             row["group"] = group
             if (
@@ -124,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
             rows[group].append(row)
             progress.advance(task)
     summary = _summary(rows, args)
+    summary["bench_wall_s"] = time.perf_counter() - t_start
     _print(console, rows, summary, args)
     if not args.no_plots and rows["sweep"]:
         from companion.bench.coverage_plots import plot_sweep
