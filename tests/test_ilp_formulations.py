@@ -10,12 +10,13 @@ import pytest
 
 from companion.errors import ParameterError
 from companion.ilp.bounds import coverage_conflicts, mirror_halves
-from companion.ilp.coverage import lexicographic_is_exact, solve_coverage
+from companion.ilp.compact import Restriction, build_compact
+from companion.ilp.coverage import _solve_lexicographic, lexicographic_is_exact, solve_coverage
 from companion.ilp.enumerate import enumerate_optimum
 from companion.ilp.literal import build_literal, literal_size
 from companion.ilp.model import ModelTooLargeError
 from companion.ilp.problem import CoverageProblem
-from companion.ilp.solve import SolverOptions
+from companion.ilp.solve import SolverOptions, solve_model
 
 KM = 1000.0
 
@@ -176,7 +177,12 @@ def test_lexicographic_solve_on_a_thesis_like_strip() -> None:
     for r_cov in (7.5, 15.0):
         p = problem(2, 5, 4, 3, r_cov, 25.0)
         sol = solve_coverage(p, "compact", method="lexicographic")
-        check_against(sol, enumerate_optimum(p))
+        truth = enumerate_optimum(p)
+        check_against(sol, truth)
+        for solver in ("cbc", "highs"):  # both stage-2 models (reach layers / pair products) on both solvers
+            for pair_hops in (False, True):
+                lex = _solve_lexicographic(p, SolverOptions(solver), pair_hops=pair_hops)  # type: ignore[arg-type]
+                check_against(lex, truth)
 
 
 def test_coverage_conflicts_never_cut_a_placement_that_reaches_the_threshold() -> None:
@@ -216,3 +222,31 @@ def test_non_integer_weights_keep_the_single_eps_model() -> None:
     check_against(sol, enumerate_optimum(p))
     with pytest.raises(ParameterError, match="lexicographic"):
         solve_coverage(p, "compact", method="lexicographic")
+
+
+@pytest.mark.parametrize(("nx", "ny", "n", "hops"), [(3, 3, 4, 3), (3, 3, 4, 2), (2, 4, 3, 2), (2, 3, 2, 1)])
+def test_pair_hop_stage_is_exact_on_every_placement(nx: int, ny: int, n: int, hops: int) -> None:
+    # stage 2 with pair products, x fixed to each placement in turn: feasible exactly when the placement
+    # reaches the threshold and keeps the hop limit, and then its objective is exactly -H (no valid
+    # placement cut off by the pair, link-count or pairwise-coverage rows)
+    p = problem(nx, ny, n, hops, 8.0, 15.0)
+    best = enumerate_optimum(CoverageProblem(p.geometry, n, n - 1, p.weights, 0.0))
+    threshold = best.best_weighted_coverage - 40.0
+    conf = coverage_conflicts(p.geometry.cover, p.w, n, threshold)
+    built = build_compact(p, objective="hops", restriction=Restriction(threshold - 0.5, conf), pair_hops=True)
+    local = {c: i for i, c in enumerate(built.cells or ())}
+    opts = SolverOptions("highs")
+    hits = 0
+    for cells in itertools.combinations(range(p.geometry.n_sites), n):
+        score = p.evaluate(cells)
+        for c, i in local.items():
+            built.x[i].lowBound = built.x[i].upBound = float(c in cells)
+        usable = set(cells) <= set(local)
+        out = solve_model(built.prob, opts) if usable else None
+        if score.feasible and score.weighted_coverage >= threshold:
+            hits += 1
+            assert out is not None and out.optimal, cells
+            assert -(out.model_objective or 0.0) == pytest.approx(score.total_hops, abs=1e-6), cells
+        elif out is not None:
+            assert out.status == "infeasible", cells
+    assert hits > 0

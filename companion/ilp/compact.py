@@ -55,6 +55,7 @@ from companion.ilp.model import BuiltModel, add, affine
 from companion.ilp.problem import CoverageProblem
 
 Var = Any
+_NOARC = False
 CompactObjective = Literal["eps", "hops"]
 Arc = tuple[int, int]
 LE, GE, EQ = pulp.LpConstraintLE, pulp.LpConstraintGE, pulp.LpConstraintEQ
@@ -127,6 +128,8 @@ def build_compact(
     objective: CompactObjective = "eps",
     restriction: Restriction | None = None,
     break_symmetry: bool = False,
+    pair_hops: bool = False,
+    hop_cutoff: float | None = None,
 ) -> BuiltModel:
     """The compact MILP of ``problem`` (see the module docstring).
 
@@ -135,7 +138,9 @@ def build_compact(
     stage of the lexicographic solve, used with a ``restriction``: coverage >= its ``min_coverage``,
     dead cells left out, conflicting pairs/triples forbidden). ``break_symmetry`` adds one row per
     mirror symmetry of the map (:func:`companion.ilp.bounds.mirror_halves`; not with trackers): some
-    optimum always satisfies them, so the optimal value is unchanged.
+    optimum always satisfies them, so the optimal value is unchanged. ``pair_hops`` (objective ``"hops"``,
+    N <= 4): H from pair products (:func:`_pair_hops`) instead of reach layers. ``hop_cutoff`` (objective
+    ``"hops"``): the row H <= hop_cutoff.
     """
     t0 = time.perf_counter()
     n = problem.n_drones
@@ -155,7 +160,9 @@ def build_compact(
     obj = pulp.LpAffineExpression()
     # Labelled trackers: the label reach below enforces connectivity itself, so no tree (and the plain
     # coverage bound y_g <= sum x); its relaxation is much tighter than the tree's on few, close sites.
-    arcs = _tree(prob, sub, n, x) if n >= 2 and trackers is None else {}
+    # the pair model (stage 2, N <= 4) enforces connectivity itself: no tree
+    pairs_only = pair_hops and objective == "hops" and n <= 4 and trackers is None
+    arcs = _tree(prob, sub, n, x) if n >= 2 and trackers is None and not pairs_only else {}
     cover = _coverage(prob, problem, sub, x, arcs)
     built = BuiltModel("compact", prob, x, cells=tuple(int(c) for c in sub.cells))
     if objective == "eps":
@@ -170,7 +177,13 @@ def build_compact(
         _add_trackers(prob, obj, sub, x, trackers, built)
     hop_weight = problem.eps if objective == "eps" else 1.0
     if n >= 2 and trackers is None:
-        _reach(prob, problem, sub, x, obj, hop_weight, None if restriction is None else restriction.conflicts)
+        if pairs_only:
+            _pair_hops(prob, problem, sub, x, obj, restriction)
+        else:
+            conflicts = None if restriction is None else restriction.conflicts
+            _reach(prob, problem, sub, x, obj, hop_weight, conflicts)
+        if hop_cutoff is not None and objective == "hops":
+            add(prob, obj, GE, -hop_cutoff, "hop_cutoff")  # obj = -H exactly
     elif n >= 2 and trackers is not None:
         _label_reach(prob, problem, trackers, built, obj)
     prob.setObjective(obj)
@@ -257,7 +270,7 @@ def _reach(
     objective: pulp.LpAffineExpression,
     eps: float,
     conflicts: Conflicts | None = None,
-) -> None:
+) -> pulp.LpAffineExpression | None:
     """Hop-indexed reachability: the hop limit (if binding) and ``- eps * H`` added to ``objective``.
 
     With ``conflicts`` (cells that cannot hold drones together), ``r^k_j`` is left out (0) when k and j
@@ -275,8 +288,9 @@ def _reach(
     binding = problem.hops < n - 1
     top = t if binding else t - 1  # the last layer is only needed to enforce the limit
     if not binding and eps == 0:
-        return  # no limit to enforce and no hop term: the tree alone is the model
+        return None  # no limit to enforce and no hop term: the tree alone is the model
     objective.constant = -eps * t * n * (n - 1)
+    minus_h = pulp.LpAffineExpression(constant=-float(t * n * (n - 1)))
     balls = sub.balls(t)
     for k in range(len(x)):
         prev: dict[int, Var] = {k: x[k]}  # layer h - 1: cell -> variable (layer 0: only k itself)
@@ -299,12 +313,99 @@ def _reach(
                 add(prob, affine(terms), LE, 0, f"rp_{k}_{h}_{j}")
                 if h < t and eps > 0:
                     objective[r] = eps
+                if h < t:
+                    minus_h[r] = 1.0
             reached = [(v, 1.0) for j, v in cur.items() if j != k]
             if reached:
                 add(prob, affine([*reached, (x[k], -(n - 1.0))]), LE, 0, f"cap_{k}_{h}")
             if binding and h == t:
                 add(prob, affine([*reached, (x[k], -(n - 1.0))]), GE, 0, f"hop_{k}")
             prev = cur
+    return minus_h
+
+
+def _pair_hops(
+    prob: pulp.LpProblem,
+    problem: CoverageProblem,
+    sub: _Sub,
+    x: list[Var],
+    objective: pulp.LpAffineExpression,
+    restriction: Restriction | None,
+) -> None:
+    """``-H`` exactly for 2 <= N <= 4 from pair products, and connectivity (used instead of the tree and
+    :func:`_reach`, so the coverage rows are the plain ``y_g <= sum_{S_g} x``).
+
+    ``w_ij`` in [0, 1] for cells i < j at most t' = min(t, N - 1) hops apart on the site graph (pairs
+    further apart get ``x_i + x_j <= 1``): ``w_ij <= x_i``, ``w_ij <= x_j``, ``sum_{j != i} w_ij =
+    (N - 1) x_i``; with ``sum x = N`` this forces w_ij = x_i x_j at integer x. Between the drones of a
+    connected placement of N <= 4, hop(i, j) is 1 on a link; otherwise 2 if N = 3, and for N = 4 it is 2
+    when a drone sits on a common neighbour k in CN_ij, else 3. With ``c_ij <= w_ij``,
+    ``c_ij <= sum_{k in CN_ij} x_k`` (maximised: exactly that indicator at integer x),
+
+        H = 2 sum_{links} w_ij + 2 sum_{non-links} ((N - 1) w_ij - [N = 4] c_ij).
+
+    A binding limit t = 2 (N = 4) adds ``w_ij <= sum_{k in CN_ij} x_k`` on non-links. Connectivity: at
+    least N - 1 links (``sum_{links} w >= N - 1``) and a linked drone for each drone
+    (``sum_{j linked to i} w_ij >= x_i``); for N <= 4 these are exact, since a disconnected graph on at
+    most 4 nodes has an isolated node or is two separate links (2 < N - 1 = 3 links). With a
+    ``restriction`` the pairwise coverage bound
+    ``C(N, 2) C* <= sum_{i<j} w_ij (f({i, j}) + (N - 2)/2 (f_i(j) + f_j(i)))``: for every pair {i, j} of a
+    placement P, submodularity gives f(P) <= f({i, j}) + sum_{k in P - {i, j}} f_{ij}(k), and
+    f_{ij}(k) <= (f_i(k) + f_j(k)) / 2; summed over the C(N, 2) pairs of P.
+    """
+    n, t = problem.n_drones, problem.hops_eff
+    local = {int(c): i for i, c in enumerate(sub.cells)}
+    banned: set[tuple[int, ...]] = set()
+    if restriction is not None:
+        banned = {tuple(sorted(local[c] for c in q)) for q in restriction.conflicts.pairs}
+    m = len(x)
+    w: dict[tuple[int, int], Var] = {}
+    for i in range(m):
+        for j in range(i + 1, m):
+            if (i, j) in banned:
+                continue
+            if sub.dist[i, j] > t:
+                add(prob, affine([(x[i], 1.0), (x[j], 1.0)]), LE, 1, f"far_{i}_{j}")
+                continue
+            w[(i, j)] = prob.add_variable(f"w_{i}_{j}", lowBound=0, upBound=1)
+    rows: list[list[tuple[Var, float]]] = [[] for _ in range(m)]
+    for (i, j), v in w.items():
+        add(prob, affine([(v, 1.0), (x[i], -1.0)]), LE, 0, f"wi_{i}_{j}")
+        add(prob, affine([(v, 1.0), (x[j], -1.0)]), LE, 0, f"wj_{i}_{j}")
+        rows[i].append((v, 1.0))
+        rows[j].append((v, 1.0))
+    for i in range(m):
+        add(prob, affine([*rows[i], (x[i], -(n - 1.0))]), EQ, 0, f"wsum_{i}")
+    add(prob, affine((v, 1.0) for (i, j), v in w.items() if sub.comm[i, j]), GE, n - 1, "links")
+    for i in range(m):
+        linked = [(v, 1.0) for (a, b), v in w.items() if i in (a, b) and sub.comm[a, b]]
+        add(prob, affine([*linked, (x[i], -1.0)]), GE, 0, f"deg_{i}")
+    if restriction is not None:
+        a = sub.cover.astype(float)
+        aw = a * problem.w
+        single = aw.sum(axis=1)
+        gain = (aw @ (1.0 - a).T).T  # gain[i, j] = f_i(j)
+        half = (n - 2) / 2.0
+        terms = [
+            (v, float(single[i] + gain[i, j] + half * (gain[i, j] + gain[j, i]))) for (i, j), v in w.items()
+        ]
+        add(prob, affine(terms), GE, n * (n - 1) / 2.0 * restriction.min_coverage, "pair_cover")
+    # H = 2 sum_{i<j} w_ij hop_ij; hop = 1 on links, else (N - 1) - (N - 3) c_ij (N = 3: always 2)
+    objective.constant = 0.0
+    comm = sub.comm
+    for (i, j), v in w.items():
+        if comm[i, j]:
+            objective[v] = objective.get(v, 0.0) - 2.0
+            continue
+        objective[v] = objective.get(v, 0.0) - 2.0 * (n - 1)
+        common = [k for k in np.flatnonzero(comm[i] & comm[j]) if int(k) not in (i, j)]
+        if t < n - 1:  # t = 2 with N = 4: a common neighbour must hold a drone
+            add(prob, affine([(v, 1.0), *((x[int(k)], -1.0) for k in common)]), LE, 0, f"lim_{i}_{j}")
+        if n == 4 and common:
+            c = prob.add_variable(f"c_{i}_{j}", lowBound=0, upBound=1)
+            add(prob, affine([(c, 1.0), (v, -1.0)]), LE, 0, f"cw_{i}_{j}")
+            add(prob, affine([(c, 1.0), *((x[int(k)], -1.0) for k in common)]), LE, 0, f"ck_{i}_{j}")
+            objective[c] = 2.0
 
 
 def _label_reach(

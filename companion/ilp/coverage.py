@@ -194,11 +194,25 @@ def _result(
 
 
 def _solve_lexicographic(
-    problem: CoverageProblem, opts: SolverOptions, symmetry: bool = True
+    problem: CoverageProblem,
+    opts: SolverOptions,
+    symmetry: bool = True,
+    pair_hops: bool | None = None,
+    cutoff: bool | None = None,
 ) -> CoverageSolution:
     """Stage 1: max coverage (eps = 0: no reach rows unless the hop limit binds). Stage 2: min H with
-    coverage >= C* - 1/2 (exact for integer weights), warm-started from stage 1's placement."""
+    coverage >= C* - 1/2 (exact for integer weights) and H <= H_1 - 2, H_1 being stage 1's placement's
+    total hops (H counts ordered pairs, so it is even): an infeasible stage 2 proves stage 1's placement
+    optimal. ``pair_hops``: for N <= 4, stage 2 counts hops with pair products instead of reach layers
+    (:func:`companion.ilp.compact.build_compact`). Both default to on for HiGHS only: without the cutoff
+    the stage is warm-started from stage 1's placement instead, which CBC needs (it is slow to prove
+    the cutoff model infeasible), and CBC 2.10 given that MIP start on the pair model wrongly reported
+    its start optimal ("LP relaxation is infeasible") on Table 3.1's instance, so CBC keeps reach layers
+    and the pair model always gets the cutoff, never a start."""
     n = problem.n_drones
+    highs = opts.name == "highs"
+    pair_hops = highs if pair_hops is None else pair_hops
+    cutoff = (highs if cutoff is None else cutoff) or pair_hops  # the pair model is never warm-started
     p1 = CoverageProblem(problem.geometry, n, problem.hops, problem.weights, 0.0)
     b1 = build_compact(p1, break_symmetry=symmetry)
     out1 = solve_model(b1.prob, opts)
@@ -217,15 +231,26 @@ def _solve_lexicographic(
         objective="hops",
         restriction=Restriction(c_star - 0.5, conflicts),
         break_symmetry=symmetry,
+        pair_hops=pair_hops,
+        hop_cutoff=float(first.total_hops - 2) if cutoff else None,
     )
-    start = {v: float(c in first.cells) for v, c in zip(b2.x, b2.cells or (), strict=True)}
+    start = None  # stage 1's placement breaks the cutoff row
+    if not cutoff:
+        start = {v: float(c in first.cells) for v, c in zip(b2.x, b2.cells or (), strict=True)}
     left = None if opts.time_limit_s is None else opts.time_limit_s - out1.solve_s - prep_s - b2.build_s
     if left is not None and left <= 0:
         return replace(first, status="feasible", optimal=False)
     out2 = solve_model(b2.prob, replace(opts, time_limit_s=left), start)
     build_s = b1.build_s + prep_s + b2.build_s
     solve_s = out1.solve_s + out2.solve_s
-    if not out2.has_solution:  # stage 1's placement is feasible for stage 2: only a time-out gets here
+    if cutoff and out2.status == "infeasible":  # no placement reaching C* has fewer hops than stage 1's
+        return replace(
+            first,
+            build_s=build_s,
+            solve_s=solve_s,
+            model_objective=(out1.model_objective or 0.0) - problem.eps * first.total_hops,
+        )
+    if not out2.has_solution:  # a time-out: stage 1's placement stands, unproven
         return replace(first, status="feasible", optimal=False, build_s=build_s, solve_s=solve_s)
     both = out1.optimal and out2.optimal
     h_model = -(out2.model_objective or 0.0)
