@@ -204,14 +204,13 @@ def _solve_lexicographic(
     coverage >= C* - 1/2 (exact for integer weights) and H <= H_1 - 2, H_1 being stage 1's placement's
     total hops (H counts ordered pairs, so it is even): an infeasible stage 2 proves stage 1's placement
     optimal. ``pair_hops``: for N <= 4, stage 2 counts hops with pair products instead of reach layers
-    (:func:`companion.ilp.compact.build_compact`). Both default to on for HiGHS only: without the cutoff
-    the stage is warm-started from stage 1's placement instead, which CBC needs (it is slow to prove
-    the cutoff model infeasible), and CBC 2.10 given that MIP start on the pair model wrongly reported
-    its start optimal ("LP relaxation is infeasible") on Table 3.1's instance, so CBC keeps reach layers
-    and the pair model always gets the cutoff, never a start."""
+    (:func:`companion.ilp.compact.build_compact`; on by default) and always gets the cutoff, never a MIP
+    start: CBC 2.10 given stage 1's placement as a start on it wrongly reported that start optimal ("LP
+    relaxation is infeasible") on Table 3.1's instance. The reach model (N > 4) gets the cutoff with
+    HiGHS and the MIP start (no cutoff) with CBC, which is slow to prove the cutoff model infeasible."""
     n = problem.n_drones
     highs = opts.name == "highs"
-    pair_hops = highs if pair_hops is None else pair_hops
+    pair_hops = (True if pair_hops is None else pair_hops) and n <= 4
     cutoff = (highs if cutoff is None else cutoff) or pair_hops  # the pair model is never warm-started
     p1 = CoverageProblem(problem.geometry, n, problem.hops, problem.weights, 0.0)
     b1 = build_compact(p1, break_symmetry=symmetry)
