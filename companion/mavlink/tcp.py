@@ -115,6 +115,7 @@ class TcpClientEndpoint(_TcpBase):
         self._conn: _Conn | None = None
         self._remote: tuple[str, int] | None = None
         self._reconnect_task: asyncio.Task[None] | None = None
+        self._ever_connected = False
 
     async def start(self, sink: Sink) -> None:
         self._sink = SinkGuard(sink, self._stats, self._spec.url)
@@ -137,6 +138,12 @@ class TcpClientEndpoint(_TcpBase):
             raise endpoint_error(spec.url, f"connect to {format_address((host, port))}", exc) from exc
 
     def _on_made(self, conn: _Conn) -> None:
+        # Counted here, not after create_connection returns: `connected` turns true at this point, and a
+        # reader of the stats must never see a live reconnected link with the old count.
+        if self._ever_connected:
+            self._stats.reconnects += 1
+            log.info("%s: reconnected", self._spec.url)
+        self._ever_connected = True
         self._conn = conn
         if isinstance(conn.peer, tuple):
             self._remote = conn.peer
@@ -160,8 +167,6 @@ class TcpClientEndpoint(_TcpBase):
             except EndpointError as exc:
                 self._stats.error(str(exc))
                 continue
-            self._stats.reconnects += 1
-            log.info("%s: reconnected", self._spec.url)
             return
 
     @property
