@@ -10,12 +10,12 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
-from collections.abc import Callable
 from typing import Any
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from mavlink_support import fields_of, wait_for
 
 from companion.mavlink.codec import MavCodec, PeerCodecs
 from companion.mavlink.dialect import MAVLinkMessage, mavlink
@@ -25,41 +25,9 @@ from companion.mavlink.fastframe import decode_frame
 M = mavlink
 ALL_TYPES: list[type[MAVLinkMessage]] = sorted(M.mavlink_map.values(), key=lambda c: c.id)
 
-_INT = {
-    "uint8_t": (0, 2**8 - 1),
-    "int8_t": (-(2**7), 2**7 - 1),
-    "uint16_t": (0, 2**16 - 1),
-    "int16_t": (-(2**15), 2**15 - 1),
-    "uint32_t": (0, 2**32 - 1),
-    "int32_t": (-(2**31), 2**31 - 1),
-    "uint64_t": (0, 2**64 - 1),
-    "int64_t": (-(2**63), 2**63 - 1),
-}
-
-
-def _scalar(ftype: str) -> st.SearchStrategy[Any]:
-    if ftype in _INT:
-        return st.integers(*_INT[ftype])
-    return st.floats(width=32 if ftype == "float" else 64)
-
-
 def message_of(cls: type[MAVLinkMessage]) -> st.SearchStrategy[MAVLinkMessage]:
-    """Arbitrary field values for ``cls`` (arrays full length, char arrays shorter, small values common:
-    MAVLink 2 truncates trailing zero bytes, which the decoder must pad back)."""
-    n_of = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
-    parts: dict[str, st.SearchStrategy[Any]] = {}
-    for name, ftype in zip(cls.fieldnames, cls.fieldtypes, strict=True):
-        n = n_of[name]
-        base = st.one_of(st.just(0), _scalar(ftype)) if ftype != "char" else None
-        if ftype == "char":
-            parts[name] = st.binary(max_size=max(n, 1)).map(lambda b: b.replace(b"\x00", b"x"))
-        elif n:
-            assert base is not None
-            parts[name] = st.lists(base, min_size=n, max_size=n)
-        else:
-            assert base is not None
-            parts[name] = base
-    return st.fixed_dictionaries(parts).map(lambda f: cls(**f))
+    """Arbitrary field values for ``cls``, small values common (MAVLink 2 truncates trailing zero bytes)."""
+    return fields_of(cls, zeros=True).map(lambda f: cls(**f))
 
 
 any_message = st.sampled_from(ALL_TYPES).flatmap(message_of)
@@ -212,15 +180,6 @@ def test_peer_codecs_decode_datagram_keeps_one_codec_per_peer() -> None:
 # --- batched UDP reads -------------------------------------------------------------------------------
 
 
-async def wait_for(cond: Callable[[], bool], timeout_s: float = 3.0) -> None:
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout_s
-    while not cond():
-        if loop.time() > end:
-            raise AssertionError("condition not met in time")
-        await asyncio.sleep(0.005)
-
-
 @pytest.mark.parametrize("max_batch", [1, 7, 256])
 async def test_udpin_reads_a_burst_in_order_from_several_peers(max_batch: int) -> None:
     got: list[tuple[bytes, Address]] = []
@@ -233,7 +192,7 @@ async def test_udpin_reads_a_burst_in_order_from_several_peers(max_batch: int) -
         n = 300
         for i in range(n):  # blocking sends while the loop is not reading: a backlog of 900 datagrams
             senders[i % 3].send(b"%d" % i)
-        await wait_for(lambda: len(got) == n)
+        await wait_for(lambda: len(got) == n, timeout_s=3.0)
         assert [int(d) for d, _ in got] == list(range(n))
         names = [s.getsockname() for s in senders]
         assert [p for _, p in got[:3]] == names
@@ -310,10 +269,11 @@ async def test_udpout_queues_when_the_kernel_would_block_and_flushes_in_order() 
         assert client.send(b"bbbb")  # behind it, in order (8 bytes)
         assert not client.send(b"cccc")  # 12 bytes > 10: dropped, newest first
         assert client.stats.tx_dropped == 1 and client.stats.tx_datagrams == 2
-        await wait_for(lambda: len(got) == 2)  # flushed when writable (the second try stalls once more)
+        # flushed when writable (the second try stalls once more)
+        await wait_for(lambda: len(got) == 2, timeout_s=3.0)
         assert got == [b"aaaa", b"bbbb"]
         assert client.send(b"dddd")  # the FIFO is empty again: straight to the socket
-        await wait_for(lambda: len(got) == 3)
+        await wait_for(lambda: len(got) == 3, timeout_s=3.0)
         assert got[-1] == b"dddd" and client.stats.tx_datagrams == 3
     finally:
         client._sock = real

@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from mavlink_support import fields_of
 
 from companion.mavlink.codec import MavCodec, PeerCodecs, key_from_passphrase, signing_timestamp
 from companion.mavlink.dialect import MAVLinkMessage, mavlink
@@ -42,44 +43,6 @@ MESSAGES: list[type[MAVLinkMessage]] = [
     M.MAVLink_request_data_stream_message,
     M.MAVLink_autopilot_version_message,
 ]
-
-_INT_RANGES = {
-    "uint8_t": (0, 2**8 - 1),
-    "int8_t": (-(2**7), 2**7 - 1),
-    "uint16_t": (0, 2**16 - 1),
-    "int16_t": (-(2**15), 2**15 - 1),
-    "uint32_t": (0, 2**32 - 1),
-    "int32_t": (-(2**31), 2**31 - 1),
-    "uint64_t": (0, 2**64 - 1),
-    "int64_t": (-(2**63), 2**63 - 1),
-}
-
-
-def _scalar(ftype: str) -> st.SearchStrategy[Any]:
-    if ftype in _INT_RANGES:
-        lo, hi = _INT_RANGES[ftype]
-        return st.integers(lo, hi)
-    if ftype == "float":
-        return st.floats(width=32)
-    if ftype == "double":
-        return st.floats(width=64)
-    raise AssertionError(f"no strategy for {ftype}")
-
-
-def fields_of(cls: type[MAVLinkMessage]) -> st.SearchStrategy[dict[str, Any]]:
-    """Arbitrary valid values for every field of ``cls`` (arrays at full length, strings without NUL)."""
-    array_len = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
-    parts: dict[str, st.SearchStrategy[Any]] = {}
-    for name, ftype in zip(cls.fieldnames, cls.fieldtypes, strict=True):
-        n = array_len[name]
-        if ftype == "char":
-            parts[name] = st.binary(min_size=0, max_size=max(n, 1)).map(lambda b: b.replace(b"\x00", b"x"))
-        elif n:
-            parts[name] = st.lists(_scalar(ftype), min_size=n, max_size=n)
-        else:
-            parts[name] = _scalar(ftype)
-    return st.fixed_dictionaries(parts)
-
 
 def same(a: Any, b: Any) -> bool:
     if isinstance(a, float) and isinstance(b, float):

@@ -9,6 +9,7 @@ import socket
 from collections.abc import Callable
 
 import pytest
+from mavlink_support import wait_for
 
 from companion.errors import EndpointError, ParameterError
 from companion.mavlink.blast import blast, measure_ingest
@@ -41,15 +42,6 @@ def collector() -> tuple[Received, Callable[[bytes, Address], None]]:
         got.append((data, peer))
 
     return got, sink
-
-
-async def wait_for(cond: Callable[[], bool], timeout_s: float = 2.0) -> None:
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout_s
-    while not cond():
-        if loop.time() > end:
-            raise AssertionError("condition not met in time")
-        await asyncio.sleep(0.005)
 
 
 def heartbeat(sysid: int = 1) -> bytes:

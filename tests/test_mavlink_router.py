@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import pytest
+from mavlink_support import wait_for
 
 from companion.mavlink.codec import MavCodec, PeerCodecs
 from companion.mavlink.dialect import MAVLinkMessage, mavlink
@@ -21,15 +21,6 @@ from companion.mavlink.endpoints import (
     open_endpoint,
 )
 from companion.mavlink.router import Router
-
-
-async def wait_for(cond: Callable[[], bool], timeout_s: float = 2.0) -> None:
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout_s
-    while not cond():
-        if loop.time() > end:
-            raise AssertionError("condition not met in time")
-        await asyncio.sleep(0.005)
 
 
 @dataclass
