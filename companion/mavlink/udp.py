@@ -274,15 +274,7 @@ class UdpOutEndpoint(_UdpBase):
     ``peer`` in :meth:`send` is ignored: the remote is the only place data can go.
     """
 
-    def __init__(
-        self,
-        spec: EndpointSpec,
-        *,
-        max_tx_buffer_bytes: int = DEFAULT_TX_BUFFER_BYTES,
-        max_batch: int = DEFAULT_MAX_BATCH,
-    ) -> None:
-        super().__init__(spec, max_tx_buffer_bytes=max_tx_buffer_bytes, max_batch=max_batch)
-        self.remote: tuple[str, int] | None = None
+    remote: tuple[str, int] | None = None  #: the resolved remote, set by :meth:`start`
 
     async def start(self, sink: Sink) -> None:
         spec = self._spec
