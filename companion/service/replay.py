@@ -258,7 +258,7 @@ class ProfileReplay:
 
     # --- tasking (TrackerTasking.update, synchronous) ---------------------------------------------------
     def _task(self, t: float) -> None:
-        from companion.service.tasking import waypoints_of
+        from companion.service.tasking import count_solve, waypoints_of
 
         trackers = [v for v in self.fleet.with_role("tracker") if v.fix is not None and not v.stale]
         targets = self.mission.targets
@@ -274,10 +274,7 @@ class ProfileReplay:
             self.tasking["errors"] += 1
             self.event(f"Tasking failed: {exc}", mav.MAV_SEVERITY_ERROR)
             return
-        self.tasking["solves"] += 1
-        watched = getattr(assignment, "covered_targets", None)
-        if watched is not None:
-            self.tasking["targets_watched"] += int(watched)  # sum over solves (as TrackerTasking)
+        count_solve(self.tasking, assignment)
         alt = self.profile.planner.altitude_m
         guidance = {v.sysid: v.guidance for v in self.profile.vehicles}
         for v, (x, y) in zip(trackers, wps.tolist(), strict=True):

@@ -55,6 +55,14 @@ def make_tasker(profile: Any) -> Tasker:
     return TargetTasker.from_profile(profile)
 
 
+def count_solve(counts: Counter[str], assignment: Any) -> None:
+    """Count one ILP solve and the targets it watches (``targets_watched`` / ``solves`` = mean per update)."""
+    counts["solves"] += 1
+    watched = getattr(assignment, "covered_targets", None)
+    if watched is not None:
+        counts["targets_watched"] += int(watched)
+
+
 def waypoints_of(assignment: Any, n: int) -> np.ndarray:
     """(N, 2) waypoints from an assignment (``waypoints_m``); ParameterError if it has none of that shape."""
     wp = getattr(assignment, "waypoints_m", None)
@@ -128,10 +136,7 @@ class TrackerTasking:
         assignment = await loop.run_in_executor(self.executor, self.tasker.assign, t_s, tpos, kpos)
         solve_s = time.perf_counter() - w0
         wps = waypoints_of(assignment, len(ids))
-        self.counts["solves"] += 1
-        watched = getattr(assignment, "covered_targets", None)
-        if watched is not None:
-            self.counts["targets_watched"] += int(watched)  # sum over solves; / solves = mean per update
+        count_solve(self.counts, assignment)
         self.bus.publish(
             "ilp/assignment",
             {
