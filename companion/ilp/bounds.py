@@ -18,6 +18,11 @@ products) and f_{i,j,k}(l) <= min(M[i,j,l], M[i,k,l], M[j,k,l]):
 * a pair (only with at most :data:`MAX_TENSOR_CELLS` live cells) whose bound is below it gets
   ``x_i + x_j <= 1``;
 * a triple (N >= 3) gets ``x_i + x_j + x_k <= 2``.
+
+A hop limit t sharpens all three (``near``): two drones of a placement whose network has diameter <= t sit
+at most t hops apart on the full site graph (a path through drones is a path of sites), so cells further
+apart conflict outright and only cells near every member of K count as the drones l that complete it.
+How small the diameter must be follows from the total hops: :func:`max_diameter` (a Wiener-index bound).
 """
 
 from __future__ import annotations
@@ -54,10 +59,18 @@ def _top_sum(gains: FloatArray, count: int) -> FloatArray:
     return np.asarray(np.where(np.isfinite(part), part, 0.0).sum(axis=-1), dtype=float)
 
 
-def coverage_conflicts(cover: BoolArray, weights: FloatArray, n_drones: int, threshold: float) -> Conflicts:
+def coverage_conflicts(
+    cover: BoolArray,
+    weights: FloatArray,
+    n_drones: int,
+    threshold: float,
+    near: BoolArray | None = None,
+) -> Conflicts:
     """Cells/pairs/triples that no placement of ``n_drones`` with coverage >= ``threshold`` contains.
 
-    ``cover`` is A (N_G, N_g), ``weights`` the N_g cell weights (>= 0).
+    ``cover`` is A (N_G, N_g), ``weights`` the N_g cell weights (>= 0). ``near`` (N_G, N_G) bool, optional:
+    which cells may hold drones of one placement together (e.g. site-graph hop distance <= t); pairs not
+    near conflict, and completions are drawn from cells near every member.
     """
     a = cover.astype(float)
     aw = a * weights
@@ -67,6 +80,8 @@ def coverage_conflicts(cover: BoolArray, weights: FloatArray, n_drones: int, thr
     gain = aw @ b.T  # gain[l, i]: weight of l's cells outside i's disc
     gain = gain.T.copy()
     np.fill_diagonal(gain, -np.inf)
+    if near is not None:
+        gain = np.where(near, gain, -np.inf)
     thr = threshold - TOL
     alive = single + _top_sum(gain, n_drones - 1) >= thr
     idx = np.flatnonzero(alive)
@@ -79,13 +94,18 @@ def coverage_conflicts(cover: BoolArray, weights: FloatArray, n_drones: int, thr
         return Conflicts(threshold, alive, (), ())
     # pair_gain[i, j, l] = f_{i,j}(l): l's weight outside the discs of i and j
     pair_gain = np.stack([(sub_b[i] * sub_b) @ sub_aw.T for i in range(k)])
+    apart = np.zeros((k, k), dtype=bool)
+    if near is not None:
+        close = near[np.ix_(idx, idx)]
+        apart = ~close
+        pair_gain = np.where(close[:, None, :] & close[None, :, :], pair_gain, -np.inf)
     for i in range(k):  # l must differ from i and j, and i from j
         pair_gain[i, :, i] = -np.inf
         pair_gain[:, i, i] = -np.inf
         pair_gain[i, i, :] = -np.inf
     eye = np.eye(k, dtype=bool)
     pair_value = single[idx][:, None] + gain[np.ix_(idx, idx)]  # f({i, j}) = f(i) + f_i(j)
-    conflict = pair_value + _top_sum(pair_gain, n_drones - 2) < thr
+    conflict = (pair_value + _top_sum(pair_gain, n_drones - 2) < thr) | apart
     conflict &= ~eye
     # a cell in conflict with i (or j) cannot join them: drop it from the pair's candidates, then re-test
     masked = np.where(conflict[:, None, :] | conflict[None, :, :], -np.inf, pair_gain)
@@ -148,3 +168,32 @@ def mirror_halves(
         if low.size:
             out.append((low, high))
     return out
+
+
+def _wiener_lower_bound(n: int, diameter: int) -> int:
+    """A lower bound on the Wiener index (sum of hop distances over unordered pairs) of a connected graph
+    with ``n`` nodes and diameter ``diameter`` (1 <= diameter <= n - 1).
+
+    Take a shortest path p_0..p_D between two nodes D apart: its pairs sum to D (D + 1) (D + 2) / 6. Any
+    other node v has d(v, p_i) >= 1 and, by the triangle inequality, d(v, p_i) + d(v, p_{D-i}) >= D - 2i,
+    so its distances to the path sum to at least sum_{i < D/2} max(2, D - 2i) (+1 for the middle node
+    when D is even). Pairs of off-path nodes are >= 1 apart.
+    """
+    d = diameter
+    path = d * (d + 1) * (d + 2) // 6
+    off = sum(max(2, d - 2 * i) for i in range((d + 1) // 2)) + (1 if d % 2 == 0 else 0)
+    rest = n - d - 1
+    return path + rest * off + rest * (rest - 1) // 2
+
+
+def max_diameter(n_drones: int, total_hops: float) -> int:
+    """The largest network diameter (in hops) a connected placement of ``n_drones`` can have when its total
+    hops H (ordered pairs, = 2 x the Wiener index) is at most ``total_hops``; 0 when none can.
+
+    >>> max_diameter(4, 20), max_diameter(4, 18), max_diameter(4, 12), max_diameter(4, 11)
+    (3, 2, 1, 0)
+    """
+    if n_drones < 2:
+        return 0
+    ok = [d for d in range(1, n_drones) if 2 * _wiener_lower_bound(n_drones, d) <= total_hops + 1e-9]
+    return max(ok, default=0)
