@@ -16,8 +16,10 @@ from typing import Literal
 import numpy as np
 
 from companion.errors import ParameterError, SolverError
-from companion.ilp.bounds import coverage_conflicts
+from companion.ilp.bounds import coverage_conflicts, max_diameter
 from companion.ilp.compact import Restriction, TrackerLayer, build_compact
+from companion.ilp.grid import hop_distances
+from companion.ilp.heuristic import greedy_placement
 from companion.ilp.literal import MAX_FLOW_VARS, build_literal
 from companion.ilp.model import BuiltModel
 from companion.ilp.problem import CoverageProblem
@@ -104,9 +106,9 @@ def solve_coverage(
     """Build and solve; an infeasible instance comes back with ``status='infeasible'`` and no cells.
 
     ``method``: ``"single"`` solves the one model ``coverage - eps * H``; ``"lexicographic"`` (compact,
-    no trackers, needs :func:`lexicographic_is_exact`) solves (1) max coverage alone, then (2) min H among
-    placements covering at least the proven optimum C* (cells/pairs/triples that cannot reach C* excluded,
-    :mod:`companion.ilp.bounds`; stage 1's placement as MIP start) - the same optimum, usually much faster.
+    no trackers, needs :func:`lexicographic_is_exact`) solves (1) max coverage alone, then (2) whether a
+    placement covering the proven optimum C* has fewer hops (cells/pairs/triples that cannot reach the
+    coverage asked for excluded, :mod:`companion.ilp.bounds`) - the same optimum, usually much faster.
     ``"auto"`` picks the lexicographic solve whenever it is exact and there is a hop term, else single.
     ``optimal`` is True only when every stage was proven optimal. Raises ModelTooLargeError (a
     SolverError) when the literal model exceeds ``max_flow_vars``, and SolverError when the solver is
@@ -198,51 +200,60 @@ def _solve_lexicographic(
     opts: SolverOptions,
     symmetry: bool = True,
     pair_hops: bool | None = None,
-    cutoff: bool | None = None,
 ) -> CoverageSolution:
-    """Stage 1: max coverage (eps = 0: no reach rows unless the hop limit binds). Stage 2: min H with
-    coverage >= C* - 1/2 (exact for integer weights) and H <= H_1 - 2, H_1 being stage 1's placement's
-    total hops (H counts ordered pairs, so it is even): an infeasible stage 2 proves stage 1's placement
-    optimal. ``pair_hops``: for N <= 4, stage 2 counts hops with pair products instead of reach layers
-    (:func:`companion.ilp.compact.build_compact`; on by default) and always gets the cutoff, never a MIP
-    start: CBC 2.10 given stage 1's placement as a start on it wrongly reported that start optimal ("LP
-    relaxation is infeasible") on Table 3.1's instance. The reach model (N > 4) gets the cutoff with
-    HiGHS and the MIP start (no cutoff) with CBC, which is slow to prove the cutoff model infeasible."""
+    """Stage 1: max coverage (eps = 0: no reach rows unless the hop limit binds), after a greedy placement
+    (:mod:`companion.ilp.heuristic`) of coverage L has ruled out the cells/pairs/triples that cannot reach
+    L; the model keeps coverage >= L - 1/2, valid since L is attained. Stage 2: is there a placement with
+    coverage >= C* - 1/2 (exact for integer weights) and fewer hops, H <= H_1 - 2 (H_1: stage 1's
+    placement; H counts ordered pairs, so it is even)? Such a network has a diameter of at most
+    :func:`~companion.ilp.bounds.max_diameter` (N, H_1 - 2), which becomes stage 2's hop limit and sharpens
+    its exclusions; an infeasible stage 2 proves stage 1's placement optimal, and none is needed when no
+    connected network can have fewer hops. ``pair_hops``: for N <= 4 stage 2 counts hops with pair
+    products instead of reach layers (:func:`companion.ilp.compact.build_compact`; on by default). No MIP
+    start is given to stage 2 (stage 1's placement breaks its cutoff). Both stages know a good solution
+    (the greedy floor, the cutoff), so both solve with ``proof=True`` (:mod:`companion.ilp.solve`)."""
     n = problem.n_drones
-    highs = opts.name == "highs"
     pair_hops = (True if pair_hops is None else pair_hops) and n <= 4
-    cutoff = (highs if cutoff is None else cutoff) or pair_hops  # the pair model is never warm-started
-    p1 = CoverageProblem(problem.geometry, n, problem.hops, problem.weights, 0.0)
-    b1 = build_compact(p1, break_symmetry=symmetry)
-    out1 = solve_model(b1.prob, opts)
-    first = _result(problem, "compact", opts, b1, out1, "lexicographic")
-    if not out1.has_solution or not out1.optimal or first.total_hops == n * (n - 1):
-        # infeasible / not proven / already the fewest hops any placement can have (all pairs linked)
+    geo = problem.geometry
+    t0 = time.perf_counter()
+    p1 = CoverageProblem(geo, n, problem.hops, problem.weights, 0.0)
+    greedy = greedy_placement(p1)
+    site_hops = hop_distances(geo.comm)
+    first_cut = None
+    if greedy is not None:
+        floor = greedy[1]
+        conflicts = coverage_conflicts(geo.cover, problem.w, n, floor, site_hops <= problem.hops_eff)
+        first_cut = Restriction(floor - 0.5, conflicts)
+    prep_s = time.perf_counter() - t0
+    b1 = build_compact(p1, break_symmetry=symmetry, restriction=first_cut)
+    out1 = solve_model(b1.prob, opts, proof=first_cut is not None)
+    first = _result(problem, "compact", opts, b1, out1, "lexicographic", build_s=b1.build_s + prep_s)
+    diameter = max_diameter(n, first.total_hops - 2) if first.has_solution else 0
+    if not out1.has_solution or not out1.optimal or diameter == 0:
+        # infeasible / not proven / already the fewest hops a connected network can have
         if not first.has_solution or out1.model_objective is None:
             return first
         return replace(first, model_objective=out1.model_objective - problem.eps * first.total_hops)
     t0 = time.perf_counter()
     c_star = first.weighted_coverage
-    conflicts = coverage_conflicts(problem.geometry.cover, problem.w, n, c_star)
-    prep_s = time.perf_counter() - t0
+    limit = min(problem.hops, diameter)
+    conflicts = coverage_conflicts(geo.cover, problem.w, n, c_star, site_hops <= limit)
+    prep_s += time.perf_counter() - t0
     b2 = build_compact(
-        problem,
+        CoverageProblem(geo, n, limit, problem.weights, problem.epsilon),
         objective="hops",
         restriction=Restriction(c_star - 0.5, conflicts),
         break_symmetry=symmetry,
         pair_hops=pair_hops,
-        hop_cutoff=float(first.total_hops - 2) if cutoff else None,
+        hop_cutoff=float(first.total_hops - 2),
     )
-    start = None  # stage 1's placement breaks the cutoff row
-    if not cutoff:
-        start = {v: float(c in first.cells) for v, c in zip(b2.x, b2.cells or (), strict=True)}
     left = None if opts.time_limit_s is None else opts.time_limit_s - out1.solve_s - prep_s - b2.build_s
     if left is not None and left <= 0:
         return replace(first, status="feasible", optimal=False)
-    out2 = solve_model(b2.prob, replace(opts, time_limit_s=left), start)
+    out2 = solve_model(b2.prob, replace(opts, time_limit_s=left), proof=True)
     build_s = b1.build_s + prep_s + b2.build_s
     solve_s = out1.solve_s + out2.solve_s
-    if cutoff and out2.status == "infeasible":  # no placement reaching C* has fewer hops than stage 1's
+    if out2.status == "infeasible":  # no placement reaching C* has fewer hops than stage 1's
         return replace(
             first,
             build_s=build_s,

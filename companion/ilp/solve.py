@@ -11,6 +11,14 @@ its time limit with an incumbent, so the solution status (``LpProblem.sol_status
 
 The relative gap defaults to 0 for both solvers (HiGHS would otherwise stop at 1e-4, which is larger than
 the epsilon-scaled hop term on big grids).
+
+``proof=True`` is for a model whose good solution is already known (a coverage floor from a heuristic, a
+hop cutoff): what is left is proving the bound, so CBC runs without primal heuristics, root cuts and strong
+branching (:data:`CBC_PROOF_OPTIONS`). On the coverage models the cuts do not move the bound and each
+strong-branching candidate costs a full LP. Over the 26 stage models of the Figure 3.7 sweep (CBC 2.10,
+five settings tried) this was the fastest on 17 and within 0.5 s of the fastest on the other 9; 34 s in all
+against 125 s at CBC's defaults (median 1.7x, up to 24x; 0.9x on three sub-second models), and on five
+held-out instances (N = 3-5, other maps) 0.7-7.4x. HiGHS is left at its defaults.
 """
 
 from __future__ import annotations
@@ -28,6 +36,8 @@ from companion.errors import ParameterError, SolverError
 
 SolverName = Literal["cbc", "highs"]
 SOLVERS: tuple[SolverName, ...] = ("cbc", "highs")
+#: CBC command-line options for ``proof=True`` (see the module docstring).
+CBC_PROOF_OPTIONS: tuple[str, ...] = ("strong 0", "cuts off", "heur off")
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,11 +74,12 @@ def _highs_with_start(kwargs: dict[str, Any], start: dict[Any, float]) -> Any:
     return _HiGHSStart(**kwargs)
 
 
-def make_solver(options: SolverOptions, start: dict[Any, float] | None = None) -> Any:
+def make_solver(options: SolverOptions, start: dict[Any, float] | None = None, proof: bool = False) -> Any:
     """The PuLP solver object for ``options``; SolverError if that solver is not available here.
 
     ``start`` (variable -> value, e.g. the x of a known placement) is passed as a MIP start: CBC through
     PuLP's ``warmStart`` (initial values), HiGHS through ``setSolution``; the solvers complete it.
+    ``proof``: CBC with :data:`CBC_PROOF_OPTIONS`.
     """
     kwargs: dict[str, Any] = {"msg": options.msg, "gapRel": options.gap_rel}
     if options.time_limit_s is not None:
@@ -84,7 +95,8 @@ def make_solver(options: SolverOptions, start: dict[Any, float] | None = None) -
                 if start:
                     for var, value in start.items():
                         var.setInitialValue(value)
-                solver = pulp.PULP_CBC_CMD(warmStart=bool(start), **kwargs)
+                extra = list(CBC_PROOF_OPTIONS) if proof else []
+                solver = pulp.PULP_CBC_CMD(warmStart=bool(start), options=extra, **kwargs)
             elif start and hasattr(pulp, "HiGHS") and pulp.HiGHS().available():
                 solver = _highs_with_start(kwargs, start)
             else:
@@ -108,10 +120,15 @@ class SolveOutcome:
 
 
 def solve_model(
-    prob: pulp.LpProblem, options: SolverOptions, start: dict[Any, float] | None = None
+    prob: pulp.LpProblem,
+    options: SolverOptions,
+    start: dict[Any, float] | None = None,
+    *,
+    proof: bool = False,
 ) -> SolveOutcome:
-    """Solve ``prob`` in place and classify the result (see the module docstring); ``start``: a MIP start."""
-    solver = make_solver(options, start)
+    """Solve ``prob`` in place and classify the result (see the module docstring); ``start``: a MIP start;
+    ``proof``: a good solution is known, spend the time on the bound."""
+    solver = make_solver(options, start, proof)
     t0 = time.perf_counter()
     try:
         prob.solve(solver)
