@@ -11,7 +11,7 @@ import pytest
 from companion.errors import ParameterError, SolverError
 from companion.ilp.grid import UNREACHABLE, Geometry, GridSpec, group_cover_columns, hop_distances
 from companion.ilp.problem import CoverageProblem
-from companion.ilp.solve import SolverOptions, make_solver
+from companion.ilp.solve import CBC_PROOF_OPTIONS, SolverOptions, make_solver, solve_model
 
 KM = 1000.0
 
@@ -96,3 +96,15 @@ def test_solver_options_and_a_missing_solver(monkeypatch: pytest.MonkeyPatch) ->
     monkeypatch.setattr(pulp.HiGHS, "available", lambda self: False)
     with pytest.raises(SolverError, match="'highs' is not available"):
         make_solver(SolverOptions("highs"))
+
+
+def test_proof_mode_only_changes_cbc_options_not_answers() -> None:
+    assert make_solver(SolverOptions("cbc")).options == []
+    assert make_solver(SolverOptions("cbc"), proof=True).options == list(CBC_PROOF_OPTIONS)
+    # a tiny knapsack: proof mode still finds and proves the optimum (8 = items 1 and 2)
+    prob = pulp.LpProblem("knap", pulp.LpMaximize)
+    x = [prob.add_variable(f"x{i}", cat=pulp.LpBinary) for i in range(3)]
+    prob += 3 * x[0] + 4 * x[1] + 4 * x[2]
+    prob += 3 * x[0] + 2 * x[1] + 3 * x[2] <= 5
+    out = solve_model(prob, SolverOptions("cbc"), proof=True)
+    assert out.optimal and out.model_objective == pytest.approx(8.0)

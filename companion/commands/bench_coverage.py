@@ -43,7 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--solver",
         choices=("cbc", "highs"),
         default="cbc",
-        help="MILP solver (default cbc; highs is several times faster on these models and recommended here)",
+        help="MILP solver (default cbc, bundled with PuLP; highs needs the highspy package)",
     )
     p.add_argument(
         "--method",
