@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from ilp_support import problem, random_instances
@@ -15,6 +16,7 @@ from companion.ilp.enumerate import enumerate_optimum
 from companion.ilp.grid import UNREACHABLE, hop_distances
 from companion.ilp.heuristic import greedy_placement
 from companion.ilp.problem import CoverageProblem
+from companion.ilp.solve import SolveOutcome, SolverOptions
 
 
 def test_conflicts_with_a_hop_limit_never_cut_a_placement_within_it() -> None:
@@ -103,3 +105,20 @@ def test_greedy_placement_is_feasible_and_never_beats_the_optimum() -> None:
 def test_greedy_placement_without_any_link_finds_nothing() -> None:
     p = problem(3, 3, 2, 1, 5.0, 5.0)  # cells 10 km apart, R_com 5 km: no two drones can talk
     assert greedy_placement(p) is None
+
+
+def test_a_stage_1_stopped_without_an_incumbent_returns_the_greedy_placement(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from companion.ilp import coverage
+
+    def stopped(prob: object, opts: object, start: object = None, *, proof: bool = False) -> SolveOutcome:
+        return SolveOutcome("no_solution", False, False, 0.01, None)
+
+    monkeypatch.setattr(coverage, "solve_model", stopped)
+    p = problem(2, 5, 4, 3, 15.0, 25.0)
+    sol = coverage.solve_coverage(p, "compact", SolverOptions("cbc", time_limit_s=1.0))
+    greedy = greedy_placement(p)
+    assert greedy is not None
+    assert sol.status == "feasible" and not sol.optimal
+    assert sol.cells == greedy[0] and sol.weighted_coverage == greedy[1]

@@ -203,7 +203,8 @@ def _solve_lexicographic(
 ) -> CoverageSolution:
     """Stage 1: max coverage (eps = 0: no reach rows unless the hop limit binds), after a greedy placement
     (:mod:`companion.ilp.heuristic`) of coverage L has ruled out the cells/pairs/triples that cannot reach
-    L; the model keeps coverage >= L - 1/2, valid since L is attained. Stage 2: is there a placement with
+    L; the model keeps coverage >= L - 1/2, valid since L is attained (stopped before an incumbent of its
+    own, stage 1 returns the greedy placement as ``feasible``). Stage 2: is there a placement with
     coverage >= C* - 1/2 (exact for integer weights) and fewer hops, H <= H_1 - 2 (H_1: stage 1's
     placement; H counts ordered pairs, so it is even)? Such a network has a diameter of at most
     :func:`~companion.ilp.bounds.max_diameter` (N, H_1 - 2), which becomes stage 2's hop limit and sharpens
@@ -227,6 +228,10 @@ def _solve_lexicographic(
     prep_s = time.perf_counter() - t0
     b1 = build_compact(p1, break_symmetry=symmetry, restriction=first_cut)
     out1 = solve_model(b1.prob, opts, proof=first_cut is not None)
+    if greedy is not None and not out1.has_solution:  # stopped before any incumbent: the floor stands
+        for v, c in zip(b1.x, b1.cells or range(len(b1.x)), strict=True):
+            v.varValue = float(c in greedy[0])
+        out1 = replace(out1, status="feasible", has_solution=True, model_objective=greedy[1])
     first = _result(problem, "compact", opts, b1, out1, "lexicographic", build_s=b1.build_s + prep_s)
     diameter = max_diameter(n, first.total_hops - 2) if first.has_solution else 0
     if not out1.has_solution or not out1.optimal or diameter == 0:
