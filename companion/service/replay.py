@@ -43,10 +43,8 @@ from companion.mavlink.codec import MavCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
 from companion.profiles import Profile
-from companion.service.acks import mission_result_name, result_name
 from companion.service.fleet import Fix, Fleet
 from companion.service.gcs import severity_name
-from companion.service.guidance import GuidanceEncoder, Target
 from companion.service.mission import Mission
 from companion.service.relay_driver import DriverSettings
 from companion.service.replay_geo import FastLocalFrame
@@ -256,17 +254,21 @@ class ProfileReplay:
             tr = ap.vehicle.truth()
             self.truth_xy[ap.sysid].append((tr.x_m, tr.y_m))
 
-    # --- tasking (TrackerTasking.update, synchronous) ---------------------------------------------------
+    # --- tasking (TrackerTasking.update, synchronous; the same steps from companion.service.tasking) --
     def _task(self, t: float) -> None:
-        from companion.service.tasking import count_solve, waypoints_of
+        from companion.service.tasking import (
+            WaypointOrder,
+            count_solve,
+            record_delivery,
+            tasking_inputs,
+            waypoints_of,
+        )
 
-        trackers = [v for v in self.fleet.with_role("tracker") if v.fix is not None and not v.stale]
-        targets = self.mission.targets
-        if not trackers or not targets:
+        inputs = tasking_inputs(self.fleet, self.mission.targets)
+        if inputs is None:
             self.tasking["skipped"] += 1
             return
-        tpos = np.array([[f.x_m, f.y_m] for f in targets.values()])
-        kpos = np.array([[v.fix.x_m, v.fix.y_m] for v in trackers if v.fix is not None])
+        trackers, tpos, kpos = inputs
         try:
             assignment = self.tasker.assign(t, tpos, kpos)
             wps = waypoints_of(assignment, len(trackers))
@@ -278,22 +280,13 @@ class ProfileReplay:
         alt = self.profile.planner.altitude_m
         guidance = {v.sysid: v.guidance for v in self.profile.vehicles}
         for v, (x, y) in zip(trackers, wps.tolist(), strict=True):
-            enc = GuidanceEncoder(self.frame, v.sysid, 1)
-            target = Target(float(x), float(y), alt, 0.0, 0.0)
-            ap = self.sim.by_sysid(v.sysid)
-            if guidance.get(v.sysid) == "mission_item":
-                replies = self.deliver(ap, enc.mission_item(target))
+            order = WaypointOrder.of(self.frame, v.sysid, x, y, alt, guidance.get(v.sysid))
+            replies = self.deliver(self.sim.by_sysid(v.sysid), order.message)
+            if order.mission_item:
                 acks = [int(r.type) for r in replies if r.get_msgId() == mav.MAVLINK_MSG_ID_MISSION_ACK]
-                name = mission_result_name(acks[0] if acks else None)
             else:
-                replies = self.deliver(ap, enc.reposition(target, change_mode=True))
                 acks = [int(r.result) for r in replies if r.get_msgId() == mav.MAVLINK_MSG_ID_COMMAND_ACK]
-                name = result_name(acks[0] if acks else None)
-            if acks and acks[0] == 0:
-                self.tasking["waypoints_accepted"] += 1
-                continue
-            self.tasking["waypoint_no_ack" if not acks else "waypoint_denied"] += 1
-            self.event(f"Tracker {v.sysid} waypoint {name}; retry next period", mav.MAV_SEVERITY_WARNING)
+            record_delivery(self.tasking, self.event, order, acks[0] if acks else None)
 
     # --- report -----------------------------------------------------------------------------------------
     def truth(self) -> Truth:

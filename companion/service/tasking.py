@@ -72,6 +72,55 @@ def waypoints_of(assignment: Any, n: int) -> np.ndarray:
     return arr
 
 
+def tasking_inputs(fleet: Fleet, targets: dict[int, Any]) -> tuple[list[Any], np.ndarray, np.ndarray] | None:
+    """The trackers with a fresh fix, the target positions (T, 2) and tracker positions (N, 2), metres;
+    None when there is no tracker or no target to task with (the update is skipped)."""
+    trackers = [v for v in fleet.with_role("tracker") if v.fix is not None and not v.stale]
+    if not trackers or not targets:
+        return None
+    tpos = np.array([[f.x_m, f.y_m] for f in targets.values()])
+    kpos = np.array([[v.fix.x_m, v.fix.y_m] for v in trackers if v.fix is not None])
+    return trackers, tpos, kpos
+
+
+@dataclass(frozen=True, slots=True)
+class WaypointOrder:
+    """One tracker's waypoint as the message its guidance takes: ``MISSION_ITEM_INT`` current = 2 (answered
+    by MISSION_ACK) for ``guidance == "mission_item"``, else ``DO_REPOSITION`` with a mode change
+    (COMMAND_ACK)."""
+
+    sysid: int
+    message: Any
+    mission_item: bool
+
+    @classmethod
+    def of(
+        cls, frame: LocalFrame, sysid: int, x_m: float, y_m: float, altitude_m: float, guidance: str | None
+    ) -> WaypointOrder:
+        enc = GuidanceEncoder(frame, sysid, 1)
+        target = Target(float(x_m), float(y_m), altitude_m, 0.0, 0.0)
+        if guidance == "mission_item":
+            return cls(sysid, enc.mission_item(target), True)
+        return cls(sysid, enc.reposition(target, change_mode=True), False)
+
+    def result_name(self, result: int | None) -> str:
+        return mission_result_name(result) if self.mission_item else result_name(result)
+
+
+def record_delivery(
+    counts: Counter[str], event: Callable[[str, int], None], order: WaypointOrder, result: int | None
+) -> bool:
+    """Count one waypoint's answer (``result``: the MAV_RESULT / MAV_MISSION_RESULT, None = no ACK); a
+    refusal or silence also raises a STATUSTEXT warning. True when accepted."""
+    if result == 0:  # MAV_RESULT_ACCEPTED == MAV_MISSION_ACCEPTED
+        counts["waypoints_accepted"] += 1
+        return True
+    counts["waypoint_no_ack" if result is None else "waypoint_denied"] += 1
+    name = order.result_name(result)
+    event(f"Tracker {order.sysid} waypoint {name}; retry next period", mav.MAV_SEVERITY_WARNING)
+    return False
+
+
 @dataclass
 class TaskingSettings:
     period_s: float
@@ -123,14 +172,12 @@ class TrackerTasking:
             await self.clock.sleep_until(t0 + self.settings.period_s)
 
     async def update(self, t_s: float) -> None:
-        trackers = [v for v in self.fleet.with_role("tracker") if v.fix is not None and not v.stale]
-        targets = {s: f for s, f in self.targets().items()}
-        if not trackers or not targets:
+        inputs = tasking_inputs(self.fleet, self.targets())
+        if inputs is None:
             self.counts["skipped"] += 1
             return
+        trackers, tpos, kpos = inputs
         ids = [v.sysid for v in trackers]
-        tpos = np.array([[f.x_m, f.y_m] for f in targets.values()])
-        kpos = np.array([[v.fix.x_m, v.fix.y_m] for v in trackers if v.fix is not None])
         w0 = time.perf_counter()
         loop = asyncio.get_running_loop()
         assignment = await loop.run_in_executor(self.executor, self.tasker.assign, t_s, tpos, kpos)
@@ -155,26 +202,12 @@ class TrackerTasking:
         return [float(lat), float(lon)]
 
     async def _send(self, sysid: int, x_m: float, y_m: float) -> None:
-        enc = GuidanceEncoder(self.frame, sysid, 1)
-        target = Target(x_m, y_m, self.settings.altitude_m, 0.0, 0.0)
         s = self.settings
-        if self.guidance.get(sysid) == "mission_item":
-            res = await self.acks.mission_item(
-                enc.mission_item(target), sysid, timeout_s=s.ack_timeout_s, retries=s.retries
-            )
-            name = mission_result_name(res.result)
-        else:
-            res = await self.acks.command(
-                enc.reposition(target, change_mode=True), sysid, timeout_s=s.ack_timeout_s, retries=s.retries
-            )
-            name = result_name(res.result)
-        if res.accepted:
-            self.counts["waypoints_accepted"] += 1
+        order = WaypointOrder.of(self.frame, sysid, x_m, y_m, s.altitude_m, self.guidance.get(sysid))
+        send = self.acks.mission_item if order.mission_item else self.acks.command
+        res = await send(order.message, sysid, timeout_s=s.ack_timeout_s, retries=s.retries)
+        if record_delivery(self.counts, self.event, order, res.result):
             self.last_waypoints[sysid] = (x_m, y_m)
-            return
-        key = "waypoint_no_ack" if res.result is None else "waypoint_denied"
-        self.counts[key] += 1
-        self.event(f"Tracker {sysid} waypoint {name}; retry next period", mav.MAV_SEVERITY_WARNING)
 
 
 def tracker_guidance(vehicles: Sequence[Any]) -> dict[int, str]:
