@@ -185,11 +185,16 @@ def test_tlog_recorded_by_a_live_run(tmp_path: Path, capsys: pytest.CaptureFixtu
                  "--report", str(live_json), "--no-console"]) == 0  # fmt: skip
     assert main(["replay", "ci", "--tlog", str(log), "--report", str(out), "--no-plots"]) == 0
     live, rep = json.loads(live_json.read_text()), json.loads(out.read_text())
+    # the companion's SYSTEM_TIME in the log: the replay runs on the live service's own clock ...
+    assert rep["tlog"]["speedup_source"] == "companion"
     assert rep["tlog"]["speedup"] == pytest.approx(25.0, rel=0.05)
     assert rep["messages_in"] == live["messages_in"]  # every message the service received, replayed
     assert rep["plans"] == pytest.approx(live["plans"], abs=3)
+    # ... so it plans at the same fixes and its guidance is the live guidance (median 0.2 m measured; a
+    # replay on its own time axis, phase-shifted by the start-up, disagreed by 0.2-72 m)
     agree = rep["guidance_agreement"]
-    assert agree["compared"] > 0.9 * live["setpoints_sent"] and agree["median_m"] < 50.0
+    assert agree["compared"] > 0.9 * live["setpoints_sent"] and agree["median_m"] < 5.0
+    assert rep["duration_s"] == pytest.approx(live["duration_s"], abs=15.0)
     assert rep["connected_s"] is not None and rep["connected_s"] > 100.0
     assert "guidance vs recorded" in capsys.readouterr().out
 

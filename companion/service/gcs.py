@@ -20,6 +20,7 @@ STATUSTEXT is MAVLink 2's: texts longer than 50 characters go out in chunks shar
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable
 
 from companion.mavlink.dialect import MAVLinkMessage
@@ -60,13 +61,20 @@ def statustext(text: str, severity: int, text_id: int) -> list[MAVLinkMessage]:
     return [mav.MAVLink_statustext_message(severity, c, text_id & 0xFFFF, k) for k, c in enumerate(chunks)]
 
 
+def system_time(unix_s: float, time_boot_ms: int) -> MAVLinkMessage:
+    """SYSTEM_TIME: wall-clock time (us since the epoch) and the companion's service time (ms)."""
+    return mav.MAVLink_system_time_message(int(unix_s * 1e6), time_boot_ms & 0xFFFFFFFF)
+
+
 def named_value(time_boot_ms: int, name: str, value: float) -> MAVLinkMessage:
     return mav.MAVLink_named_value_float_message(time_boot_ms & 0xFFFFFFFF, name[:10].encode(), float(value))
 
 
 class Announcer:
     """Events -> log + STATUSTEXT (+ the bus via ``publish``); values -> NAMED_VALUE_FLOAT; both sent with
-    ``broadcast`` (the service: GCS links only). HEARTBEAT with ``heartbeat_send`` (service: every link)."""
+    ``broadcast`` (the service: GCS links only). HEARTBEAT with ``heartbeat_send`` (service: every link),
+    followed by SYSTEM_TIME on ``broadcast``: wall time and service time read together, so a tlog of the
+    run carries the service's clock (``companion replay --tlog`` replays on it)."""
 
     def __init__(
         self,
@@ -74,11 +82,13 @@ class Announcer:
         boot_ms: Callable[[], int],
         publish: Callable[[str, int], None] | None = None,
         heartbeat_send: Callable[[MAVLinkMessage], bool] | None = None,
+        wall_s: Callable[[], float] = time.time,
     ) -> None:
         self._broadcast = broadcast
         self._boot_ms = boot_ms
         self._publish = publish
         self._heartbeat_send = heartbeat_send or broadcast
+        self._wall_s = wall_s
         self._text_id = 0
         self.events = 0
         self.values_sent = 0
@@ -100,3 +110,4 @@ class Announcer:
 
     def heartbeat(self) -> None:
         self._heartbeat_send(heartbeat())
+        self._broadcast(system_time(self._wall_s(), self._boot_ms()))

@@ -3,10 +3,11 @@
 * Tracker fixes go to the :class:`~companion.core.engine.RelayEngine` (which decimates them to one per
   ``estimator.update_period_s``, as the offline bench does); relay fixes give the relay's state; target
   fixes are kept for tasking.
-* Planning runs on a fixed grid of service time, ``planner.step_s`` apart (2 s in the thesis): a plan is
-  due at ``next_plan_s``; it is made at the first relay fix at or after ``next_plan_s - tolerance`` (so
-  the relay state is fresh, and guidance leaves within one event-loop pass of that fix) or by the
-  service's planning timer if no fix comes. Missed slots are skipped, not made up.
+* Planning runs on a fixed grid of service time, the multiples of ``planner.step_s`` (2 s in the thesis;
+  fixed by the clock, not by when the first plan happened, so a replay on the same clock plans at the
+  same fixes): a plan is due at ``next_plan_s``; it is made at the first relay fix at or after
+  ``next_plan_s - tolerance`` (so the relay state is fresh, and guidance leaves within one event-loop pass
+  of that fix) or by the service's planning timer if no fix comes. Missed slots are skipped, not made up.
 * The relay state is its last fix extrapolated to the plan time: position + velocity * age, yaw = the
   course over ground (the thesis kinematics' yaw) or the reported heading below 1 m/s.
 """
@@ -127,7 +128,7 @@ class Mission:
             self.counts["plan_skipped_no_trackers"] += 1
             return None
         if self.next_plan_s is None:
-            self.next_plan_s = t_s
+            self.next_plan_s = math.floor(t_s / self.step_s + PLAN_TOLERANCE) * self.step_s
         missed = math.floor((t_s - self.next_plan_s) / self.step_s + PLAN_TOLERANCE)
         if missed > 0:
             self.counts["plan_slots_missed"] += missed

@@ -10,10 +10,13 @@ counts the guidance it would have sent. What the companion itself sent (its own 
 are compared with the replayed ones (``guidance_agreement``: distance between the recorded target and the
 replayed target nearest in time).
 
-Time: a tlog is stamped in wall time, the vehicles count vehicle time. The recording's speed-up is
-inferred from the position reports (``Δtime_boot_ms / Δwall``, median over vehicles) unless given
-(``speedup``); service time is ``(t_unix - t_first) * speedup``, which is what the live service's
-``ScaledClock`` was.
+Time: a tlog is stamped in wall time, the vehicles count vehicle time. A log this service recorded
+carries its own clock: with every heartbeat the companion sends SYSTEM_TIME (wall time and service time
+read together), so the replay runs on exactly the live service's time, ``service_ms / 1000 + (t_unix -
+t_unix_of_it) * speedup`` with the speed-up from the first and last of them (``speedup_source``
+"companion"), and plans at the same fixes the live run did. Other logs: the speed-up is inferred from the
+position reports (``Δtime_boot_ms / Δwall``, median over vehicles, "inferred") unless given
+(``speedup``), and service time is ``(t_unix - t_first) * speedup``.
 
 Connectivity is scored on the *reported* positions (no truth in a log): the fixes of the trackers and of
 the relay, interpolated to a 2 s grid where all are known, with the bench's rules
@@ -52,6 +55,7 @@ from companion.service.replay_relay import ReplayRelayDriver
 from companion.service.report import Recorder, Truth, build_report, score_truth
 
 _GPI = mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+_SYSTIME = mav.MAVLINK_MSG_ID_SYSTEM_TIME
 MAVSDK_COMPONENT = 192
 SCORE_STEP_S = 2.0
 
@@ -103,6 +107,25 @@ def infer_speedup(path: str | Path) -> float | None:
     return statistics.median(ratios) if ratios else None
 
 
+def companion_clock(path: str | Path, own: tuple[int, int]) -> tuple[float, float, float | None] | None:
+    """The recording service's clock from its own SYSTEM_TIME records: (unix s, service s) of the first,
+    and the speed-up from the first to the last (None if they span under 1 s of wall time); None if the
+    log has none (not recorded by this service)."""
+    first: tuple[float, float] | None = None
+    last: tuple[float, float] | None = None
+    for _t, msg in read_tlog(path):
+        if msg.get_msgId() != _SYSTIME or (msg.get_srcSystem(), msg.get_srcComponent()) != own:
+            continue
+        point = (msg.time_unix_usec / 1e6, msg.time_boot_ms / 1000.0)
+        first = first or point
+        last = point
+    if first is None or last is None:
+        return None
+    span = last[0] - first[0]
+    speedup = (last[1] - first[1]) / span if span >= 1.0 and last[1] > first[1] else None
+    return first[0], first[1], speedup
+
+
 class TlogReplay:
     """One pass of a log through the service's logic (module docstring)."""
 
@@ -111,19 +134,25 @@ class TlogReplay:
         self.profile = p = profile
         self.path = Path(path)
         self.duration_s = duration_s
-        inferred = infer_speedup(self.path) if speedup is None else None
-        self.speedup = float(speedup if speedup is not None else inferred or 1.0)
-        self.speedup_source = "given" if speedup is not None else ("inferred" if inferred else "default")
+        relay = p.relay
+        self.relay_sysid = relay.sysid if relay is not None else None
+        self.own = (p.service.system_id or self.relay_sysid or 1, p.service.component_id)
+        self.anchor = companion_clock(self.path, self.own)
+        own_rate = self.anchor[2] if self.anchor is not None else None
+        inferred = infer_speedup(self.path) if speedup is None and own_rate is None else None
+        self.speedup = float(speedup if speedup is not None else own_rate or inferred or 1.0)
+        self.speedup_source = (
+            "given" if speedup is not None
+            else "companion" if own_rate else "inferred" if inferred else "default"
+        )  # fmt: skip
         o = p.origin
         self.frame = FastLocalFrame(GeoPoint(o.lat_deg, o.lon_deg, o.alt_m))
         from companion.service.fleet import Fleet
 
         self.fleet = Fleet({v.sysid: v.role for v in p.vehicles}, stale_after_s=p.estimator.stale_after_s)
         self.mission = make_mission(p, self.frame, self.fleet)
-        relay = p.relay
-        self.relay_sysid = relay.sysid if relay is not None else None
-        self.own = (p.service.system_id or self.relay_sysid or 1, p.service.component_id)
         self.clock = _Clock()
+        self.t_first_s = 0.0  # service time of the first record
         self.links = Links(Router(now=self.clock.now_s), MavCodec(*self.own))
         self.endpoint = MemoryEndpoint("tlog")
         self.recorder = Recorder()
@@ -209,8 +238,17 @@ class TlogReplay:
         for t_unix, msg in reader:
             if t0 is None:
                 t0 = t_unix
-            now = max(self.clock.t, (t_unix - t0) * self.speedup)
-            if self.duration_s is not None and now > self.duration_s:
+                if self.anchor is not None:  # the grids start with the log, as the live timers did
+                    self.t_first_s = self.anchor[1] + (t_unix - self.anchor[0]) * self.speedup
+                    self.clock.t = self.t_first_s
+                    for g in grids:
+                        g.k = math.ceil(self.t_first_s / g.period_s - 1e-9)
+            if self.anchor is not None:  # the live service's own clock
+                t_svc = self.anchor[1] + (t_unix - self.anchor[0]) * self.speedup
+            else:
+                t_svc = (t_unix - t0) * self.speedup
+            now = max(self.clock.t, t_svc)
+            if self.duration_s is not None and now - self.t_first_s > self.duration_s:
                 break
             for g in grids:
                 g.until(now)
@@ -291,7 +329,7 @@ class TlogReplay:
         }  # fmt: skip
         settings = {**run_settings(p, p.seed, d.guidance if d else "-"), "run": "replay-tlog"}
         report = build_report(
-            profile=p.name, settings=settings, duration_s=self.clock.t, wall_s=self.wall_s,
+            profile=p.name, settings=settings, duration_s=self.clock.t - self.t_first_s, wall_s=self.wall_s,
             recorder=self.recorder, setpoints_sent=d.setpoints_sent if d is not None else 0,
             messages_in=self.ingest.counts["messages_in"],
             messages_out=self.driver.messages_out if self.driver is not None else 0, score=score,
@@ -303,7 +341,8 @@ class TlogReplay:
                           "skipped_bytes": rs.skipped_bytes, "truncated": rs.truncated,
                           "speedup": self.speedup, "speedup_source": self.speedup_source}  # fmt: skip
         report["guidance_agreement"] = self.agreement()
-        report["vehicle_s_per_wall_s"] = self.clock.t / self.wall_s if self.wall_s > 0 else None
+        replayed_s = self.clock.t - self.t_first_s
+        report["vehicle_s_per_wall_s"] = replayed_s / self.wall_s if self.wall_s > 0 else None
         return finish(report, report_path, self.recorder, truth, plots=plots, profile=p)
 
 
