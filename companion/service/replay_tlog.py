@@ -239,15 +239,10 @@ class TlogReplay:
             if t0 is None:
                 t0 = t_unix
                 if self.anchor is not None:  # the grids start with the log, as the live timers did
-                    self.t_first_s = self.anchor[1] + (t_unix - self.anchor[0]) * self.speedup
-                    self.clock.t = self.t_first_s
+                    self.t_first_s = self.clock.t = self._service_s(t_unix, t0)
                     for g in grids:
                         g.k = math.ceil(self.t_first_s / g.period_s - 1e-9)
-            if self.anchor is not None:  # the live service's own clock
-                t_svc = self.anchor[1] + (t_unix - self.anchor[0]) * self.speedup
-            else:
-                t_svc = (t_unix - t0) * self.speedup
-            now = max(self.clock.t, t_svc)
+            now = max(self.clock.t, self._service_s(t_unix, t0))
             if self.duration_s is not None and now - self.t_first_s > self.duration_s:
                 break
             for g in grids:
@@ -261,6 +256,13 @@ class TlogReplay:
         self.read_stats = reader.stats
         self.wall_s = time.perf_counter() - wall0
         self._check()
+
+    def _service_s(self, t_unix: float, t0_unix: float) -> float:
+        """Service time of a record stamped ``t_unix``: on the live service's clock when the log carries it
+        (its SYSTEM_TIME), else counted from the first record ``t0_unix``."""
+        if self.anchor is not None:
+            return self.anchor[1] + (t_unix - self.anchor[0]) * self.speedup
+        return (t_unix - t0_unix) * self.speedup
 
     def _stale(self, t: float) -> None:
         for ev in self.fleet.check_stale(t):
