@@ -70,3 +70,24 @@ def test_a_posed_instance_writes_the_documented_json(tmp_path: Path) -> None:
     assert inst["covered_km2"] == pytest.approx(inst["covered_cells"] * 25.0)
     assert inst["matches_exhaustive"] is True
     assert (tmp_path / "custom_map.png").stat().st_size > 1000
+
+
+def test_the_cli_choices_are_the_library_s() -> None:
+    # the commands spell their choices out so that `companion --help` does not import PuLP (0.2 s);
+    # this keeps the two lists from drifting apart
+    import argparse
+
+    from companion.commands import bench_coverage, bench_targets
+    from companion.ilp.coverage import FORMULATIONS, METHODS
+    from companion.ilp.solve import SOLVERS
+
+    def choices(add: object, flag: str) -> tuple[str, ...]:
+        p = argparse.ArgumentParser()
+        add(p)  # type: ignore[operator]
+        action = next(a for a in p._actions if flag in a.option_strings)
+        return tuple(action.choices or ())
+
+    assert choices(bench_coverage.add_arguments, "--solver") == SOLVERS
+    assert choices(bench_coverage.add_arguments, "--formulation") == FORMULATIONS
+    assert choices(bench_coverage.add_arguments, "--method") == METHODS
+    assert choices(bench_targets.add_arguments, "--solver") == SOLVERS
