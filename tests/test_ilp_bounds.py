@@ -112,7 +112,7 @@ def test_a_stage_1_stopped_without_an_incumbent_returns_the_greedy_placement(
 ) -> None:
     from companion.ilp import coverage
 
-    def stopped(prob: object, opts: object, start: object = None, *, proof: bool = False) -> SolveOutcome:
+    def stopped(prob: object, opts: object, *, proof: bool = False) -> SolveOutcome:
         return SolveOutcome("no_solution", False, False, 0.01, None)
 
     monkeypatch.setattr(coverage, "solve_model", stopped)

@@ -55,7 +55,6 @@ from companion.ilp.model import BuiltModel, add, affine
 from companion.ilp.problem import CoverageProblem
 
 Var = Any
-_NOARC = False
 CompactObjective = Literal["eps", "hops"]
 Arc = tuple[int, int]
 LE, GE, EQ = pulp.LpConstraintLE, pulp.LpConstraintGE, pulp.LpConstraintEQ
@@ -270,7 +269,7 @@ def _reach(
     objective: pulp.LpAffineExpression,
     eps: float,
     conflicts: Conflicts | None = None,
-) -> pulp.LpAffineExpression | None:
+) -> None:
     """Hop-indexed reachability: the hop limit (if binding) and ``- eps * H`` added to ``objective``.
 
     With ``conflicts`` (cells that cannot hold drones together), ``r^k_j`` is left out (0) when k and j
@@ -288,9 +287,8 @@ def _reach(
     binding = problem.hops < n - 1
     top = t if binding else t - 1  # the last layer is only needed to enforce the limit
     if not binding and eps == 0:
-        return None  # no limit to enforce and no hop term: the tree alone is the model
+        return  # no limit to enforce and no hop term: the tree alone is the model
     objective.constant = -eps * t * n * (n - 1)
-    minus_h = pulp.LpAffineExpression(constant=-float(t * n * (n - 1)))
     balls = sub.balls(t)
     for k in range(len(x)):
         prev: dict[int, Var] = {k: x[k]}  # layer h - 1: cell -> variable (layer 0: only k itself)
@@ -313,15 +311,12 @@ def _reach(
                 add(prob, affine(terms), LE, 0, f"rp_{k}_{h}_{j}")
                 if h < t and eps > 0:
                     objective[r] = eps
-                if h < t:
-                    minus_h[r] = 1.0
             reached = [(v, 1.0) for j, v in cur.items() if j != k]
             if reached:
                 add(prob, affine([*reached, (x[k], -(n - 1.0))]), LE, 0, f"cap_{k}_{h}")
             if binding and h == t:
                 add(prob, affine([*reached, (x[k], -(n - 1.0))]), GE, 0, f"hop_{k}")
             prev = cur
-    return minus_h
 
 
 def _pair_hops(

@@ -29,7 +29,6 @@ import warnings
 from dataclasses import dataclass
 from typing import Any, Literal
 
-import numpy as np
 import pulp
 
 from companion.errors import ParameterError, SolverError
@@ -61,24 +60,8 @@ class SolverOptions:
             raise ParameterError("threads", f"must be >= 1, got {self.threads!r}")
 
 
-def _highs_with_start(kwargs: dict[str, Any], start: dict[Any, float]) -> Any:
-    """pulp.HiGHS that hands HiGHS a (partial) MIP start before solving (highspy ``setSolution``)."""
-
-    class _HiGHSStart(pulp.HiGHS):  # type: ignore[misc]
-        def callSolver(self, lp: Any) -> None:
-            idx = np.array([v.index for v in start], dtype=np.int32)
-            val = np.array(list(start.values()), dtype=np.float64)
-            lp.solverModel.setSolution(int(idx.size), idx, val)
-            super().callSolver(lp)
-
-    return _HiGHSStart(**kwargs)
-
-
-def make_solver(options: SolverOptions, start: dict[Any, float] | None = None, proof: bool = False) -> Any:
+def make_solver(options: SolverOptions, proof: bool = False) -> Any:
     """The PuLP solver object for ``options``; SolverError if that solver is not available here.
-
-    ``start`` (variable -> value, e.g. the x of a known placement) is passed as a MIP start: CBC through
-    PuLP's ``warmStart`` (initial values), HiGHS through ``setSolution``; the solvers complete it.
     ``proof``: CBC with :data:`CBC_PROOF_OPTIONS`.
     """
     kwargs: dict[str, Any] = {"msg": options.msg, "gapRel": options.gap_rel}
@@ -92,13 +75,8 @@ def make_solver(options: SolverOptions, start: dict[Any, float] | None = None, p
             # is the one this project relies on, so silence that notice only.
             warnings.simplefilter("ignore", DeprecationWarning)
             if options.name == "cbc":
-                if start:
-                    for var, value in start.items():
-                        var.setInitialValue(value)
                 extra = list(CBC_PROOF_OPTIONS) if proof else []
-                solver = pulp.PULP_CBC_CMD(warmStart=bool(start), options=extra, **kwargs)
-            elif start and hasattr(pulp, "HiGHS") and pulp.HiGHS().available():
-                solver = _highs_with_start(kwargs, start)
+                solver = pulp.PULP_CBC_CMD(options=extra, **kwargs)
             else:
                 solver = pulp.HiGHS(**kwargs)
         available = bool(solver.available())
@@ -119,16 +97,10 @@ class SolveOutcome:
     model_objective: float | None  #: the solver's objective value (None without a solution)
 
 
-def solve_model(
-    prob: pulp.LpProblem,
-    options: SolverOptions,
-    start: dict[Any, float] | None = None,
-    *,
-    proof: bool = False,
-) -> SolveOutcome:
-    """Solve ``prob`` in place and classify the result (see the module docstring); ``start``: a MIP start;
-    ``proof``: a good solution is known, spend the time on the bound."""
-    solver = make_solver(options, start, proof)
+def solve_model(prob: pulp.LpProblem, options: SolverOptions, *, proof: bool = False) -> SolveOutcome:
+    """Solve ``prob`` in place and classify the result (see the module docstring); ``proof``: a good
+    solution is known, spend the time on the bound."""
+    solver = make_solver(options, proof)
     t0 = time.perf_counter()
     try:
         prob.solve(solver)
