@@ -30,7 +30,7 @@ def test_conflicts_with_a_hop_limit_never_cut_a_placement_within_it() -> None:
         if not best.best_cells:
             continue
         threshold = best.best_weighted_coverage - float(rng.integers(0, 3))
-        near = hop_distances(p.geometry.comm) <= limit
+        near = p.geometry.hop_dist <= limit
         conf = coverage_conflicts(p.geometry.cover, p.w, p.n_drones, threshold, near)
         pairs, triples = set(conf.pairs), set(conf.triples)
         for cells in itertools.combinations(range(p.geometry.n_sites), p.n_drones):
@@ -49,7 +49,7 @@ def test_a_hop_limit_sharpens_the_exclusions() -> None:
     p = problem(2, 5, 4, 3, 15.0, 25.0)
     best = enumerate_optimum(CoverageProblem(p.geometry, 4, 3, p.weights, 0.0)).best_weighted_coverage
     loose = coverage_conflicts(p.geometry.cover, p.w, 4, best)
-    tight = coverage_conflicts(p.geometry.cover, p.w, 4, best, hop_distances(p.geometry.comm) <= 1)
+    tight = coverage_conflicts(p.geometry.cover, p.w, 4, best, p.geometry.hop_dist <= 1)
     assert set(loose.pairs) <= set(tight.pairs) | {c for c in itertools.combinations(range(10), 2)
                                                    if not (tight.alive[c[0]] and tight.alive[c[1]])}
     assert len(tight.pairs) > len(loose.pairs)

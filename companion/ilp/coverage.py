@@ -18,7 +18,6 @@ import numpy as np
 from companion.errors import ParameterError, SolverError
 from companion.ilp.bounds import coverage_conflicts, max_diameter
 from companion.ilp.compact import Restriction, TrackerLayer, build_compact
-from companion.ilp.grid import hop_distances
 from companion.ilp.heuristic import greedy_placement
 from companion.ilp.literal import MAX_FLOW_VARS, build_literal
 from companion.ilp.model import BuiltModel
@@ -219,7 +218,7 @@ def _solve_lexicographic(
     t0 = time.perf_counter()
     p1 = CoverageProblem(geo, n, problem.hops, problem.weights, 0.0)
     greedy = greedy_placement(p1)
-    site_hops = hop_distances(geo.comm)
+    site_hops = geo.hop_dist
     first_cut = None
     if greedy is not None:
         floor = greedy[1]
