@@ -31,6 +31,7 @@ import math
 import statistics
 import time
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -90,40 +91,44 @@ class _Grid:
             self.k += 1
 
 
-def infer_speedup(path: str | Path) -> float | None:
-    """The recording's vehicle-time / wall-time ratio from GLOBAL_POSITION_INT (median over vehicles)."""
+@dataclass(frozen=True, slots=True)
+class LogClock:
+    """What one pre-scan of a log says about its time: ``anchor`` = (unix s, service s) of the recording
+    service's first own SYSTEM_TIME (None if it sent none), ``own_speedup`` from its first to last one
+    (None under 1 s of wall time), ``vehicle_speedup`` = Δtime_boot_ms / Δwall of GLOBAL_POSITION_INT,
+    median over vehicles (None if too short)."""
+
+    anchor: tuple[float, float] | None
+    own_speedup: float | None
+    vehicle_speedup: float | None
+
+
+def scan_clock(path: str | Path, own: tuple[int, int]) -> LogClock:
+    """One pass over the log for :class:`LogClock`."""
     first: dict[int, tuple[float, float]] = {}
     last: dict[int, tuple[float, float]] = {}
+    own_first: tuple[float, float] | None = None
+    own_last: tuple[float, float] | None = None
     for t_unix, msg in read_tlog(path):
-        if msg.get_msgId() == _GPI:
+        mid = msg.get_msgId()
+        if mid == _GPI:
             s = msg.get_srcSystem()
             first.setdefault(s, (t_unix, msg.time_boot_ms / 1000.0))
             last[s] = (t_unix, msg.time_boot_ms / 1000.0)
+        elif mid == _SYSTIME and (msg.get_srcSystem(), msg.get_srcComponent()) == own:
+            own_last = (msg.time_unix_usec / 1e6, msg.time_boot_ms / 1000.0)
+            own_first = own_first or own_last
     ratios = []
     for s, (w0, b0) in first.items():
         w1, b1 = last[s]
         if w1 - w0 > 0.2 and b1 - b0 > 1.0:
             ratios.append((b1 - b0) / (w1 - w0))
-    return statistics.median(ratios) if ratios else None
-
-
-def companion_clock(path: str | Path, own: tuple[int, int]) -> tuple[float, float, float | None] | None:
-    """The recording service's clock from its own SYSTEM_TIME records: (unix s, service s) of the first,
-    and the speed-up from the first to the last (None if they span under 1 s of wall time); None if the
-    log has none (not recorded by this service)."""
-    first: tuple[float, float] | None = None
-    last: tuple[float, float] | None = None
-    for _t, msg in read_tlog(path):
-        if msg.get_msgId() != _SYSTIME or (msg.get_srcSystem(), msg.get_srcComponent()) != own:
-            continue
-        point = (msg.time_unix_usec / 1e6, msg.time_boot_ms / 1000.0)
-        first = first or point
-        last = point
-    if first is None or last is None:
-        return None
-    span = last[0] - first[0]
-    speedup = (last[1] - first[1]) / span if span >= 1.0 and last[1] > first[1] else None
-    return first[0], first[1], speedup
+    own_rate = None
+    if own_first is not None and own_last is not None:
+        span = own_last[0] - own_first[0]
+        if span >= 1.0 and own_last[1] > own_first[1]:
+            own_rate = (own_last[1] - own_first[1]) / span
+    return LogClock(own_first, own_rate, statistics.median(ratios) if ratios else None)
 
 
 class TlogReplay:
@@ -137,9 +142,9 @@ class TlogReplay:
         relay = p.relay
         self.relay_sysid = relay.sysid if relay is not None else None
         self.own = (p.service.system_id or self.relay_sysid or 1, p.service.component_id)
-        self.anchor = companion_clock(self.path, self.own)
-        own_rate = self.anchor[2] if self.anchor is not None else None
-        inferred = infer_speedup(self.path) if speedup is None and own_rate is None else None
+        clock = scan_clock(self.path, self.own)
+        self.anchor = clock.anchor
+        own_rate, inferred = clock.own_speedup, clock.vehicle_speedup
         self.speedup = float(speedup if speedup is not None else own_rate or inferred or 1.0)
         self.speedup_source = (
             "given" if speedup is not None
