@@ -15,7 +15,8 @@ plans every step; the relay flies the first control of each plan with the thesis
   ``measurement_rng(scenario, run)``), and its settings. Every algorithm of a scenario sees the same noise.
 
 Work is grouped in tasks of one (scenario, range, mode) so the tracks, noise and ideal series are made
-once for all the algorithms that share them; tasks run in a process pool. The estimator's views are made
+once for all the algorithms that share them; tasks run on a Dask cluster (local worker processes or
+``--scheduler``, :mod:`companion.bench.executor`). The estimator's views are made
 once per scenario (:func:`tracker_views`; range, mode and algorithm do not change them) and every run
 plans from them with :meth:`RelayEngine.plan_view`, so ``runtime_s`` is the planning loop alone.
 """
@@ -25,13 +26,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
 
 import numpy as np
 
+from companion.bench.executor import Execution, map_chunks
 from companion.core.engine import EngineConfig, RelayEngine
 from companion.core.ideal import ideal_series
 from companion.core.kinematics import ControlSet
@@ -256,24 +257,20 @@ def tracker_trajectories(scenario: int, settings: BenchSettings) -> dict[str, li
             for i, name in enumerate(tracks.names)}
 
 
-def run_tasks(tasks: Sequence[Task], workers: int,
-              on_done: Callable[[Task, list[dict[str, Any]]], None] | None = None) -> list[dict[str, Any]]:
-    """Run every task (in a process pool when ``workers > 1``); results in task order."""
-    results: list[list[dict[str, Any]] | None] = [None] * len(tasks)
-    if workers <= 1 or len(tasks) <= 1:
-        for i, task in enumerate(tasks):
-            results[i] = run_task(task)
-            if on_done is not None:
-                on_done(task, results[i] or [])
-    else:
-        with ProcessPoolExecutor(max_workers=min(workers, len(tasks))) as pool:
-            futures = {pool.submit(run_task, task): i for i, task in enumerate(tasks)}
-            for fut in as_completed(futures):
-                i = futures[fut]
-                results[i] = fut.result()
-                if on_done is not None:
-                    on_done(tasks[i], results[i] or [])
-    return [run for res in results for run in (res or [])]
+def run_tasks(tasks: Sequence[Task], execution: Execution,
+              on_done: Callable[[Task, list[dict[str, Any]]], None] | None = None,
+              ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Every run of every task on the cluster ``execution`` describes (:mod:`companion.bench.executor`),
+    in task order whatever the cluster; and the execution record. A chunk holds at most one scenario's
+    tasks, so a worker makes a scenario's estimator views once for it (tasks are scenario-major)."""
+    per_scenario = max(1, sum(1 for t in tasks if t.scenario == tasks[0].scenario)) if tasks else 1
+
+    def done(i: int, runs: list[dict[str, Any]]) -> None:
+        if on_done is not None:
+            on_done(tasks[i], runs)
+
+    results, record = map_chunks(run_task, tasks, execution, done, max_chunk=per_scenario)
+    return [run for res in results for run in res], record
 
 
 def aggregate(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:

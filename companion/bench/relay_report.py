@@ -3,7 +3,8 @@
 * :func:`minutes_tables` - connected minutes per scenario and algorithm, one table per mode and range, with
   the ideal-relay minutes first (the layout of thesis Tables 5.1-5.3).
 * :func:`ratio_tables` - sum connected / sum ideal in percent per algorithm and range (Tables 5.4-5.5,
-  Figures 5.26-5.27).
+  Figures 5.26-5.27), with the 95 % bootstrap interval when the aggregates carry one.
+* :func:`comparison_table` - paired comparisons of two algorithms on the same scenarios.
 * :func:`save_plots` - the trajectories of one scenario (Figure 5.14), ratio bars per range, and the box
   plot of the per-scenario ratios (Figure 5.28).
 """
@@ -69,7 +70,9 @@ def ratio_tables(aggregates: Sequence[dict[str, Any]]) -> list[Table]:
     for mode in _modes(aggregates):
         sel = [a for a in aggregates if a["mode"] == mode]
         ranges = _ranges(sel, mode)
-        t = Table(title=f"Connected / ideal (%), {mode}-hop (sum over scenarios; min per scenario)")
+        with_ci = any(a.get("ratio_ci95") for a in sel)
+        t = Table(title=f"Connected / ideal (%), {mode}-hop: sum over scenarios "
+                        + ("[95 % CI, bootstrap over scenarios]" if with_ci else "(min per scenario)"))
         t.add_column("algorithm")
         for rng in ranges:
             t.add_column(_km(rng), justify="right")
@@ -81,10 +84,34 @@ def ratio_tables(aggregates: Sequence[dict[str, Any]]) -> list[Table]:
                 if agg is None or agg["ratio"] is None:
                     cells.append("")
                 else:
-                    cells.append(f"{100 * agg['ratio']:.2f} ({100 * agg['ratio_min']:.1f})")
+                    ci = agg.get("ratio_ci95")
+                    cells.append(f"{100 * agg['ratio']:.2f} [{100 * ci[0]:.2f}, {100 * ci[1]:.2f}]" if ci
+                                 else f"{100 * agg['ratio']:.2f} ({100 * agg['ratio_min']:.1f})")
             t.add_row(label(a, h), *cells)
         tables.append(t)
     return tables
+
+
+def comparison_table(rows: Sequence[dict[str, Any]]) -> Table:
+    """Paired comparisons (:func:`companion.bench.stats.compare`): difference of pooled ratios in points of
+    percent with its 95 % CI, per-scenario wins / ties / losses and the sign test."""
+    t = Table(title="Paired comparison on the same scenarios: A - B in points of % [95 % bootstrap CI]; "
+                    "scenarios A wins / ties / B wins, sign test p")
+    for name in ("A vs B", "mode", "range", "n", "A %", "B %", "A - B", "95 % CI", "W/T/L", "p"):
+        t.add_column(name, justify="left" if name in ("A vs B", "mode") else "right")
+    for r in rows:
+        ci = r["diff_ci95"]
+        t.add_row(f"{label(r['a']['algorithm'], r['a']['horizon_steps'])} vs "
+                  f"{label(r['b']['algorithm'], r['b']['horizon_steps'])}", r["mode"], _km(r["range_km"]),
+                  str(r["scenarios"]), _pct(r["ratio_a"]), _pct(r["ratio_b"]),
+                  "" if r["diff"] is None else f"{100 * r['diff']:+.2f}",
+                  f"[{100 * ci[0]:+.2f}, {100 * ci[1]:+.2f}]" if ci else "",
+                  f"{r['wins_a']}/{r['ties']}/{r['wins_b']}", f"{r['sign_test_p']:.2g}")
+    return t
+
+
+def _pct(x: float | None) -> str:
+    return "" if x is None else f"{100 * x:.2f}"
 
 
 def save_plots(runs: Sequence[dict[str, Any]], aggregates: Sequence[dict[str, Any]],

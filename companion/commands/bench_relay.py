@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from companion.bench.executor import add_arguments as add_execution_arguments
 from companion.errors import ParameterError
 
 if TYPE_CHECKING:
@@ -53,7 +54,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plots", metavar="DIR", default="out/plots", help="directory for the PNG plots")
     parser.add_argument("--no-plots", action="store_true", help="do not draw plots")
     parser.add_argument("--workers", metavar="N", type=int, default=None,
-                        help="processes (default every core)")
+                        help="local worker processes of the Dask LocalCluster (default every core; 1 = in "
+                             "this process); ignored with --scheduler")
+    add_execution_arguments(parser)
+    parser.add_argument("--compare", metavar=("A", "B"), nargs=2, action="append", default=None,
+                        help="paired comparison of two planners on the same scenarios, e.g. --compare "
+                             "lookahead hybrid:4 (repeatable)")
+    parser.add_argument("--bootstrap", metavar="N", type=int, default=2000,
+                        help="bootstrap resamples over scenarios for the 95 %% intervals (default 2000)")
+    parser.add_argument("--ci-seed", metavar="SEED", type=int, default=0,
+                        help="seed of the bootstrap resamples (default 0)")
+    parser.add_argument("--from-json", metavar="FILE", action="append", default=None,
+                        help="do not run: report (tables, intervals, comparisons) the runs of these JSON "
+                             "results of earlier bench relay runs, merged (repeatable)")
 
 
 def _settings(args: argparse.Namespace) -> tuple[BenchSettings, list[int], list[float], list[Mode],
@@ -126,23 +139,129 @@ def _settings(args: argparse.Namespace) -> tuple[BenchSettings, list[int], list[
     return settings, scenarios, ranges, modes, algorithms, horizons
 
 
+def _pairs(args: argparse.Namespace, algorithms: dict[str, list[str]] | None
+           ) -> list[tuple[tuple[str, int | None], tuple[str, int | None]]]:
+    from companion.bench.stats import parse_label
+
+    if args.bootstrap < 100:
+        raise ParameterError("--bootstrap", f"must be >= 100 resamples, got {args.bootstrap}")
+    pairs = []
+    for a, b in args.compare or []:
+        try:
+            la, lb = parse_label(a), parse_label(b)
+        except ValueError as exc:
+            raise ParameterError("--compare", str(exc)) from None
+        for alg, _ in (la, lb):
+            if algorithms is not None and not any(alg in algs for algs in algorithms.values()):
+                ran = ", ".join(sorted({x for v in algorithms.values() for x in v}))
+                raise ParameterError("--compare", f"{alg!r} is not among the algorithms run ({ran})")
+        pairs.append((la, lb))
+    return pairs
+
+
+def _load(paths: list[str]) -> tuple[dict[str, Any], list[dict[str, Any]], list[Any]]:
+    """Settings of the first file, the runs of all (merged, one per key), their execution records."""
+    settings: dict[str, Any] = {}
+    runs: dict[tuple[Any, ...], dict[str, Any]] = {}
+    records = []
+    for p in paths:
+        try:
+            doc = json.loads(Path(p).read_text())
+            file_runs = doc["runs"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise ParameterError("--from-json", f"{p}: not a bench relay JSON ({exc})") from None
+        settings = settings or doc.get("settings", {})
+        records.append({"file": p, "execution": doc.get("execution"), "timing": doc.get("timing")})
+        for r in file_runs:
+            key = (r["scenario"], r["range_km"], r["mode"], r["algorithm"], r["horizon_steps"])
+            old = runs.setdefault(key, r)
+            if old["connected_s"] != r["connected_s"]:
+                raise ParameterError("--from-json", f"{p}: run {key} differs from an earlier file's")
+    return settings, sorted(runs.values(), key=lambda r: (r["scenario"], r["mode"], r["range_km"])), records
+
+
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
+
+    from companion.bench.relay import aggregate, tracker_trajectories
+    from companion.bench.relay_report import comparison_table, minutes_tables, ratio_tables, save_plots
+    from companion.bench.stats import add_intervals, compare
+
+    console = Console()
+    t0 = time.perf_counter()
+    if args.from_json:
+        pairs = _pairs(args, None)
+        saved, runs, sources = _load(args.from_json)
+        doc: dict[str, Any] = {"settings": {**saved, "scenarios": sorted({r["scenario"] for r in runs})},
+                               "sources": sources}
+        settings = None
+    else:
+        settings, scenarios, ranges, modes, algorithms, horizons = _settings(args)
+        pairs = _pairs(args, algorithms)
+        runs, doc = _execute(args, console, settings, scenarios, ranges, modes, algorithms, horizons)
+    wall = time.perf_counter() - t0
+    aggregates = add_intervals(aggregate(runs), runs, n_boot=args.bootstrap, seed=args.ci_seed)
+    comparisons = []
+    for a, b in pairs:
+        try:
+            comparisons += compare(runs, a, b, n_boot=args.bootstrap, seed=args.ci_seed)
+        except ValueError as exc:
+            raise ParameterError("--compare", str(exc)) from None
+    n_scenarios = len({r["scenario"] for r in runs})
+    if n_scenarios <= MAX_MINUTES_ROWS:
+        for table in minutes_tables(runs):
+            console.print(table)
+    else:
+        console.print(f"(connected-minutes tables skipped for {n_scenarios} > {MAX_MINUTES_ROWS} scenarios; "
+                      "the JSON has every run)")
+    for table in ratio_tables(aggregates):
+        console.print(table)
+    if comparisons:
+        console.print(comparison_table(comparisons))
+    bad = [r for r in runs if r["connected_s"] > r["ideal_s"]]
+    if bad:  # impossible by construction; shout rather than hide it
+        console.print(f"[red]{len(bad)} run(s) score above the ideal bound[/red]")
+    if "timing" in doc:
+        doc["timing"]["wall_s"] = wall
+        _print_timing(console, doc["timing"], doc["execution"])
+    plots: list[str] = []
+    if not args.no_plots:
+        trackers = tracker_trajectories(min(r["scenario"] for r in runs), settings) if settings else None
+        plots = [str(p) for p in save_plots(runs, aggregates, trackers, args.plots)]
+    out = Path(args.json)
+    doc.update({"runs": runs, "aggregates": aggregates, "comparisons": comparisons,
+                "intervals": {"method": "percentile bootstrap over scenarios of the pooled ratio",
+                              "level": 0.95, "resamples": args.bootstrap, "seed": args.ci_seed},
+                "plots": plots})
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(doc, indent=1))
+    except OSError as exc:
+        raise ParameterError("--json", f"cannot write {out}: {exc.strerror or exc}") from exc
+    console.print(f"wrote {out}" + (f" and {len(plots)} plots in {args.plots}" if plots else ""))
+    return 0
+
+
+MAX_MINUTES_ROWS = 30
+
+
+def _execute(args: argparse.Namespace, console: Any, settings: BenchSettings, scenarios: list[int],
+             ranges: list[float], modes: list[Mode], algorithms: dict[str, list[str]],
+             horizons: list[int]) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from companion.bench.relay import Task, aggregate, run_specs, run_tasks, tracker_trajectories
-    from companion.bench.relay_report import minutes_tables, ratio_tables, save_plots
+    from companion.bench import executor
+    from companion.bench.relay import Task, run_specs, run_tasks
 
-    settings, scenarios, ranges, modes, algorithms, horizons = _settings(args)
-    workers = args.workers or os.cpu_count() or 1
+    execution = executor.from_args(args, args.workers or os.cpu_count() or 1)
     specs = {mode: run_specs(algorithms[mode], horizons, settings.lookahead_horizon) for mode in modes}
     # scenario-major: a worker makes a scenario's estimator views once (cached) for all its tasks
     tasks = [Task(sc, rng, mode, specs[mode], settings, keep_trajectory=(sc == scenarios[0]))
              for sc in scenarios for mode in modes for rng in ranges]
     n_runs = sum(len(t.runs) for t in tasks)
-    console = Console()
+    where = execution.scheduler or f"{execution.workers} local worker(s)"
     console.print(f"bench relay: {len(scenarios)} scenario(s) x {len(ranges)} range(s) x modes {modes}: "
-                  f"{n_runs} runs on {workers} worker(s)")
+                  f"{n_runs} runs on {where}")
     t0 = time.perf_counter()
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console, transient=False) as progress:
@@ -152,33 +271,17 @@ def run(args: argparse.Namespace) -> int:
             progress.update(bar, advance=len(runs),
                             description=f"scenario {task.scenario} {task.mode} {task.range_km:g} km")
 
-        runs = run_tasks(tasks, workers, done)
+        runs, record = run_tasks(tasks, execution, done)
     wall = time.perf_counter() - t0
-    aggregates = aggregate(runs)
-    for table in minutes_tables(runs):
-        console.print(table)
-    for table in ratio_tables(aggregates):
-        console.print(table)
-    bad = [r for r in runs if r["connected_s"] > r["ideal_s"]]
-    if bad:  # impossible by construction; shout rather than hide it
-        console.print(f"[red]{len(bad)} run(s) score above the ideal bound[/red]")
     run_sum = sum(r["runtime_s"] for r in runs)
     cpu = sum(r["cpu_s"] for r in runs)
-    timing = {"wall_s": wall, "workers": workers, "runs": len(runs), "run_s_sum": run_sum, "cpu_s_sum": cpu}
+    timing: dict[str, Any] = {"wall_s": wall, "run_wall_s": wall, "workers": record["n_workers"],
+                              "runs": len(runs), "run_s_sum": run_sum, "cpu_s_sum": cpu}
     for alg in sorted({r["algorithm"] for r in runs}):
         for h in sorted({r["horizon_steps"] for r in runs if r["algorithm"] == alg}):
             sel = [r["cpu_s"] for r in runs if r["algorithm"] == alg and r["horizon_steps"] == h]
             timing[f"cpu_s_mean_{alg}_F{h}"] = sum(sel) / len(sel)
-    per_run = ", ".join(f"{k[11:]} {v:.2f}" for k, v in timing.items() if k.startswith("cpu_s_mean_"))
-    console.print(f"wall {wall:.1f} s on {workers} worker(s); runs' wall sum {run_sum:.1f} s, CPU sum "
-                  f"{cpu:.1f} s (planning loops; estimator views once per scenario); CPU s/run: {per_run}")
-    plots: list[str] = []
-    if not args.no_plots:
-        trackers = tracker_trajectories(scenarios[0], settings)
-        plots = [str(p) for p in save_plots(runs, aggregates, trackers, args.plots)]
-    out = Path(args.json)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    doc = {
+    doc: dict[str, Any] = {
         "settings": {
             "scenarios": scenarios, "ranges_km": ranges, "modes": modes, "algorithms": algorithms,
             "horizons": horizons, "lookahead_horizon": settings.lookahead_horizon,
@@ -189,14 +292,17 @@ def run(args: argparse.Namespace) -> int:
             "duration_s": settings.duration_s,
             "relay_start": "centroid of the trackers' true positions at t0, yaw 0 (east), middle speed",
         },
-        "runs": runs,
-        "aggregates": aggregates,
+        "execution": record,
         "timing": timing,
-        "plots": plots,
     }
-    try:
-        out.write_text(json.dumps(doc, indent=1))
-    except OSError as exc:
-        raise ParameterError("--json", f"cannot write {out}: {exc.strerror or exc}") from exc
-    console.print(f"wrote {out}" + (f" and {len(plots)} plots in {args.plots}" if plots else ""))
-    return 0
+    return runs, doc
+
+
+def _print_timing(console: Any, timing: dict[str, Any], record: dict[str, Any]) -> None:
+    per_run = ", ".join(f"{k[11:]} {v:.2f}" for k, v in timing.items() if k.startswith("cpu_s_mean_"))
+    used = len({(w["host"], w["pid"]) for w in record["workers"]})
+    console.print(f"wall {timing['run_wall_s']:.1f} s on {record['n_workers']} worker(s) of "
+                  f"{record['scheduler']} ({used} ran chunks; {record['chunks']} chunks of <= "
+                  f"{record['chunk_size']} tasks); runs' wall sum {timing['run_s_sum']:.1f} s, CPU sum "
+                  f"{timing['cpu_s_sum']:.1f} s (planning loops; estimator views once per scenario); "
+                  f"CPU s/run: {per_run}")
