@@ -11,6 +11,14 @@ if ! command -v mosquitto >/dev/null 2>&1 && [ ! -x /usr/sbin/mosquitto ]; then
   $sudo_cmd apt-get update -qq
   $sudo_cmd apt-get install -y -qq --no-install-recommends mosquitto >/dev/null
 fi
+# Debian's chromium for the operator page's browser tests (Playwright drives it by executable_path;
+# Playwright's own browser download is never used).
+if [ ! -x /usr/bin/chromium ]; then
+  sudo_cmd=""
+  [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
+  $sudo_cmd apt-get update -qq
+  $sudo_cmd apt-get install -y -qq chromium >/dev/null
+fi
 
 python3 -m venv .venv
 .venv/bin/pip install -q -e '.[test]'
