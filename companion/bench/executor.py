@@ -172,12 +172,14 @@ def map_chunks(fn: Callable[[T], R], items: Sequence[T], ex: Execution,
         starts = list(range(0, n, size))
         for s in starts:
             collect(s, *run_chunk(fn, items[s : s + size]))
-        record.update({"scheduler": IN_PROCESS, "local_cluster": False, "n_workers": 1,
+        record.update({"scheduler": IN_PROCESS, "local_cluster": False, "n_workers": 1, "startup_s": 0.0,
                        "cluster_workers": [IN_PROCESS]})
     else:
         from distributed import as_completed
 
+        t0 = time.perf_counter()
         with _client(ex) as (client, local):
+            record["startup_s"] = time.perf_counter() - t0
             info = client.scheduler_info()
             cluster_workers = sorted(info.get("workers", {}))
             size = chunk_size(n, len(cluster_workers), limit)

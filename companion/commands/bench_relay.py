@@ -198,7 +198,9 @@ def run(args: argparse.Namespace) -> int:
     else:
         settings, scenarios, ranges, modes, algorithms, horizons = _settings(args)
         pairs = _pairs(args, algorithms)
+        _write(Path(args.json), {"settings": "running"})  # an unwritable --json fails now, not after the runs
         runs, doc = _execute(args, console, settings, scenarios, ranges, modes, algorithms, horizons)
+        _write(Path(args.json), {**doc, "runs": runs})  # the runs are safe before any reporting
     wall = time.perf_counter() - t0
     aggregates = add_intervals(aggregate(runs), runs, n_boot=args.bootstrap, seed=args.ci_seed)
     comparisons = []
@@ -233,16 +235,20 @@ def run(args: argparse.Namespace) -> int:
                 "intervals": {"method": "percentile bootstrap over scenarios of the pooled ratio",
                               "level": 0.95, "resamples": args.bootstrap, "seed": args.ci_seed},
                 "plots": plots})
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(doc, indent=1))
-    except OSError as exc:
-        raise ParameterError("--json", f"cannot write {out}: {exc.strerror or exc}") from exc
+    _write(out, doc)
     console.print(f"wrote {out}" + (f" and {len(plots)} plots in {args.plots}" if plots else ""))
     return 0
 
 
 MAX_MINUTES_ROWS = 30
+
+
+def _write(out: Path, doc: dict[str, Any]) -> None:
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(doc, indent=1))
+    except OSError as exc:
+        raise ParameterError("--json", f"cannot write {out}: {exc.strerror or exc}") from exc
 
 
 def _execute(args: argparse.Namespace, console: Any, settings: BenchSettings, scenarios: list[int],
@@ -301,8 +307,9 @@ def _execute(args: argparse.Namespace, console: Any, settings: BenchSettings, sc
 def _print_timing(console: Any, timing: dict[str, Any], record: dict[str, Any]) -> None:
     per_run = ", ".join(f"{k[11:]} {v:.2f}" for k, v in timing.items() if k.startswith("cpu_s_mean_"))
     used = len({(w["host"], w["pid"]) for w in record["workers"]})
-    console.print(f"wall {timing['run_wall_s']:.1f} s on {record['n_workers']} worker(s) of "
-                  f"{record['scheduler']} ({used} ran chunks; {record['chunks']} chunks of <= "
+    console.print(f"wall {timing['run_wall_s']:.1f} s (cluster ready in {record['startup_s']:.1f} s) on "
+                  f"{record['n_workers']} worker(s) of {record['scheduler']} ({used} ran chunks; "
+                  f"{record['chunks']} chunks of <= "
                   f"{record['chunk_size']} tasks); runs' wall sum {timing['run_s_sum']:.1f} s, CPU sum "
                   f"{timing['cpu_s_sum']:.1f} s (planning loops; estimator views once per scenario); "
                   f"CPU s/run: {per_run}")
