@@ -245,9 +245,21 @@ def write_report(report: Mapping[str, Any], path: str | Path) -> Path:
     return p
 
 
-def save_plots(recorder: Recorder, truth: Truth | None, stem: str | Path, *, title: str = "") -> list[str]:
+def save_plots(
+    recorder: Recorder,
+    truth: Truth | None,
+    stem: str | Path,
+    *,
+    title: str = "",
+    range_m: float | None = None,
+    mode: str = "single",
+    truth_offset_s: float = 0.0,
+) -> list[str]:
     """Trajectory plot (true paths when known - lines, end points as dots - with the service's tracker
-    estimates as crosses) and a connectivity timeline (planner probability, estimated connected flag)."""
+    estimates as crosses) and a connectivity timeline (planner probability, estimated connected flag and,
+    with the truth and ``range_m``, the true connected flag, the ideal-relay flag and the running ratio
+    connected / ideal, the run's score as it accrues). ``truth_offset_s``: truth time - service time.
+    Legends sit outside the axes so they never cover data."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -256,20 +268,24 @@ def save_plots(recorder: Recorder, truth: Truth | None, stem: str | Path, *, tit
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
     out = []
-    fig, ax = plt.subplots(figsize=(7, 7))
+    fig, ax = plt.subplots(figsize=(10, 7.5))
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     color: dict[str, str] = {}
 
     def col(vid: Any) -> str:
         return color.setdefault(str(vid), colors[len(color) % len(colors)])
 
+    targets_labelled = False
     if truth is not None and truth.t_s.size:
         for sysid, xy in sorted(truth.pos_m.items()):
             role = truth.roles.get(sysid, "?")
             c = "k" if role == "relay" else "0.6" if role == "target" else col(sysid)
             style = ":" if role == "target" else "-"
+            label = f"{role} {sysid} (truth)" if role != "target" else None
+            if role == "target" and not targets_labelled:
+                label, targets_labelled = "targets (truth)", True
             ax.plot(xy[:, 0] / 1e3, xy[:, 1] / 1e3, style, color=c, lw=1.6 if role == "relay" else 1.0,
-                    label=f"{role} {sysid}" if role != "target" else None)  # fmt: skip
+                    label=label)  # fmt: skip
             ax.plot(xy[-1, 0] / 1e3, xy[-1, 1] / 1e3, "o", color=c, ms=4)
     est: dict[Any, list[tuple[float, float]]] = {}
     for _, vid, x, y in recorder.estimates.rows:
@@ -282,23 +298,49 @@ def save_plots(recorder: Recorder, truth: Truth | None, stem: str | Path, *, tit
     if rows and (truth is None or not truth.with_role("relay")):
         a = np.array([(r[1], r[2]) for r in rows], dtype=float)
         ax.plot(a[:, 0] / 1e3, a[:, 1] / 1e3, "k-", lw=1.5, label="relay (reported)")
-    ax.set_xlabel("east (km)")
-    ax.set_ylabel("north (km)")
+    ax.set_xlabel("east of the origin (km)")
+    ax.set_ylabel("north of the origin (km)")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title(title or "trajectories")
-    ax.legend(fontsize=7, loc="best")
+    ax.grid(True, lw=0.3, alpha=0.5)
+    ax.set_title(f"{title or 'run'}: trajectories", fontsize=10, wrap=True)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     path = stem.with_name(stem.name + "_trajectory.png")
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     out.append(str(path))
     if rows:
-        fig, ax = plt.subplots(figsize=(8, 2.5))
+        fig, ax = plt.subplots(figsize=(12, 4.2))
         t = np.array([r[0] for r in rows]) / 60.0
-        ax.plot(t, [r[4] for r in rows], lw=0.8, label="connection probability (planner)")
-        ax.plot(t, [1.0 if r[3] else 0.0 for r in rows], lw=0.8, label="connected (estimated)")
-        ax.set_xlabel("time (min)")
-        ax.set_ylim(-0.05, 1.05)
-        ax.legend(fontsize=7, loc="lower left")
+        ax.plot(t, [r[4] for r in rows], lw=0.8, color="tab:blue", label="connection probability (planner)")
+        ax.step(t, [0.95 if r[3] else 0.0 for r in rows], where="post", lw=0.8, color="tab:green",
+                alpha=0.7, label="connected (estimated)")  # fmt: skip
+        trk = truth.with_role("tracker") if truth is not None else []
+        rel = truth.with_role("relay") if truth is not None else []
+        if truth is not None and range_m and trk and rel and truth.t_s.size >= 2:
+            from companion.core.ideal import ideal_series
+            from companion.core.planner.scoring import connected_series
+
+            pos = np.stack([truth.pos_m[s] for s in trk])
+            conn = connected_series(pos, truth.pos_m[rel[0]], range_m, mode)  # type: ignore[arg-type]
+            ideal = ideal_series(pos, range_m, mode)  # type: ignore[arg-type]
+            tt = (truth.t_s - truth_offset_s) / 60.0
+            ax.step(tt, np.where(ideal, 1.04, np.nan), where="post", lw=2.5, color="0.7",
+                    label="ideal relay could connect (truth)")  # fmt: skip
+            ax.step(tt, np.where(conn, 1.0, 0.0) * 0.98, where="post", lw=0.8, color="tab:red", alpha=0.7,
+                    label="connected (truth)")  # fmt: skip
+            dt = np.diff(truth.t_s, append=truth.t_s[-1])
+            ideal_s = np.cumsum(np.where(ideal, dt, 0.0))
+            conn_s = np.cumsum(np.where(conn, dt, 0.0))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                ratio = np.where(ideal_s > 0, conn_s / ideal_s, np.nan)
+            ax.plot(tt, ratio, lw=2.0, color="k", label="ratio connected / ideal so far (truth)")
+        ax.set_xlabel("service time (min)")
+        ax.set_ylabel("probability, connected (0/1), ratio")  # the 0/1 flags drawn a little apart
+        ax.set_ylim(-0.05, 1.1)
+        ax.grid(True, lw=0.3, alpha=0.5)
+        ax.set_title(f"{title or 'run'}: connectivity", fontsize=10, wrap=True)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.17), ncol=3, frameon=False)
         path = stem.with_name(stem.name + "_connectivity.png")
         fig.savefig(path, dpi=110, bbox_inches="tight")
         plt.close(fig)
