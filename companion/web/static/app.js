@@ -258,6 +258,9 @@ function renderControls() {
     $(id).disabled = !c.available;
     $(id).title = c.available ? "" : "this run has no operator hook";
   }
+  $("control-what").textContent = !c.available ? "no operator controls in this run"
+    : snap.info.kind === "replay" ? "pause / resume the replay's playback"
+    : "pause / resume the companion's guidance of the relay (the ground station's hook)";
 }
 
 // --- timeline -------------------------------------------------------------------------------------------

@@ -1,0 +1,195 @@
+"""``companion replay PROFILE --web HOST:PORT``: the offline replay played in the page at a chosen speed.
+
+The offline replay has no event loop and no clock: it runs its fixed-step loop as fast as the CPU allows.
+:class:`PacedReplay` drives the same loop one tick at a time (``ProfileReplay.steps()``) on the wall clock,
+``speed`` vehicle seconds per wall second, and publishes on a :class:`~companion.service.bus.Bus` what the
+live service publishes (``service/status``, ``vehicle/<id>/state`` and ``/estimate``, ``network``,
+``relay/plan``, ``service/event``) plus the page's topics (``network/links``, ``service/health`` and, the
+replay knowing the truth, ``truth/score``), every ``status_period_s`` of replay time (at most 10 times a
+wall second). The page's server runs beside it on the same loop; the loop yields at least every
+``YIELD_WALL_S``, so a fast replay never starves the page.
+
+Pause / resume (the page's operator controls, :meth:`operator`) pause the playback: the replay is the
+thing the operator is watching. The report is the replay's own and does not depend on the pacing (only its
+wall-clock fields do).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+import sys
+from typing import Any
+
+from companion.service.bus import Bus
+from companion.service.telemetry import estimate_payloads, network_payload, vehicle_state_payload
+from companion.web.extras import HealthTracker, TruthScorer, links_payload
+
+YIELD_WALL_S = 0.02
+MAX_PUBLISH_HZ = 10.0
+
+
+class PacedReplay:
+    """See the module docstring. ``replay``: a ``ProfileReplay`` (not yet run)."""
+
+    def __init__(self, replay: Any, bus: Bus, *, speed: float) -> None:
+        self.replay = replay
+        self.bus = bus
+        self.speed = float(speed)
+        p = replay.profile
+        self.period_s = max(p.service.status_period_s, self.speed / MAX_PUBLISH_HZ)
+        self._running = asyncio.Event()
+        self._running.set()
+        self.health = HealthTracker()
+        trackers = [v.sysid for v in p.by_role("tracker")]
+        self.scorer = TruthScorer(p.radio.range_km * 1000.0, p.radio.mode, trackers, replay.relay_sysid)
+        self._truth_seen = 0
+        self._events_seen = 0
+        self._plans_seen = -1
+        self.published_ticks = 0
+        self.paused_wall_s = 0.0
+        self.stopped = False  # set by stop(): the loop ends after the current tick (the report covers it)
+
+    def stop(self) -> None:
+        self.stopped = True
+        self._running.set()
+
+    # --- the operator hook ------------------------------------------------------------------------------
+    def operator(self, action: str, source: str) -> tuple[bool, str]:
+        if action == "pause":
+            if not self._running.is_set():
+                return False, "the replay is already paused"
+            self._running.clear()
+            return True, f"replay paused at {self.replay.t_s:.0f} s (by {source})"
+        if action == "resume":
+            if self._running.is_set():
+                return False, "the replay is not paused"
+            self._running.set()
+            return True, f"replay resumed at {self.replay.t_s:.0f} s (by {source})"
+        return False, f"unknown action {action!r}"
+
+    # --- publishing -------------------------------------------------------------------------------------
+    def status(self, state: str, t_s: float) -> dict[str, Any]:
+        r = self.replay
+        d = r.driver.stats() if r.driver is not None else None
+        return {
+            "state": state,
+            "profile": r.profile.name,
+            "t_s": t_s,
+            "speedup": self.speed,
+            "plans": int(r.mission.counts.get("plans", 0)),
+            "driver_state": d.state if d is not None else "-",
+            "setpoints_sent": d.setpoints_sent if d is not None else 0,
+            "messages_in": int(r.counts["messages_in"]),
+            "messages_out": int(r.counts["messages_out"]),
+            "bad_data": 0,
+            "probability": r.mission.last_plan.probability if r.mission.last_plan is not None else None,
+            "connected": None,
+            "vehicles": len(r.fleet),
+        }
+
+    def publish(self, t_s: float, loop_lag_ms: float | None) -> None:
+        r, bus = self.replay, self.bus
+        net = r.mission.network(t_s)
+        for v in r.fleet:
+            if v.discovered:
+                bus.publish(f"vehicle/{v.sysid}/state", vehicle_state_payload(v), retain=True)
+        for topic, payload in estimate_payloads(r.mission, r.fleet, r.frame, t_s):
+            bus.publish(topic, payload)
+        bus.publish("network", network_payload(net, r.mission))
+        plans = int(r.mission.counts.get("plans", 0))
+        if plans != self._plans_seen:
+            self._plans_seen = plans
+            payload = r.mission.plan_payload()
+            if payload is not None:
+                bus.publish("relay/plan", payload)
+        bus.publish("network/links", links_payload(r.mission, t_s))
+        bus.publish("service/health", self.health.payload(r, t_s, loop_lag_ms))
+        for ev in r.events[self._events_seen :]:
+            bus.publish("service/event", ev)
+        self._events_seen = len(r.events)
+        while self._truth_seen < len(r.truth_t):
+            k = self._truth_seen
+            pos = {s: xy[k] for s, xy in r.truth_xy.items() if k < len(xy)}
+            score = self.scorer.step(r.truth_t[k], pos)
+            if score is not None:
+                bus.publish("truth/score", score)
+            self._truth_seen += 1
+        status = self.status("online", t_s)
+        status["connected"] = net.connected
+        bus.publish("service/status", status, retain=True)
+        self.published_ticks += 1
+
+    # --- the paced loop ---------------------------------------------------------------------------------
+    async def run(self) -> None:
+        """Play the whole replay (then ``replay.report()`` as usual)."""
+        loop = asyncio.get_running_loop()
+        wall0 = loop.time()
+        next_pub = 0.0
+        last_yield = wall0
+        lag_ms: float | None = None
+        self.bus.publish("service/status", self.status("starting", 0.0), retain=True)
+        for t in self.replay.steps():
+            if self.stopped:
+                break
+            if t >= next_pub:
+                self.publish(t, lag_ms)
+                next_pub = t + self.period_s
+            ahead_s = wall0 + self.paused_wall_s + t / self.speed - loop.time()
+            if ahead_s > 0.0:
+                due = loop.time() + ahead_s
+                await asyncio.sleep(ahead_s)
+                lag_ms = max(0.0, (loop.time() - due) * 1e3)
+                last_yield = loop.time()
+            elif loop.time() - last_yield > YIELD_WALL_S:  # behind schedule: still let the page run
+                await asyncio.sleep(0)
+                last_yield = loop.time()
+            if not self._running.is_set():
+                paused_at = loop.time()
+                self.publish(t, lag_ms)
+                await self._running.wait()
+                self.paused_wall_s += loop.time() - paused_at
+        self.publish(self.replay.t_s, lag_ms)
+        self.bus.publish("service/status", self.status("offline", self.replay.t_s), retain=True)
+
+
+async def serve_replay(replay: Any, address: str, *, speed: float, hold: bool, info: dict[str, Any]) -> None:
+    """Run ``replay`` paced in the page served at ``address`` (the URL is printed on stderr). ``hold``: keep
+    the page up after the end until SIGINT / SIGTERM. SIGINT during the replay ends it early (the report
+    covers what was replayed)."""
+    from companion.web.server import WebServer
+
+    bus = Bus()
+    paced = PacedReplay(replay, bus, speed=speed)
+    web = WebServer(bus, address, operator=paced.operator, info={**info, "kind": "replay", "speed": speed})
+    web.bind()
+    print(f"companion: replay of {replay.profile.name} at x{speed:g} in the page at {web.url}",
+          file=sys.stderr, flush=True)  # fmt: skip
+    done = asyncio.Event()
+    loop = asyncio.get_running_loop()
+
+    def interrupt() -> None:
+        paced.stop()
+        done.set()
+
+    sigs = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+            loop.add_signal_handler(sig, interrupt)
+            sigs.append(sig)
+    try:
+        async with asyncio.TaskGroup() as tg:
+            server = tg.create_task(web.run(), name="web")
+            await paced.run()
+            if hold and not paced.stopped:
+                print(
+                    "companion: replay finished; the page stays up until Ctrl-C", file=sys.stderr, flush=True
+                )
+                await done.wait()
+            web.stop()
+            await asyncio.wait([server], timeout=5.0)
+            server.cancel()  # no-op when it returned
+    finally:
+        for sig in sigs:
+            loop.remove_signal_handler(sig)
