@@ -23,13 +23,14 @@ import os
 import time
 from collections import Counter
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
+from functools import partial
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.bench.executor import Execution, map_chunks
 from companion.core.estimator import EstimatorBank, EstimatorConfig, TrackerFilter
 from companion.core.scenario import measurement_rng, scenario_measurements
 from companion.core.tracks import Tracks
@@ -146,33 +147,45 @@ def run_batch(tracks: Tracks, spec: EstimatorBenchSpec, runs: list[int]) -> Accu
     return acc
 
 
+#: Runs per task: fixed (not a function of the cluster), so the sums are added in the same order anywhere.
+BATCH_RUNS = 8
+
+
 def run_monte_carlo(
     tracks: Tracks,
     spec: EstimatorBenchSpec,
-    workers: int = 1,
+    workers: int | Execution = 1,
     on_progress: Callable[[int], None] | None = None,
 ) -> Accumulator:
-    """All ``spec.runs`` runs, on ``workers`` processes (1 = in this process); calls ``on_progress(k)``
-    after every batch of ``k`` runs."""
-    if workers < 1:
-        raise ParameterError("--workers", f"must be >= 1, got {workers}")
-    total = Accumulator.empty(tracks.n, tracks.n_samples)
+    """All ``spec.runs`` runs (:func:`monte_carlo`) on ``workers`` local processes (1 = in this process) or
+    the cluster an :class:`~companion.bench.executor.Execution` describes."""
+    return monte_carlo(tracks, spec, workers, on_progress)[0]
+
+
+def monte_carlo(
+    tracks: Tracks,
+    spec: EstimatorBenchSpec,
+    workers: int | Execution = 1,
+    on_progress: Callable[[int], None] | None = None,
+) -> tuple[Accumulator, dict[str, Any]]:
+    """All runs in batches of :data:`BATCH_RUNS` on the cluster (:mod:`companion.bench.executor`), the
+    batches summed in run order (identical sums whatever the cluster); calls ``on_progress(k)`` after every
+    batch of ``k`` runs. Returns the sums and the execution record."""
+    ex = workers if isinstance(workers, Execution) else Execution(workers=workers)
+    if ex.workers < 1:
+        raise ParameterError("--workers", f"must be >= 1, got {ex.workers}")
     runs = list(range(spec.runs))
-    size = max(1, min(8, spec.runs // (4 * workers)))
-    batches = [runs[i : i + size] for i in range(0, len(runs), size)]
-    if workers == 1:
-        for b in batches:
-            total.add(run_batch(tracks, spec, b))
-            if on_progress:
-                on_progress(len(b))
-        return total
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = {pool.submit(run_batch, tracks, spec, b): len(b) for b in batches}
-        for fut in as_completed(futures):
-            total.add(fut.result())
-            if on_progress:
-                on_progress(futures[fut])
-    return total
+    batches = [runs[i : i + BATCH_RUNS] for i in range(0, len(runs), BATCH_RUNS)]
+
+    def done(i: int, _acc: Accumulator) -> None:
+        if on_progress:
+            on_progress(len(batches[i]))
+
+    parts, record = map_chunks(partial(run_batch, tracks, spec), batches, ex, done, max_chunk=1)
+    total = Accumulator.empty(tracks.n, tracks.n_samples)
+    for part in parts:
+        total.add(part)
+    return total, record
 
 
 def _stats(x: FloatArray) -> dict[str, float]:

@@ -120,7 +120,9 @@ def _client(ex: Execution) -> Iterator[tuple[Client, bool]]:
         # memory_limit=0: no pausing / spilling on a shared machine; the runs hold little memory
         cluster = LocalCluster(  # type: ignore[no-untyped-call]
             n_workers=ex.workers, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0,
-            dashboard_address=None, silence_logs=logging.ERROR, memory_limit=0)
+            dashboard_address=None, silence_logs=logging.ERROR, memory_limit=0,
+            # no dashboard; the scheduler's HTTP routes (health, metrics) on a free port, not 8787
+            scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
         with cluster, Client(cluster, set_as_default=False) as client:  # type: ignore[no-untyped-call]
             yield client, True
         return

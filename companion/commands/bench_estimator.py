@@ -10,6 +10,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from companion.bench.executor import add_arguments as add_execution_arguments
 from companion.errors import ParameterError
 
 HELP = ("Monte Carlo RMSE of the tracker Kalman filters (thesis 5.1): position and velocity RMSE per "
@@ -42,7 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plots", metavar="DIR", default="out/plots", help="directory for the PNG plots")
     parser.add_argument("--no-plots", action="store_true", help="do not draw plots")
     parser.add_argument("--workers", metavar="N", type=int, default=None,
-                        help="processes (default every core)")
+                        help="local worker processes of the Dask LocalCluster (default every core; 1 = in "
+                             "this process); ignored with --scheduler")
+    add_execution_arguments(parser)
 
 
 def _scales(text: str | None) -> list[float]:
@@ -88,20 +91,20 @@ def run(args: argparse.Namespace) -> int:
     from companion.bench.estimator import (
         EstimatorBenchSpec,
         default_workers,
+        monte_carlo,
         plot_results,
-        run_monte_carlo,
         summarize,
         time_updates,
         with_noise_scale,
     )
+    from companion.bench.executor import from_args
     from companion.core.estimator import EstimatorConfig
     from companion.core.scenario import chapter5_scenario
 
     if args.scenario < 0:
         raise ParameterError("--scenario", f"must be >= 0, got {args.scenario}")
-    workers = default_workers() if args.workers is None else args.workers
-    if workers < 1:
-        raise ParameterError("--workers", f"must be >= 1, got {workers}")
+    execution = from_args(args, default_workers() if args.workers is None else args.workers)
+    workers = execution.workers
     scales = _scales(args.noise_scale)
     base = EstimatorBenchSpec(
         runs=args.runs, seed=args.seed, update_period_s=args.update_period,
@@ -127,9 +130,10 @@ def run(args: argparse.Namespace) -> int:
     console = Console(stderr=True)
     console.print(f"bench estimator: {source}, {tracks.n} trackers x {tracks.n_samples} samples, {args.runs} "
                   f"runs x noise scale {', '.join(f'{s:g}' for s in scales)}, update period "
-                  f"{args.update_period:g} s, {workers} worker(s)")
+                  f"{args.update_period:g} s, on {execution.scheduler or f'{workers} local worker(s)'}")
     start = time.perf_counter()
     results = []
+    records = []
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console, transient=False) as progress:
         for scale in scales:
@@ -139,7 +143,8 @@ def run(args: argparse.Namespace) -> int:
             def advance(k: int, task: TaskID = task) -> None:
                 progress.advance(task, k)
 
-            acc = run_monte_carlo(tracks, spec, workers, advance)
+            acc, record = monte_carlo(tracks, spec, execution, advance)
+            records.append(record)
             results.append(summarize(tracks, spec, acc))
     wall_s = time.perf_counter() - start
     timing = time_updates(with_noise_scale(base, scales[0]).estimator)
@@ -164,8 +169,9 @@ def run(args: argparse.Namespace) -> int:
         "vel_sigma_mps": base.vel_sigma_mps,
         "outlier_prob": base.outlier_prob,
         "outlier_m": base.outlier_m,
-        "workers": workers,
+        "workers": records[0]["n_workers"],
         "wall_s": wall_s,
+        "execution": records[0] if len(records) == 1 else records,
         "timing": timing,
         "default_estimator": asdict(EstimatorConfig()),
         "results": results,
