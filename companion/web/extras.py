@@ -5,7 +5,8 @@
                             multi-hop when p >= ``MIN_LINK_P``: the link probabilities of thesis 4.31-4.37
                             for the estimates and their uncertainty radii), ``radius_m`` {sysid: r},
                             ``relay_m`` [x, y] | None, ``guidance_m`` [x, y] | None (the point on the
-                            planned path at ``t_s``, what the relay is being steered to)
+                            planned path at ``t_s``; on a live run the relay driver's last commanded
+                            target when it has one: what the relay is being steered to)
 ``service/health``          ``t_s``, ``loop_lag_ms`` (wall lateness of this publisher's wake-ups: the event
                             loop's load), ``plan_latency_ms`` {last, p50, p99} (of the last 200 plans),
                             ``fix_lag_s`` (median service time since the vehicles' last fixes),
@@ -249,8 +250,8 @@ class TruthTail:
 
 class ExtrasPublisher:
     """Publishes the topics above on ``bus`` every ``period_wall_s`` of wall time (the page's rate, not the
-    flight loop's), each only while someone subscribes. ``truth``: a :class:`TruthTail` and the offset
-    service time - truth time, with the profile's scoring roles (the live ``--sim`` run)."""
+    flight loop's), each only while someone subscribes. ``truth()``: the sim truth CSV being written and
+    the offset truth time - service time, once they are known (the live ``--sim`` run), else None."""
 
     def __init__(
         self,
@@ -259,31 +260,45 @@ class ExtrasPublisher:
         now_s: Callable[[], float],
         *,
         period_wall_s: float = 0.5,
-        truth: TruthTail | None = None,
-        truth_offset_s: Callable[[], float | None] | None = None,
+        truth: Callable[[], tuple[str, float] | None] | None = None,
         scorer: TruthScorer | None = None,
     ) -> None:
         self.src, self.bus, self.now_s = src, bus, now_s
         self.period_wall_s = period_wall_s
         self.health = HealthTracker()
-        self.truth, self.truth_offset_s, self.scorer = truth, truth_offset_s, scorer
+        self._truth_source, self.scorer = truth, scorer
+        self._tail: TruthTail | None = None
+        self._offset_s = 0.0
         self.ticks = 0
+
+    def _truth_steps(self) -> list[tuple[float, dict[int, tuple[float, float]]]]:
+        if self.scorer is None or self._truth_source is None:
+            return []
+        if self._tail is None:
+            known = self._truth_source()
+            if known is None:
+                return []
+            self._tail = TruthTail(known[0])
+            self._offset_s = known[1]
+        return self._tail.poll()
 
     def tick(self, loop_lag_ms: float | None) -> None:
         now = self.now_s()
         bus = self.bus
         if bus.wants("network/links"):
-            bus.publish("network/links", links_payload(self.src.mission, now))
+            links = links_payload(self.src.mission, now)
+            target = getattr(getattr(self.src, "driver", None), "last_target", None)
+            if target is not None and hasattr(target, "x_m"):  # what the driver last commanded (fixed-wing:
+                links["guidance_m"] = [round(target.x_m, 1), round(target.y_m, 1)]  # the carrot ahead)
+            bus.publish("network/links", links)
         if bus.wants("service/health"):
             bus.publish("service/health", self.health.payload(self.src, now, loop_lag_ms))
-        if self.truth is not None and self.scorer is not None and self.truth_offset_s is not None:
-            offset = self.truth_offset_s()
-            if offset is not None:
-                for t, pos in self.truth.poll():
-                    score = self.scorer.step(t, pos)
-                    if score is not None:
-                        score["t_s"] -= offset  # truth clock -> service clock
-                        bus.publish("truth/score", score)
+        for t, pos in self._truth_steps():
+            assert self.scorer is not None
+            score = self.scorer.step(t, pos)
+            if score is not None:
+                score["t_s"] -= self._offset_s  # truth clock -> service clock
+                bus.publish("truth/score", score)
         self.ticks += 1
 
     async def run(self) -> None:
