@@ -164,7 +164,7 @@ async def serve_replay(replay: Any, address: str, *, speed: float, hold: bool, i
     paced = PacedReplay(replay, bus, speed=speed)
     web = WebServer(bus, address, operator=paced.operator, info={**info, "kind": "replay", "speed": speed})
     web.bind()
-    print(f"companion: replay of {replay.profile.name} at x{speed:g} in the page at {web.url}",
+    print(f"companion: replaying {replay.profile.name} at x{speed:g}, page {web.url} (Ctrl-C to stop)",
           file=sys.stderr, flush=True)  # fmt: skip
     done = asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -193,3 +193,18 @@ async def serve_replay(replay: Any, address: str, *, speed: float, hold: bool, i
     finally:
         for sig in sigs:
             loop.remove_signal_handler(sig)
+
+
+def replay_in_page(profile: Any, address: str, *, speed: float, hold: bool = False,
+                   profile_path: str | None = None, seed: int | None = None, duration_s: float | None = None,
+                   report_path: str | None = None, plots: bool = True) -> dict[str, Any]:  # fmt: skip
+    """``companion replay PROFILE --web``: the replay played in the page, then its report (as
+    ``replay_profile`` returns it)."""
+    from companion.offline.profile import ProfileReplay
+
+    r = ProfileReplay(profile, profile_path=profile_path, seed=seed, duration_s=duration_s)
+    info = {"profile": profile.name, "mode": profile.radio.mode, "range_m": profile.radio.range_km * 1000.0,
+            "relay": r.relay_sysid}  # fmt: skip
+    asyncio.run(serve_replay(r, address, speed=speed, hold=hold, info=info))
+    report: dict[str, Any] = r.report(report_path, plots=plots)
+    return report

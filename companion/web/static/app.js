@@ -87,6 +87,7 @@ function updateView(w, h) {
 
 function niceStep(spanM) {
   const raw = spanM / 8;
+  if (!(raw > 0) || !Number.isFinite(raw)) return 1;
   const mag = Math.pow(10, Math.floor(Math.log10(raw)));
   for (const m of [1, 2, 5, 10]) if (m * mag >= raw) return m * mag;
   return 10 * mag;
@@ -268,7 +269,7 @@ function drawTimeline() {
   const c = $("timeline"), ctx = c.getContext("2d"), w = c.width, h = c.height;
   const est = snap.timeline.estimated, tr = snap.timeline.truth;
   ctx.clearRect(0, 0, w, h);
-  const L = 48, R = 10, T = 8, B = 26, pw = w - L - R, ph = h - T - B;
+  const L = 48, R = 10, T = 8, B = 40, pw = w - L - R, ph = h - T - B;
   const all = est.t_s.concat(tr.t_s).filter((t) => t !== null);
   const t0 = all.length ? Math.min(...all) : 0, t1 = all.length ? Math.max(...all, t0 + 1) : 1;
   const X = (t) => L + (t - t0) / (t1 - t0) * pw, Y = (v) => T + (1 - v) * ph;
@@ -277,18 +278,20 @@ function drawTimeline() {
     ctx.beginPath(); ctx.moveTo(L, Y(v)); ctx.lineTo(L + pw, Y(v)); ctx.stroke();
     ctx.fillText(v.toFixed(2), 8, Y(v) + 4);
   }
-  const mins = (t1 - t0) / 60, stepMin = niceStep(mins * 60 / 1.2) / 60;
+  const stepMin = niceStep((t1 - t0) / 60);
+  ctx.fillStyle = "#52606d";
   for (let m = Math.ceil(t0 / 60 / stepMin) * stepMin; m * 60 <= t1; m += stepMin) {
-    ctx.fillText(`${+m.toFixed(1)} min`, X(m * 60) - 12, h - 8);
+    ctx.fillText(`${+m.toFixed(2)} min`, X(m * 60) - 14, h - 4);
   }
   // bands: ideal (truth) and estimated connected
   const band = (ts, vs, y0, y1, colour) => {
     ctx.fillStyle = colour;
     for (let i = 0; i + 1 < ts.length; i++) if (vs[i]) ctx.fillRect(X(ts[i]), y0, Math.max(1, X(ts[i + 1]) - X(ts[i])), y1 - y0);
   };
-  band(tr.t_s, tr.ideal, T + ph + 2, T + ph + 6, "#cbd5e0");
-  band(tr.t_s, tr.connected, T + ph + 6, T + ph + 10, "#2f855a");
-  band(est.t_s, est.connected, T + ph + 10, T + ph + 14, "#68d391");
+  // three strips under the plot: ideal (truth), connected (truth), connected (estimated)
+  band(tr.t_s, tr.ideal, T + ph + 4, T + ph + 9, "#cbd5e0");
+  band(tr.t_s, tr.connected, T + ph + 10, T + ph + 15, "#2f855a");
+  band(est.t_s, est.connected, T + ph + 16, T + ph + 21, "#68d391");
   const line = (ts, vs, colour, width) => {
     ctx.strokeStyle = colour; ctx.lineWidth = width; ctx.beginPath();
     let on = false;
