@@ -202,5 +202,11 @@ def run_seed(bench: TargetsBench, seed: int, mode: str, solver: SolverOptions) -
     return out
 
 
+def run_item(bench: TargetsBench, solver: SolverOptions, item: tuple[str, int]) -> dict[str, Any]:
+    """:func:`run_seed` of one ``(mode, seed)``: the task the bench maps over its cluster."""
+    mode, seed = item
+    return run_seed(bench, seed, mode, solver)
+
+
 def with_overrides(bench: TargetsBench, **kw: Any) -> TargetsBench:
     return replace(bench, **{k: v for k, v in kw.items() if v is not None})

@@ -9,6 +9,7 @@ from pathlib import Path
 from statistics import mean, median, pstdev
 from typing import Any
 
+from companion.bench.executor import add_arguments as add_execution_arguments
 from companion.errors import ParameterError
 
 HELP = "target-tracking ILP every 10 min for 8 h (thesis 3.3.2): targets tracked, solve times, plots"
@@ -33,6 +34,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("out/bench_targets"), help="directory for PNG/JSON")
     p.add_argument("--json", type=Path, help="results JSON (default OUT/targets.json)")
     p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--workers", metavar="N", type=int, default=1,
+                   help="local worker processes of a Dask LocalCluster, one (mode, seed) run each at a time "
+                        "(default 1: in this process, solve times undisturbed); ignored with --scheduler")
+    add_execution_arguments(p)
 
 
 def _check(args: argparse.Namespace) -> None:
@@ -47,27 +52,31 @@ def _check(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from functools import partial
+
     from rich.console import Console
     from rich.progress import Progress
 
-    from companion.bench.targets import TargetsBench, run_seed
+    from companion.bench.executor import from_args, map_chunks
+    from companion.bench.targets import TargetsBench, run_item
     from companion.ilp.solve import SolverOptions, make_solver
 
     _check(args)
+    execution = from_args(args, args.workers)
     solver = SolverOptions(args.solver, args.time_limit_s)
     make_solver(solver)
     bench = TargetsBench(hours=args.hours, hops=args.hops)
     modes = ("fly", "teleport") if args.mode == "both" else (args.mode,)
     seeds = [args.seed + i for i in range(args.seeds)]
     console = Console()
-    runs: list[dict[str, Any]] = []
+    items = [(mode, s) for mode in modes for s in seeds]
     with Progress(console=console, transient=True) as progress:
-        task = progress.add_task("tracking", total=len(modes) * len(seeds))
-        for mode in modes:
-            for s in seeds:
-                progress.update(task, description=f"{mode:8s} seed {s} ({bench.n_updates} updates)")
-                runs.append(run_seed(bench, s, mode, solver))
-                progress.advance(task)
+        task = progress.add_task(f"tracking ({bench.n_updates} updates per run)", total=len(items))
+
+        def done(i: int, _run: dict[str, Any]) -> None:
+            progress.update(task, advance=1, description=f"{items[i][0]:8s} seed {items[i][1]} done")
+
+        runs, record = map_chunks(partial(run_item, bench, solver), items, execution, done, max_chunk=1)
     summary = _summary(runs, modes, seeds)
     primary = runs[0]
     _print(console, primary, runs, summary)
@@ -82,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
         "updates": primary["updates"],
         "summary": summary,
         "runs": runs,
+        "execution": record,
     }
     out.write_text(json.dumps(payload, indent=2, default=float))
     console.print(f"results: {out}")
