@@ -188,6 +188,8 @@ def run(args: argparse.Namespace) -> int:
     from companion.bench.stats import add_intervals, compare
 
     console = Console()
+    if not console.is_terminal:  # files and pipes get whole tables, not 80 columns
+        console = Console(width=160)
     t0 = time.perf_counter()
     if args.from_json:
         pairs = _pairs(args, None)
