@@ -185,6 +185,28 @@ def run_instance(
     return base, problem, sol
 
 
+Job = tuple[str, "Instance", Formulation]  # (group: tables / sweep / comparison, instance, formulation)
+
+
+def run_job(
+    options: SolverOptions,
+    quick: SolverOptions,
+    job: Job,
+    *,
+    max_flow_vars: int = MAX_FLOW_VARS,
+    exhaustive: bool = True,
+    method: Method = "auto",
+) -> tuple[dict[str, Any], CoverageSolution | None]:
+    """One bench job (the task ``bench coverage`` maps over its cluster): the table instances with
+    ``options``, the sweep and comparison ones with ``quick``; the row (tagged with its group) and the
+    solution (plain data, for the maps)."""
+    group, inst, form = job
+    row, _problem, sol = run_instance(inst, form, options if group == "tables" else quick,
+                                      max_flow_vars=max_flow_vars, exhaustive=exhaustive, method=method)
+    row["group"] = group
+    return row, sol
+
+
 def speedups(pairs: list[tuple[dict[str, Any], dict[str, Any]]]) -> dict[str, Any]:
     """Compact vs literal over instances both solved to proven optimality (same objective required)."""
     both = [(lit, com) for lit, com in pairs if lit.get("optimal") and com.get("optimal")]

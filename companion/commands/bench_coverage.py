@@ -10,6 +10,7 @@ from pathlib import Path
 from statistics import median
 from typing import Any
 
+from companion.bench.executor import add_arguments as add_execution_arguments
 from companion.errors import ParameterError
 
 HELP = "area-coverage ILPs: Tables 3.1-3.3, the R_cov sweep (Fig. 3.7), literal vs compact speed-up"
@@ -71,6 +72,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--out", type=Path, default=Path("out/bench_coverage"), help="directory for PNG/JSON")
     p.add_argument("--json", type=Path, help="results JSON (default OUT/coverage.json)")
+    p.add_argument("--workers", metavar="N", type=int, default=1,
+                   help="local worker processes of a Dask LocalCluster, one solve each at a time (default 1: "
+                        "in this process, solve times undisturbed); ignored with --scheduler")
+    add_execution_arguments(p)
 
 
 def _check_flags(args: argparse.Namespace) -> None:
@@ -91,14 +96,18 @@ def _check_flags(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from functools import partial
+
     from rich.console import Console
     from rich.progress import Progress
 
     from companion.bench import coverage as cb
+    from companion.bench.executor import from_args, map_chunks
     from companion.ilp.coverage import Formulation
     from companion.ilp.solve import SolverOptions, make_solver
 
     _check_flags(args)
+    execution = from_args(args, args.workers)
     options = SolverOptions(args.solver, args.time_limit_s, args.gap)
     quick = SolverOptions(args.solver, min(args.time_limit_s, args.sweep_time_limit_s), args.gap)
     make_solver(options)  # fail early, one line, if the solver is missing
@@ -121,31 +130,28 @@ def run(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     with Progress(console=console, transient=True) as progress:
         task = progress.add_task("solving", total=len(jobs))
-        for group, inst, form in jobs:
-            progress.update(task, description=f"{form:7s} {inst.name}")
-            row, problem, sol = cb.run_instance(
-                inst,
-                form,
-                options if group == "tables" else quick,
-                max_flow_vars=args.max_flow_vars,
-                exhaustive=not args.no_exhaustive,
-                method=args.method,
-            )
-            row["group"] = group
-            if (
-                not args.no_plots
-                and group == "tables"
-                and sol is not None
-                and sol.has_solution
-                and form == args.formulation
-            ):
-                from companion.bench.coverage_plots import plot_coverage_map
 
-                stem = "custom" if custom else f"sim{len(rows['tables']) + 1}"
-                title = f"{inst.name}: {row['covered_km2']:.0f} km2 ({100 * row['frac_of_map']:.1f} % of map)"
-                row["png"] = str(plot_coverage_map(problem, sol.cells, args.out / f"{stem}_map.png", title))
-            rows[group].append(row)
-            progress.advance(task)
+        def done(i: int, _res: Any) -> None:
+            progress.update(task, advance=1, description=f"{jobs[i][2]:7s} {jobs[i][1].name} done")
+
+        run = partial(cb.run_job, options, quick, max_flow_vars=args.max_flow_vars,
+                      exhaustive=not args.no_exhaustive, method=args.method)
+        results, record = map_chunks(run, jobs, execution, done, max_chunk=1)
+    for (group, inst, form), (row, sol) in zip(jobs, results, strict=True):
+        if (
+            not args.no_plots
+            and group == "tables"
+            and sol is not None
+            and sol.has_solution
+            and form == args.formulation
+        ):
+            from companion.bench.coverage_plots import plot_coverage_map
+
+            stem = "custom" if custom else f"sim{len(rows['tables']) + 1}"
+            title = f"{inst.name}: {row['covered_km2']:.0f} km2 ({100 * row['frac_of_map']:.1f} % of map)"
+            png = args.out / f"{stem}_map.png"
+            row["png"] = str(plot_coverage_map(inst.problem(), sol.cells, png, title))
+        rows[group].append(row)
     summary = _summary(rows, args)
     summary["bench_wall_s"] = time.perf_counter() - t_start
     _print(console, rows, summary, args)
@@ -159,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
         "instances": rows["tables"] + rows["sweep"],
         "comparison": rows["comparison"],
         "summary": summary,
+        "execution": record,
     }
     out.write_text(json.dumps(payload, indent=2, default=float))
     console.print(f"results: {out}")
