@@ -65,6 +65,10 @@ FloatArray = NDArray[np.float64]
 SCENARIO_STREAM = 0xC5
 #: Spawn key of the measurement-noise streams (:func:`measurement_rng`).
 NOISE_STREAM = 0x5E
+#: Largest fleet :meth:`Chapter5Config.for_trackers` makes (the exact connectivity DP's limit).
+MAX_TRACKERS = 12
+#: 180 * (3 - sqrt 5) degrees, in radians: successive trackers' start bearings and headings.
+GOLDEN_ANGLE_RAD = math.pi * (3.0 - math.sqrt(5.0))
 
 
 @dataclass(frozen=True)
@@ -106,6 +110,32 @@ class Chapter5Config:
     @property
     def n(self) -> int:
         return len(self.starts_m)
+
+    @classmethod
+    def for_trackers(cls, n: int) -> Chapter5Config:
+        """The Chapter 5 set-up for ``n`` trackers (1..:data:`MAX_TRACKERS`); ``n = 3`` is the thesis's.
+
+        The thesis's three trackers start on the 500 m circle about (500, 0) m (at bearings 180, 90 and
+        0 degrees). Trackers 4..n start on the same circle, tracker i (0-based) at bearing
+        ``180 deg - i * 137.508 deg`` (the golden angle, so any number of them spreads evenly and the
+        first ones never move when n grows) with initial yaw ``45 deg - i * 137.508 deg`` and initial speed
+        25, 30, 35 m/s by ``i mod 3``; the motion model is unchanged. Tracker i's manoeuvres come from its
+        own generator (:func:`scenario_rngs`), so the first three trackers of an n-tracker scenario fly
+        exactly the thesis scenario of the same seed.
+        """
+        if not (isinstance(n, int) and 1 <= n <= MAX_TRACKERS):
+            raise ParameterError("trackers",
+                                 f"the scenario generator makes 1..{MAX_TRACKERS} trackers, got {n!r}")
+        base = cls()
+        starts = list(base.starts_m[:n])
+        yaws = list(base.initial_yaw_rad[:n])
+        speeds = list(base.initial_speed_mps[:n])
+        for i in range(3, n):
+            bearing = math.pi - i * GOLDEN_ANGLE_RAD
+            starts.append((500.0 + 500.0 * math.cos(bearing), 500.0 * math.sin(bearing)))
+            yaws.append(math.remainder(math.pi / 4 - i * GOLDEN_ANGLE_RAD, 2.0 * math.pi))
+            speeds.append(base.speeds_mps[i % 3])
+        return cls(starts_m=tuple(starts), initial_yaw_rad=tuple(yaws), initial_speed_mps=tuple(speeds))
 
 
 def scenario_rngs(seed: int, n: int) -> list[np.random.Generator]:

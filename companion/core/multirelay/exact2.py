@@ -1,0 +1,153 @@
+"""An exact test for two relays at one instant: is there a placement of 2 relays connecting the network?
+
+Notation: ``D(S) = intersection of the disks of radius R about the points S`` (where one relay serves all of
+S directly); it is non-empty iff the smallest circle enclosing S has radius <= R.
+
+* single-hop: the trackers split into A (served by relay x) and B (by y), ``|x - y| <= R``. So two relays
+  suffice iff one does, or some split has ``D(A), D(B)`` non-empty and ``dist(D(A), D(B)) <= R``.
+* multi-hop, with K_1..K_m the components of the trackers' own graph at range R: the relays either link
+  each other, and every component links to x or y - some split (A, B) of the components and one member
+  of each (selections s_A, s_B) with ``dist(D(s_A), D(s_B)) <= R`` - or they do not, and then (components
+  do not link each other) some component C links both: x reaches the components A, y reaches B,
+  ``A | B`` = all, C in both; smaller sets are easier, so B = (all - A) + {C}, C in A, and each side is a
+  one-relay problem (one member per component within R of one point: some selection's SEC <= R).
+
+:func:`convex_distance`: the distance between two non-empty intersections of equal disks, exactly. For
+disjoint compact convex sets the closest pair (x, y) has each point at a vertex (two boundary circles
+meet) or inside an arc of one circle, where ``y - x`` is along the arc's outward normal: arc-arc pairs lie
+on the line of the two centres (``x = p_i + R u``, ``y = q_j - R u``), vertex-arc pairs on the line from
+the vertex to the arc's centre. Every such candidate pair is generated; those with both points inside
+their sets are real pairs, so the smallest of their distances is the distance.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from companion.core.connectivity import component_labels
+from companion.core.geometry import sec_batch, smallest_enclosing_circle
+from companion.core.multirelay.network import FloatArray
+
+_TOL = 1e-9
+
+
+def _vertices(p: FloatArray, r: float) -> FloatArray:
+    """Pairwise intersection points (V, 2) of the circles of radius r about p (n, 2) lying in D(p)."""
+    n = p.shape[0]
+    if n < 2:
+        return np.empty((0, 2))
+    i, j = np.triu_indices(n, k=1)
+    a, b = p[i], p[j]
+    d = np.hypot(*(b - a).T)
+    ok = (d <= 2.0 * r) & (d > 0)
+    a, b, d = a[ok], b[ok], d[ok]
+    mid = 0.5 * (a + b)
+    h = np.sqrt(np.maximum(r * r - 0.25 * d * d, 0.0))
+    perp = np.stack([-(b - a)[:, 1], (b - a)[:, 0]], axis=1) / d[:, None]
+    v = np.concatenate([mid + h[:, None] * perp, mid - h[:, None] * perp])
+    out: FloatArray = v[_inside(v, p, r)]
+    return out
+
+
+def _inside(x: FloatArray, p: FloatArray, r: float) -> np.ndarray:
+    dd = np.hypot(x[:, None, 0] - p[None, :, 0], x[:, None, 1] - p[None, :, 1])
+    out: np.ndarray = np.all(dd <= r * (1.0 + _TOL) + _TOL, axis=1)
+    return out
+
+
+def _toward(c: FloatArray, t: FloatArray, r: float) -> FloatArray:
+    """Points (|c| * |t|, 2): for every centre c and target t, the point of circle (c, r) nearest t."""
+    diff = t[None, :, :] - c[:, None, :]
+    d = np.hypot(diff[..., 0], diff[..., 1])
+    d = np.where(d > 0, d, 1.0)
+    out: FloatArray = (c[:, None, :] + r * diff / d[..., None]).reshape(-1, 2)
+    return out
+
+
+def convex_distance(p: FloatArray, q: FloatArray, r: float) -> float:
+    """Distance between D(p) and D(q) (both must be non-empty); 0 when they meet (module docstring)."""
+    both = np.concatenate([p, q])
+    if smallest_enclosing_circle(both)[1] <= r:
+        return 0.0
+    vp, vq = _vertices(p, r), _vertices(q, r)
+    pairs: list[tuple[FloatArray, FloatArray]] = []
+    # arc - arc on the line of centres
+    u = q[None, :, :] - p[:, None, :]
+    du = np.hypot(u[..., 0], u[..., 1])
+    far = du >= 2.0 * r
+    if np.any(far):
+        un = u[far] / du[far][:, None]
+        pi = np.broadcast_to(p[:, None, :], u.shape)[far]
+        qj = np.broadcast_to(q[None, :, :], u.shape)[far]
+        pairs.append((pi + r * un, qj - r * un))
+    if vp.size:
+        pairs.append((np.repeat(vp, q.shape[0], axis=0), _toward(q, vp, r).reshape(q.shape[0], -1, 2)
+                      .transpose(1, 0, 2).reshape(-1, 2)))
+    if vq.size:
+        pairs.append((_toward(p, vq, r).reshape(p.shape[0], -1, 2).transpose(1, 0, 2).reshape(-1, 2),
+                      np.repeat(vq, p.shape[0], axis=0)))
+    if vp.size and vq.size:
+        pairs.append((np.repeat(vp, vq.shape[0], axis=0), np.tile(vq, (vp.shape[0], 1))))
+    best = np.inf
+    for x, y in pairs:
+        ok = _inside(x, p, r) & _inside(y, q, r)
+        if np.any(ok):
+            best = min(best, float(np.hypot(*(x[ok] - y[ok]).T).min()))
+    return best
+
+
+def _one_relay(p: FloatArray, groups: list[list[int]], r: float) -> bool:
+    """One point within r of a member of every group (some selection's SEC <= r)."""
+    sel = np.array(list(itertools.product(*groups)), dtype=np.intp).reshape(-1, len(groups))
+    return bool(np.any(sec_batch(p[sel])[1] <= r * (1.0 + _TOL)))
+
+
+def _sec_ok(p: FloatArray, r: float) -> bool:
+    return bool(smallest_enclosing_circle(p)[1] <= r * (1.0 + _TOL))
+
+
+def two_relays_feasible(points: FloatArray, range_m: float, mode: str) -> bool:
+    """Exactly whether two relays can connect trackers ``points`` (N, 2) at ``range_m`` (module docstring)."""
+    p = np.asarray(points, dtype=np.float64)
+    r = float(range_m)
+    n = p.shape[0]
+    if n <= 2:
+        return True
+    if mode == "single":
+        if _sec_ok(p, r):
+            return True
+        if smallest_enclosing_circle(p)[1] > 1.5 * r * (1.0 + _TOL):
+            return False  # every tracker is within 1.5 R of the relays' midpoint
+        for mask in range(1, 1 << (n - 1)):  # tracker n-1 always in B: each split once
+            a = [i for i in range(n) if mask >> i & 1]
+            b = [i for i in range(n) if not mask >> i & 1]
+            if _sec_ok(p[a], r) and _sec_ok(p[b], r) and convex_distance(p[a], p[b], r) <= r * (1 + _TOL):
+                return True
+        return False
+    d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
+    labels = component_labels(d <= r)
+    comps = [np.flatnonzero(labels == lab).tolist() for lab in np.unique(labels)]
+    m = len(comps)
+    if m == 1 or _one_relay(p, comps, r):
+        return True
+    for mask in range(1, (1 << m) - 1):
+        ca = [comps[i] for i in range(m) if mask >> i & 1]
+        cb = [comps[i] for i in range(m) if not mask >> i & 1]
+        # (ii) a shared component C in A: y reaches B + {C}
+        if _one_relay(p, ca, r):
+            for c in ca:
+                if _one_relay(p, [*cb, c], r):
+                    return True
+        if not mask & 1:
+            continue  # (i) is symmetric in A, B: component 0 in A
+        for sa in itertools.product(*ca):
+            pa = p[list(sa)]
+            if not _sec_ok(pa, r):
+                continue
+            for sb in itertools.product(*cb):
+                pb = p[list(sb)]
+                if _sec_ok(pb, r) and convex_distance(pa, pb, r) <= r * (1.0 + _TOL):
+                    return True
+    return False

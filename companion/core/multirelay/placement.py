@@ -1,0 +1,238 @@
+"""The best placement of k relays for one instant: the configuration that needs the least radio range.
+
+``R*_k(P) = min over relay positions X (k, 2) of needed_range_k(P, X)`` (:mod:`.network`) is not convex;
+:func:`search_placement` finds a good X by a multi-start pattern search. Whatever it returns is a real
+placement whose needed range is evaluated exactly, so ``R*_k <= returned value``: a certificate (the ideal
+bound's lower side). Starts (:func:`initial_placements`): the previous instant's placement (warm start),
+the k-means centres of the trackers, greedy k-centre centres, and relays spaced along the trackers' longest
+MST edges (the Steiner-like chains that bridge gaps).
+
+Local search: every relay alone and every pair together try 8 compass moves of the current step; the best
+move by a smoothed objective (log-sum-exp of the few longest edges that set R*, temperature tied to the
+step) is taken, the step halves when none improves, down to ``tol_m``. The smoothing matters: R* is a
+max, and moving one relay of a tie (two equal longest links) never lowers it.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from companion.core.multirelay.network import FloatArray
+from companion.core.planner.margin import tracker_mst_edges
+
+_DIRS = np.array([[math.cos(a), math.sin(a)] for a in np.arange(8) * (math.pi / 4)])
+
+
+def _edges(points: FloatArray, mode: str, k: int) -> FloatArray:
+    """Per configuration (M, N + k, 2) (trackers first), the lengths (M, E) that set R* (max = R*)."""
+    n = points.shape[1] - k
+    if mode == "single":
+        diff = points[:, :n, None, :] - points[:, None, n:, :]
+        cover = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2).min(axis=2)  # (M, N)
+        if k == 1:
+            out: FloatArray = cover
+            return out
+        return np.concatenate([cover, _prim_edges(points[:, n:])], axis=1)
+    return _prim_edges(points)
+
+
+def _prim_edges(points: FloatArray) -> FloatArray:
+    """MST edge lengths (M, n - 1) of each point set (M, n, 2)."""
+    m, n = points.shape[0], points.shape[1]
+    diff = points[:, :, None, :] - points[:, None, :, :]
+    d = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
+    best = d[:, 0, :].copy()
+    done = np.zeros((m, n), dtype=bool)
+    done[:, 0] = True
+    rows = np.arange(m)
+    out = np.empty((m, n - 1))
+    for e in range(n - 1):
+        cand = np.where(done, np.inf, best)
+        j = np.argmin(cand, axis=1)
+        out[:, e] = cand[rows, j]
+        done[rows, j] = True
+        np.minimum(best, d[rows, j, :], out=best)
+    return out
+
+
+def _score(edges: FloatArray, tau: float) -> tuple[FloatArray, FloatArray]:
+    """(exact R*, smoothed R*) per row."""
+    top = edges.max(axis=1)
+    soft = top + tau * np.log(np.exp((edges - top[:, None]) / tau).sum(axis=1))
+    return top, soft
+
+
+def kmeans_centres(points: FloatArray, k: int, iters: int = 20) -> FloatArray:
+    """Deterministic k-means (farthest-point start, Lloyd iterations) of points (N, 2): centres (k, 2)."""
+    n = points.shape[0]
+    if n == 0:
+        return np.zeros((k, 2))
+    centres = [points.mean(axis=0)]
+    for _ in range(1, k):
+        d = np.min([np.hypot(*(points - c).T) for c in centres], axis=0)
+        centres.append(points[int(np.argmax(d))].copy())
+    c = np.array(centres)
+    for _ in range(iters):
+        lab = np.argmin(np.hypot(points[:, None, 0] - c[None, :, 0], points[:, None, 1] - c[None, :, 1]),
+                        axis=1)
+        new = np.array([points[lab == j].mean(axis=0) if np.any(lab == j) else c[j] for j in range(k)])
+        if np.allclose(new, c):
+            break
+        c = new
+    return c
+
+
+def _kcentre(points: FloatArray, k: int) -> FloatArray:
+    """Greedy (farthest-point) k-centre, then each centre moved to its cluster's bounding-box middle."""
+    idx = [int(np.argmax(np.hypot(*(points - points.mean(axis=0)).T)))]
+    for _ in range(1, k):
+        d = np.min([np.hypot(*(points - points[i]).T) for i in idx], axis=0)
+        idx.append(int(np.argmax(d)))
+    c = points[idx]
+    lab = np.argmin(np.hypot(points[:, None, 0] - c[None, :, 0], points[:, None, 1] - c[None, :, 1]), axis=1)
+    out = c.copy()
+    for j in range(k):
+        mem = points[lab == j]
+        out[j] = 0.5 * (mem.min(axis=0) + mem.max(axis=0))
+    return out
+
+
+def _mst_chains(points: FloatArray, k: int) -> FloatArray:
+    """k relays spaced along the trackers' longest MST edges (each relay to the edge whose hops are then
+    longest, ``w / (relays on it + 1)``)."""
+    edges = tracker_mst_edges(points)
+    if not edges:
+        return np.repeat(points[:1], k, axis=0)
+    count = [0] * len(edges)
+    for _ in range(k):
+        e = max(range(len(edges)), key=lambda i: edges[i][0] / (count[i] + 1))
+        count[e] += 1
+    out: list[FloatArray] = []
+    for (_, i, j), c in zip(edges, count, strict=True):
+        out.extend(points[i] + (points[j] - points[i]) * (s / (c + 1)) for s in range(1, c + 1))
+    return np.array(out)
+
+
+def _edge_allocations(points: FloatArray, k: int, top: int) -> list[FloatArray]:
+    """Every way to spread k relays over the ``top`` longest tracker MST edges, evenly along each."""
+    edges = tracker_mst_edges(points)[::-1][:top]
+    out: list[FloatArray] = []
+    for combo in itertools.combinations_with_replacement(range(len(edges)), k):
+        pts: list[FloatArray] = []
+        for e in sorted(set(combo)):
+            c = combo.count(e)
+            _, i, j = edges[e]
+            pts.extend(points[i] + (points[j] - points[i]) * (s / (c + 1)) for s in range(1, c + 1))
+        out.append(np.array(pts))
+    return out
+
+
+def initial_placements(points: FloatArray, mode: str, k: int) -> list[FloatArray]:
+    """Starting configurations (each (k, 2)) for :func:`search_placement` (module docstring)."""
+    out = [kmeans_centres(points, k), _mst_chains(points, k)]
+    if mode == "multi" and points.shape[0] >= 2:
+        out.extend(_edge_allocations(points, k, k + 2))
+    if points.shape[0] >= k:
+        out.append(_kcentre(points, k))
+    if mode == "single" and k > 1:
+        c = kmeans_centres(points, k)
+        out.append(0.5 * (c + c.mean(axis=0)))  # centres pulled together: a shorter backbone
+    return out
+
+
+def evaluate(points: FloatArray, configs: FloatArray, mode: str) -> FloatArray:
+    """Exact R* (M,) of configurations (M, k, 2) for trackers (N, 2)."""
+    k = configs.shape[1]
+    allp = np.concatenate([np.broadcast_to(points, (configs.shape[0], *points.shape)), configs], axis=1)
+    out: FloatArray = _edges(allp, mode, k).max(axis=1)
+    return out
+
+
+def local_search(points: FloatArray, start: FloatArray, mode: str, step_m: float, tol_m: float,
+                 max_iter: int = 200) -> tuple[FloatArray, float]:
+    """Pattern search from ``start`` (k, 2) (module docstring): (configuration, its exact R*)."""
+    k = start.shape[0]
+    moves = [np.zeros((k, 2))]
+    for r in range(k):
+        for d in _DIRS:
+            mv = np.zeros((k, 2))
+            mv[r] = d
+            moves.append(mv)
+    for a in range(k):
+        for b in range(a + 1, k):
+            for d in _DIRS:
+                mv = np.zeros((k, 2))
+                mv[a] = d
+                mv[b] = d
+                moves.append(mv)
+                mv2 = np.zeros((k, 2))
+                mv2[a] = d
+                mv2[b] = -d
+                moves.append(mv2)
+    basis = np.array(moves)  # (B, k, 2); row 0 = stay
+    x = start.copy()
+    best_x, best = x.copy(), float(evaluate(points, x[None], mode)[0])
+    step = step_m
+    for _ in range(max_iter):
+        if step < tol_m:
+            break
+        cand = x[None] + step * basis
+        allp = np.concatenate([np.broadcast_to(points, (cand.shape[0], *points.shape)), cand], axis=1)
+        exact, soft = _score(_edges(allp, mode, k), tau=0.25 * step)
+        i = int(np.argmin(soft))
+        j = int(np.argmin(exact))
+        if exact[j] < best:
+            best, best_x = float(exact[j]), cand[j].copy()
+        if i == 0 or soft[i] >= soft[0] - 1e-9 * step:
+            step *= 0.5
+        else:
+            x = cand[i]
+    return best_x, best
+
+
+def grid_moves(points: FloatArray, start: FloatArray, mode: str, cells: int = 17,
+               rounds: int = 2) -> FloatArray:
+    """Global block moves: each relay in turn jumps to the best node of a ``cells`` x ``cells`` grid over
+    the trackers' bounding box (the others held), by the smoothed objective; ``rounds`` sweeps. Escapes the
+    local optima of the pattern search (a relay on an MST edge that should be a hub between components)."""
+    k = start.shape[0]
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], cells), np.linspace(lo[1], hi[1], cells))
+    grid = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    x = start.copy()
+    scale = float(np.max(hi - lo)) / (cells - 1) + 1.0
+    for _ in range(rounds):
+        for r in range(k):
+            cand = np.repeat(x[None], grid.shape[0] + 1, axis=0)
+            cand[1:, r] = grid
+            allp = np.concatenate([np.broadcast_to(points, (cand.shape[0], *points.shape)), cand], axis=1)
+            _, soft = _score(_edges(allp, mode, k), tau=0.25 * scale)
+            x = cand[int(np.argmin(soft))]
+    return x
+
+
+def search_placement(points: FloatArray, mode: str, k: int, warm: Sequence[FloatArray] = (), *,
+                     tol_m: float = 25.0, starts: int = 3) -> tuple[FloatArray, float]:
+    """A good k-relay placement for trackers ``points`` (N, 2): ``(X (k, 2), R*(X))`` (module docstring).
+
+    ``warm``: configurations to try first (e.g. the previous instant's). The ``starts`` best starting
+    configurations by R* are refined; the exact R* of the best result is returned.
+    """
+    inits = [np.asarray(w, dtype=np.float64).reshape(k, 2) for w in warm]
+    inits += initial_placements(points, mode, k)
+    if k > 1 and points.shape[0] >= 2:
+        inits.append(grid_moves(points, inits[0], mode))
+    arr = np.array(inits)
+    need = evaluate(points, arr, mode)
+    order = np.argsort(need, kind="stable")[:starts]
+    best_x, best = arr[order[0]].copy(), float(need[order[0]])
+    for i in order:
+        step = max(4.0 * tol_m, 0.1 * float(need[i]))
+        x, v = local_search(points, arr[i], mode, step, tol_m)
+        if v < best:
+            best_x, best = x, v
+    return best_x, best
