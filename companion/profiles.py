@@ -16,9 +16,12 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from companion.errors import ProfileError
 
-PLANNER_ALGORITHMS = ("center_of_mass", "single_hop", "nearest_point", "mid_point", "hybrid", "lookahead")
-GUIDANCE_KINDS = ("auto", "setpoint", "reposition", "mission_item")
-RELAY_DRIVERS = ("pymavlink", "mavsdk")
+
+def planner_algorithms() -> tuple[str, ...]:
+    """The planners a profile may name: the core's registry (companion.core.planner.PLANNERS)."""
+    from companion.core.planner import PLANNERS
+
+    return tuple(PLANNERS)
 
 
 class _Model(BaseModel):
@@ -48,8 +51,8 @@ class Planner(_Model):
     @field_validator("algorithm")
     @classmethod
     def _known_algorithm(cls, v: str) -> str:
-        if v not in PLANNER_ALGORITHMS:
-            raise ValueError(f"unknown algorithm {v!r}; expected one of {', '.join(PLANNER_ALGORITHMS)}")
+        if v not in planner_algorithms():
+            raise ValueError(f"unknown algorithm {v!r}; expected one of {', '.join(planner_algorithms())}")
         return v
 
     @field_validator("speeds_mps", "heading_changes_deg")
@@ -164,9 +167,9 @@ class Endpoints(_Model):
 
 
 class RelayDriverSettings(_Model):
-    """How the service commands the relay (periods in vehicle seconds). See companion.service.relay_driver."""
+    """How the service commands the relay (periods in vehicle seconds). See companion.service.drivers."""
 
-    kind: Literal["pymavlink", "mavsdk"] = "pymavlink"
+    kind: str = "pymavlink"  # a name registered in companion.service.drivers.DRIVERS
     guidance: Literal["auto", "setpoint", "reposition", "mission_item"] = "auto"
     stream_hz: Annotated[float, Field(gt=2.0, le=50.0)] = 4.0
     max_hz: Annotated[float, Field(gt=2.0, le=50.0)] = 10.0
@@ -175,7 +178,18 @@ class RelayDriverSettings(_Model):
     mode_retries: Annotated[int, Field(ge=0, le=20)] = 3
     retry_interval_s: Annotated[float, Field(gt=0.0)] = 5.0
     prime_s: Annotated[float, Field(ge=0.0)] = 1.0
-    reengage: bool = True
+    #: what the companion does with a relay that is not in GUIDED/OFFBOARD when it starts: ``engage``
+    #: requests the mode, ``wait`` leaves it to the operator (set GUIDED/OFFBOARD, or resume)
+    on_start: Literal["engage", "wait"] = "engage"
+
+    @field_validator("kind")
+    @classmethod
+    def _known_driver(cls, v: str) -> str:
+        from companion.service.drivers import driver_names
+
+        if v not in driver_names():
+            raise ValueError(f"unknown relay driver {v!r}; expected one of {', '.join(driver_names())}")
+        return v
 
 
 class Service(_Model):

@@ -9,10 +9,10 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
+from companion.commands.options import RunOptions, add_profile_flags, add_run_flags, options_from_args
 from companion.mavlink.codec import MavCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
-from companion.service.options import RunOptions, add_profile_flags, add_run_flags, options_from_args
 
 
 def free_udp_port() -> int:

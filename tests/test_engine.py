@@ -120,7 +120,9 @@ def test_from_profile() -> None:
         "planner": {"algorithm": "hybrid", "horizon_steps": 3, "speeds_mps": [25.0, 35.0]},
         "vehicles": [{"sysid": 1, "role": "relay"}],
     })
-    cfg = EngineConfig.from_profile(prof)
+    from companion.settings import engine_config
+
+    cfg = engine_config(prof)
     assert cfg.planner.range_m == 80_000.0 and cfg.planner.mode == "single"
     assert cfg.algorithm == "hybrid" and cfg.planner.horizon_steps == 3
     assert cfg.planner.control_set.speeds_mps == (25.0, 35.0)

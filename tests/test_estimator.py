@@ -296,8 +296,10 @@ def test_config_validation_and_profile() -> None:
         EstimatorConfig(reinit_after=0)
     with pytest.raises(ParameterError, match="update_period_s"):
         EstimatorBank(update_period_s=-1.0)
-    cfg = EstimatorConfig.from_profile(Estimator(noise_scale=7.0, process_noise="dwna"))
+    from companion.settings import estimator_config
+
+    cfg = estimator_config(Estimator(noise_scale=7.0, process_noise="dwna"))
     assert cfg.noise_scale == 7.0 and cfg.process_noise == "dwna"
-    assert EstimatorConfig.from_profile(Estimator()) == EstimatorConfig()
+    assert estimator_config(Estimator()) == EstimatorConfig()
     np.testing.assert_allclose(np.diag(cfg.R), [441.0, 441.0, 4.41, 4.41])
     np.testing.assert_allclose(np.diag(cfg.P0), [16.0, 16.0, 1.6, 1.6])

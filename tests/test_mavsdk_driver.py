@@ -26,12 +26,13 @@ from companion.mavlink.endpoints import create_endpoint
 from companion.mavlink.router import Router
 from companion.profiles import parse_profile
 from companion.service.acks import CommandTracker
+from companion.service.drivers.guidance import PlannedPath
+from companion.service.drivers.mavsdk import MavsdkDriver, MavsdkOptions
+from companion.service.drivers import make_driver
+from companion.service.drivers.base import DriverContext, DriverSettings
 from companion.service.fleet import Fleet
-from companion.service.guidance import PlannedPath
 from companion.service.ingest import Ingest, IngestHooks
 from companion.service.links import Links
-from companion.service.mavsdk_driver import MavsdkDriver, MavsdkOptions
-from companion.service.relay_driver import DriverContext, DriverSettings, make_driver
 from sim_vehicles.fleet import build_fleet
 from sim_vehicles.runner import SimRunner
 
@@ -85,7 +86,7 @@ async def service(kind: str, driver: MavsdkDriver, *, armed: bool = True) -> Asy
     hooks = IngestHooks(
         on_event=lambda ev: None,
         on_fix=lambda v, fix, t_in: driver.on_relay_fix(fix.t_s, t_in) if v.sysid == RELAY else None,
-        on_operator=lambda sysid, msg: driver.operator_override(),
+        on_operator=lambda sysid, msg: driver.operator_command(msg),
         on_statustext=lambda sysid, text, sev: events.append(f"{sysid}: {text}"),
     )
     ingest = Ingest(clock=clock, frame=frame, fleet=fleet, links=links, acks=acks, hooks=hooks,
@@ -191,7 +192,7 @@ async def test_no_plan_no_guidance() -> None:
     driver = MavsdkDriver()
     async with service("multirotor", driver) as h:
         await driver.start(h.ctx)
-        await _until(lambda: driver.stats().state == "waiting-plan", 20)
+        await _until(lambda: driver.stats().state == "need_plan", 20)
         await h.ctx.clock.sleep(4.0)
         assert driver.stats().setpoints_sent == 0 and h.relay_ap.mode.name == "HOLD"
 
@@ -206,20 +207,20 @@ async def test_operator_mode_change_pauses_guidance() -> None:
         await _until(lambda: driver.stats().state == "engaged", 20)
         p = h.relay_ap.p
 
-        def set_mode(name: str) -> None:  # what a GCS sends (the ingest calls operator_override for it)
+        def set_mode(name: str) -> None:  # what a GCS sends (the ingest calls operator_command for it)
             p1, p2, p3 = p.set_mode_params(p.mode(h.relay_ap.kind, name))
-            h.links.send(mav.MAVLink_command_long_message(RELAY, 1, mav.MAV_CMD_DO_SET_MODE, 0,
-                                                          p1, p2, p3, 0, 0, 0, 0), RELAY)
-            driver.operator_override()
+            msg = mav.MAVLink_command_long_message(RELAY, 1, mav.MAV_CMD_DO_SET_MODE, 0, p1, p2, p3, 0, 0, 0, 0)
+            h.links.send(msg, RELAY)
+            driver.operator_command(msg)
 
         set_mode("HOLD")
         await _until(lambda: h.relay_ap.mode.name == "HOLD", 10)
         await h.ctx.clock.sleep(1.0)
         sent = driver.stats().setpoints_sent
         await h.ctx.clock.sleep(8.0)  # longer than the grace: the operator changed the mode, so stay paused
-        assert driver.stats().setpoints_sent == sent and driver.stats().state == "operator"
+        assert driver.stats().setpoints_sent == sent and driver.stats().state == "paused"
         assert h.relay_ap.mode.name == "HOLD" and driver.stats().mode_requests == 1
-        set_mode("OFFBOARD")  # the operator hands back: guidance resumes
+        set_mode("OFFBOARD")  # the operator hands back: the companion primes the stream PX4 needs, resumes
         await _until(lambda: driver.stats().state == "engaged", 10)
         await h.ctx.clock.sleep(2.0)
         assert driver.stats().setpoints_sent > sent and h.relay_ap.mode.name == "OFFBOARD"

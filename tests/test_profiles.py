@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
+from companion.commands.options import add_profile_flags, add_run_flags, apply_flags
 from companion.errors import ParameterError, ProfileError
 from companion.profiles import apply_overrides, load_profile, parse_profile, profiles_dir
-from companion.service.options import add_profile_flags, add_run_flags, apply_flags
 
 SHIPPED = sorted(p.stem for p in profiles_dir().glob("*.yaml"))
 H = "name: x\norigin: {lat_deg: 45, lon_deg: 8}\n"

@@ -13,14 +13,13 @@ import pytest
 
 from companion.bench.relay import BenchSettings, RunSpec, Task, run_task
 from companion.cli import main
-from companion.core.frames import GeoPoint, LocalFrame
+from companion.core.frames import FastLocalFrame, GeoPoint, LocalFrame
 from companion.mavlink.codec import MavCodec
 from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.tlog import TlogWriter
+from companion.offline.profile import WALL_CLOCK_FIELDS, ProfileReplay, replay_profile
+from companion.offline.tlog import replay_tlog
 from companion.profiles import apply_overrides, load_profile, parse_profile
-from companion.service.replay import WALL_CLOCK_FIELDS, ProfileReplay, replay_profile
-from companion.service.replay_geo import FastLocalFrame
-from companion.service.replay_tlog import replay_tlog
 
 
 def _comparable(report: dict[str, Any]) -> str:

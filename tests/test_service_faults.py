@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from service_support import FakeVehicle, UdpPeer, free_udp_port, open_peer, wait_for
 
+from companion.commands.options import RunOptions
 from companion.mavlink.dialect import mavlink as mav
 from companion.profiles import parse_profile
-from companion.service.options import RunOptions
 from companion.service.service import Service
 from companion.service.tasking import TaskingSettings, TrackerTasking
 

@@ -13,18 +13,16 @@ from companion.mavlink.codec import MavCodec
 from companion.mavlink.dialect import mavlink as mav
 from companion.service.acks import CommandTracker, result_name
 from companion.service.bus import Bus, BusClosed, topic_matches
-from companion.service.fleet import Fleet, is_vehicle_heartbeat
-from companion.service.gcs import named_value, statustext
-from companion.service.guidance import (
+from companion.service.drivers.autopilots import choose_guidance, guided_mode, mode_matches
+from companion.service.drivers.guidance import (
     MASK_ALT_ONLY,
     MASK_POS_VEL,
     GuidanceEncoder,
     PlannedPath,
-    choose_guidance,
-    guided_mode,
-    mode_matches,
     target_on_path,
 )
+from companion.service.fleet import Fleet, is_vehicle_heartbeat
+from companion.service.gcs import named_value, statustext
 from companion.service.report import Recorder, Truth, estimator_error, score_truth
 from companion.service.timebase import VehicleTimebase
 

@@ -3,7 +3,7 @@ a relay position becomes a setpoint, and whether memory stays flat over a long a
 
 Throughput and latency: the real service (``Service``: udpin endpoint, codecs, router, fleet, timebase,
 estimator, planner every 2 s of vehicle time, relay driver) in this process, fed by a load generator in
-another process (:mod:`companion.service.loadgen`: a fleet's realistic telemetry mix, one message per
+another process (:mod:`companion.bench.loadgen`: a fleet's realistic telemetry mix, one message per
 datagram) at increasing speed-ups. Per step: messages received per wall second and per CPU second of the
 service process (the one-core figure; "CPU %" is the share of a core the service got: on a shared machine,
 loss with a low share means it was starved, not saturated), loss, plans made, and the latency from a relay
@@ -70,9 +70,9 @@ def _profile(n: int, algorithm: str) -> Any:
 async def _step(
     n: int, speedup: float, window_s: float, position_hz: float, algorithm: str, tlog: str | None = None
 ) -> dict[str, Any]:
+    from companion.bench.loadgen import per_vehicle_rate_hz, start_sender
+    from companion.commands.options import RunOptions
     from companion.mavlink.base import parse_endpoint  # noqa: F401  (import cost outside the window)
-    from companion.service.loadgen import per_vehicle_rate_hz, start_sender
-    from companion.service.options import RunOptions
     from companion.service.service import Service
 
     svc = Service(
@@ -148,8 +148,8 @@ def _rss_mb() -> float:
 
 
 async def _memory(duration_s: float, speedup: float) -> dict[str, Any]:
+    from companion.commands.options import RunOptions
     from companion.profiles import load_profile, resolve_profile_path
-    from companion.service.options import RunOptions
     from companion.service.service import Service
 
     svc = Service(

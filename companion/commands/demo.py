@@ -14,8 +14,8 @@ from pathlib import Path
 
 from rich.console import Console
 
+from companion.commands.options import add_profile_flags, options_from_args
 from companion.commands.run import setup_logging
-from companion.service.options import add_profile_flags, options_from_args
 from companion.service.report import report_table
 
 HELP = "the live demo: the service flies the demo profile's sim vehicles and reports (about a minute)"

@@ -9,9 +9,9 @@ import sys
 
 from rich.console import Console
 
+from companion.commands.options import add_profile_flags, apply_flags
 from companion.errors import ParameterError
 from companion.profiles import load_profile, resolve_profile_path
-from companion.service.options import add_profile_flags, apply_flags
 from companion.service.report import report_table
 
 HELP = "fly a mission profile offline through the service's engine, or replay a recorded tlog"
@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     profile = apply_flags(load_profile(args.profile), args)
     plots = not args.no_plots
     if args.tlog:
-        from companion.service.replay_tlog import replay_tlog
+        from companion.offline.tlog import replay_tlog
 
         report = replay_tlog(profile, args.tlog, speedup=speedup, duration_s=duration,
                              report_path=args.report, plots=plots)  # fmt: skip
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"companion: warning: {args.tlog}: the log ends inside a record (replayed up to it)",
                   file=sys.stderr)
     else:
-        from companion.service.replay import replay_profile
+        from companion.offline.profile import replay_profile
 
         report = replay_profile(profile, profile_path=str(resolve_profile_path(args.profile)), seed=args.seed,
                                 duration_s=duration, report_path=args.report, plots=plots)  # fmt: skip

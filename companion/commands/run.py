@@ -9,7 +9,7 @@ import sys
 
 from rich.console import Console
 
-from companion.service.options import add_profile_flags, add_run_flags, options_from_args
+from companion.commands.options import add_profile_flags, add_run_flags, options_from_args
 from companion.service.report import report_table
 
 HELP = "run the companion service: MAVLink in, estimator and planner, guidance to the relay"

@@ -24,15 +24,13 @@ import math
 import time
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from companion.core.estimator import EstimatorBank, EstimatorConfig, UpdateResult
-from companion.core.kinematics import ControlSet, wrap_angle
+from companion.core.kinematics import wrap_angle
 from companion.core.link import DEFAULT_UNCERTAINTY_K_S, uncertainty_radius_m
 from companion.core.planner import (
-    LookaheadSettings,
     Planner,
     PlannerConfig,
     RelayState,
@@ -41,9 +39,6 @@ from companion.core.planner import (
 )
 from companion.core.planner.base import FloatArray
 from companion.errors import ParameterError
-
-if TYPE_CHECKING:
-    from companion.profiles import Profile
 
 
 @dataclass(frozen=True)
@@ -63,27 +58,6 @@ class EngineConfig:
         if not (math.isfinite(self.uncertainty_k_s) and self.uncertainty_k_s >= 0):
             raise ParameterError("uncertainty_k_s",
                                  f"must be finite and >= 0 s, got {self.uncertainty_k_s!r}")
-
-    @classmethod
-    def from_profile(cls, profile: Profile) -> EngineConfig:
-        """From a mission profile's ``radio``, ``planner`` and ``estimator`` sections."""
-        p = profile.planner
-        controls = ControlSet.from_degrees(p.speeds_mps, p.heading_changes_deg, p.step_s)
-        planner = PlannerConfig(
-            range_m=profile.radio.range_km * 1000.0,
-            mode=profile.radio.mode,
-            horizon_steps=p.horizon_steps,
-            control_set=controls,
-            lookahead=LookaheadSettings(lookahead_s=max(p.lookahead_s, p.step_s)),
-        )
-        return cls(
-            planner=planner,
-            algorithm=p.algorithm,
-            estimator=EstimatorConfig.from_profile(profile.estimator),
-            update_period_s=profile.estimator.update_period_s,
-            uncertainty_k_s=profile.estimator.uncertainty_k_s,
-        )
-
 
 @dataclass(frozen=True)
 class RelayPlan:

@@ -125,15 +125,6 @@ class EstimatorConfig:
         if self.reinit_after < 1:
             raise ParameterError("reinit_after", f"must be >= 1, got {self.reinit_after}")
 
-    @classmethod
-    def from_profile(cls, est: object, **overrides: object) -> EstimatorConfig:
-        """From a :class:`companion.profiles.Estimator` (fields of the same names)."""
-        names = ("sigma_acc_mps2", "sigma_gps_m", "sigma_vel_mps", "noise_scale", "gate_sigma",
-                 "process_noise")
-        kw: dict[str, object] = {n: getattr(est, n) for n in names if hasattr(est, n)}
-        kw.update(overrides)
-        return cls(**kw)  # type: ignore[arg-type]
-
     @property
     def acc_var(self) -> float:
         """``sigma_acc_hat^2`` in (m/s^2)^2 (dwna) or m^2/s^3 (cwna)."""

@@ -127,31 +127,6 @@ class TargetTasker:
         self.geometry = Geometry(self.grid, cfg.r_cov_m, cfg.r_com_m)
         self._diag_m = math.hypot(self.grid.width_m, self.grid.length_m)
 
-    @classmethod
-    def from_profile(cls, profile: Any) -> TargetTasker:
-        """The tasker of a mission profile: its ``ilp`` section, the slowest tracker's cruise speed."""
-        ilp = profile.ilp
-        if ilp.formulation != "compact":
-            raise ParameterError("ilp.formulation", "target tasking uses the compact formulation only")
-        speeds = [float(v.cruise_speed_mps) for v in profile.vehicles if v.role == "tracker"]
-        w, length, g = ilp.width_km * 1e3, ilp.length_km * 1e3, ilp.drone_grid_km * 1e3
-        exact = all(abs(side / g - round(side / g)) < 1e-9 for side in (w, length))
-        return cls(
-            TaskerConfig(
-                width_m=w,
-                length_m=length,
-                drone_grid_m=g,
-                cover_grid_m=ilp.cover_grid_km * 1e3,
-                drone_fit="exact" if exact else "centred",
-                r_cov_m=ilp.r_cov_km * 1e3,
-                r_com_m=ilp.r_com_km * 1e3,
-                hops=ilp.hops,
-                period_s=ilp.update_period_s,
-                tracker_speed_mps=min(speeds) if speeds else 70.0 * KMH,
-                solver=SolverOptions(ilp.solver, ilp.time_limit_s),
-            )
-        )
-
     # --- input ------------------------------------------------------------------------------------------
     def _targets(
         self, target_positions_m: ArrayLike, target_weights: ArrayLike | None

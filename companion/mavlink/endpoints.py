@@ -11,6 +11,7 @@ injection wrapper). Every failure to open is an :class:`~companion.errors.Endpoi
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from companion.errors import EndpointError
@@ -50,25 +51,32 @@ __all__ = [
 ]
 
 
+def _serial(spec: EndpointSpec, **options: Any) -> Endpoint:
+    from companion.mavlink.serial_port import SerialEndpoint  # imports pyserial only when needed
+
+    return SerialEndpoint(spec, **options)
+
+
+#: The transports by URL kind: a new transport is one entry (its URL grammar lives in base.parse_endpoint).
+TRANSPORTS: dict[str, Callable[..., Endpoint]] = {
+    "udpin": UdpInEndpoint,
+    "udpout": UdpOutEndpoint,
+    "tcp": TcpClientEndpoint,
+    "tcpin": TcpServerEndpoint,
+    "serial": _serial,
+}
+
+
 def create_endpoint(url_or_spec: str | EndpointSpec, **options: Any) -> Endpoint:
     """Construct (not start) the endpoint for a URL; ``options`` go to its constructor."""
     spec = parse_endpoint(url_or_spec) if isinstance(url_or_spec, str) else url_or_spec
+    factory = TRANSPORTS.get(spec.kind)
+    if factory is None:
+        raise EndpointError(f"{spec.url}: memory endpoints are created in pairs with MemoryEndpoint.pair()")
     try:
-        if spec.kind == "udpin":
-            return UdpInEndpoint(spec, **options)
-        if spec.kind == "udpout":
-            return UdpOutEndpoint(spec, **options)
-        if spec.kind == "tcp":
-            return TcpClientEndpoint(spec, **options)
-        if spec.kind == "tcpin":
-            return TcpServerEndpoint(spec, **options)
-        if spec.kind == "serial":
-            from companion.mavlink.serial_port import SerialEndpoint  # imports pyserial only when needed
-
-            return SerialEndpoint(spec, **options)
+        return factory(spec, **options)
     except TypeError as exc:  # an option this transport does not take
         raise EndpointError(f"{spec.url}: bad endpoint option: {exc}") from exc
-    raise EndpointError(f"{spec.url}: memory endpoints are created in pairs with MemoryEndpoint.pair()")
 
 
 async def open_endpoint(url_or_spec: str | EndpointSpec | Endpoint, sink: Sink, **options: Any) -> Endpoint:

@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 from companion.mavlink.dialect import mavlink as mav
-from companion.service.guidance import Family, VehicleClass, family, vehicle_class
+from companion.service.drivers.autopilots import Family, VehicleClass, family, mode_name, vehicle_class
 from companion.service.timebase import VehicleTimebase
 
 _NOT_VEHICLES = {
@@ -36,24 +36,6 @@ _NOT_VEHICLES = {
     mav.MAV_TYPE_SERVO,
     mav.MAV_TYPE_LOG,
 }
-
-
-# ArduPilot mode numbers -> names (the modes a companion meets; others print as numbers). Not imported from
-# pymavlink.mavutil: that import costs ~0.4 s and would stall the loop at the first HEARTBEAT.
-_AP_PLANE = {
-    0: "MANUAL", 1: "CIRCLE", 2: "STABILIZE", 3: "TRAINING", 4: "ACRO", 5: "FBWA", 6: "FBWB", 7: "CRUISE",
-    8: "AUTOTUNE", 10: "AUTO", 11: "RTL", 12: "LOITER", 13: "TAKEOFF", 14: "AVOID_ADSB", 15: "GUIDED",
-    16: "INITIALISING", 17: "QSTABILIZE", 18: "QHOVER", 19: "QLOITER", 20: "QLAND", 21: "QRTL",
-}  # fmt: skip
-_AP_COPTER = {
-    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 7: "CIRCLE",
-    9: "LAND", 16: "POSHOLD", 17: "BRAKE", 20: "GUIDED_NOGPS", 21: "SMART_RTL",
-}  # fmt: skip
-_AP_ROVER = {
-    0: "MANUAL", 1: "ACRO", 3: "STEERING", 4: "HOLD", 5: "LOITER", 10: "AUTO", 11: "RTL", 12: "SMART_RTL",
-    15: "GUIDED", 16: "INITIALISING",
-}  # fmt: skip
-_PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
 
 
 def is_vehicle_heartbeat(mav_type: int, autopilot: int) -> bool:
@@ -117,19 +99,10 @@ class FleetVehicle:
         return math.isfinite(self.discovered_s)
 
     def mode_name(self) -> str:
-        """A short mode label: ArduPilot/PX4 custom mode decoded by pymavlink's tables when known."""
+        """A short mode label: the family's name for the custom mode, or its number."""
         if not self.discovered:
             return "-"
-        if self.family == "px4":
-            main = (self.custom_mode >> 16) & 0xFF
-            return _PX4_MAIN.get(main, str(self.custom_mode))
-        if self.family == "ardupilot":
-            table = {"fixed_wing": _AP_PLANE, "multirotor": _AP_COPTER, "ground": _AP_ROVER}.get(
-                self.vehicle_class
-            )
-            if table is not None and self.custom_mode in table:
-                return table[self.custom_mode]
-        return str(self.custom_mode)
+        return mode_name(self.family, self.vehicle_class, self.custom_mode)
 
 
 @dataclass(frozen=True, slots=True)

@@ -32,7 +32,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from companion.clock import Clock
-from companion.core.frames import LocalFrame
+from companion.core.frames import FastLocalFrame, LocalFrame
 from companion.mavlink.base import Address, Endpoint
 from companion.mavlink.codec import CodecStats, PeerCodecs
 from companion.mavlink.dialect import MAVLinkMessage
@@ -40,9 +40,9 @@ from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.tlog import TlogWriter
 from companion.mavlink.units import lat_lon_from_e7
 from companion.service.acks import CommandTracker
+from companion.service.drivers.operator import OPERATOR_MESSAGE_IDS
 from companion.service.fleet import Fix, Fleet, FleetEvent, FleetVehicle, is_vehicle_heartbeat
 from companion.service.links import Links
-from companion.service.replay_geo import FastLocalFrame
 
 log = logging.getLogger("companion.service")
 
@@ -55,16 +55,6 @@ _VFR = mav.MAVLINK_MSG_ID_VFR_HUD
 # stamps watched besides GLOBAL_POSITION_INT (reboots, time going backwards); not ATTITUDE: at 10 Hz it is
 # 40 % of an autopilot's stream and adds nothing to what SYSTEM_TIME and positions tell
 _STAMPED = {mav.MAVLINK_MSG_ID_SYSTEM_TIME}
-_OPERATOR = {mav.MAVLINK_MSG_ID_SET_MODE, mav.MAVLINK_MSG_ID_COMMAND_LONG, mav.MAVLINK_MSG_ID_COMMAND_INT}
-_MODE_COMMANDS = {
-    mav.MAV_CMD_DO_SET_MODE,
-    mav.MAV_CMD_NAV_RETURN_TO_LAUNCH,
-    mav.MAV_CMD_NAV_LAND,
-    mav.MAV_CMD_NAV_LOITER_UNLIM,
-    mav.MAV_CMD_MISSION_START,
-    mav.MAV_CMD_DO_REPOSITION,
-    mav.MAV_CMD_COMPONENT_ARM_DISARM,
-}
 _DATAGRAM_KINDS = frozenset({"udpin", "udpout", "memory"})
 _LOG_EVERY_S = 5.0  # wall seconds between log lines of one kind
 
@@ -199,9 +189,7 @@ class Ingest:
         if self._for_companion(msg):
             return  # addressed to us: nothing the companion answers yet besides HEARTBEAT
         self.links.forward_from_observer(msg, endpoint, peer)
-        mid = msg.get_msgId()
-        operator = mid == mav.MAVLINK_MSG_ID_SET_MODE or int(getattr(msg, "command", -1)) in _MODE_COMMANDS
-        if kind == "gcs" and mid in _OPERATOR and operator:
+        if kind == "gcs" and msg.get_msgId() in OPERATOR_MESSAGE_IDS:  # the relay driver says what it means
             self.hooks.on_operator(int(getattr(msg, "target_system", 0)), msg)
 
     # --- dispatch ---------------------------------------------------------------------------------------

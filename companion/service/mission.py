@@ -26,8 +26,8 @@ from companion.core.estimator import UpdateResult
 from companion.core.frames import LocalFrame, heading_to_yaw_enu
 from companion.core.planner import RelayState
 from companion.core.planner.scoring import connected_series
+from companion.service.drivers.guidance import PlannedPath
 from companion.service.fleet import Fix, Fleet
-from companion.service.guidance import PlannedPath
 
 PLAN_TOLERANCE = 0.1  # a plan may start this fraction of a step early (to use the fix just in)
 

@@ -35,8 +35,9 @@ from collections.abc import Coroutine
 from typing import Any
 
 from companion.clock import ScaledClock
-from companion.core.engine import EngineConfig, RelayEngine
-from companion.core.frames import GeoPoint, LocalFrame
+from companion.commands.options import RunOptions
+from companion.core.engine import RelayEngine
+from companion.core.frames import FastLocalFrame, GeoPoint, LocalFrame
 from companion.errors import EndpointError
 from companion.mavlink.base import Endpoint
 from companion.mavlink.codec import MavCodec
@@ -47,17 +48,17 @@ from companion.mavlink.router import Router
 from companion.mavlink.tlog import TlogWriter
 from companion.service.acks import CommandTracker
 from companion.service.bus import Bus
+from companion.service.drivers import make_driver
+from companion.service.drivers.base import DriverContext, RelayDriver
 from companion.service.fleet import Fix, Fleet, FleetEvent, FleetVehicle
 from companion.service.gcs import Announcer, severity_name
 from companion.service.ingest import Ingest, IngestHooks
 from companion.service.links import Links
 from companion.service.mission import Mission, NetworkState
-from companion.service.options import RunOptions
-from companion.service.relay_driver import DriverContext, DriverSettings, RelayDriver, make_driver
-from companion.service.replay_geo import FastLocalFrame
 from companion.service.report import Recorder
 from companion.service.telemetry import estimate_payloads, network_payload, vehicle_state_payload
 from companion.service.timebase import VehicleTimebase
+from companion.settings import driver_settings, engine_config, radio_range_m
 
 log = logging.getLogger("companion.service")
 
@@ -108,13 +109,13 @@ class Service:
         self.announcer = Announcer(
             self.links.to_observers, self.boot_ms, self._publish_event, heartbeat_send=self.links.broadcast
         )
-        self.engine = RelayEngine(EngineConfig.from_profile(p))
+        self.engine = RelayEngine(engine_config(p))
         self.mission = Mission(
             self.engine,
             self.frame,
             self.fleet,
             relay_sysid=self.relay_sysid,
-            range_m=p.radio.range_km * 1000.0,
+            range_m=radio_range_m(p),
             mode=p.radio.mode,
             altitude_m=p.planner.altitude_m,
         )
@@ -229,7 +230,15 @@ class Service:
     def _on_operator(self, target: int, msg: MAVLinkMessage) -> None:
         self.counts["operator_commands"] += 1
         if self.relay_sysid is not None and target in (0, self.relay_sysid):
-            self.driver.operator_override()
+            self.driver.operator_command(msg)
+
+    def operator_request(self, action: str, source: str) -> tuple[bool, str]:
+        """The operator hook: ``pause`` or ``resume`` the companion's guidance of the relay (from a MAVLink
+        command, the web page or an API); (accepted, what happened). See companion.core.engagement."""
+        self.counts[f"operator_{action}"] += 1
+        if self.relay_sysid is None:
+            return False, "no relay in this profile"
+        return self.driver.operator_request(action, source)
 
     def _on_statustext(self, sysid: int, text: str, severity: int) -> None:
         log.info("system %d says [%s] %s", sysid, severity_name(severity), text)
@@ -343,22 +352,7 @@ class Service:
 
     # --- run --------------------------------------------------------------------------------------------
     def _driver_context(self) -> DriverContext:
-        rd = self.profile.relay_driver
-        relay = self.profile.relay
-        override = relay.guidance if relay is not None and relay.guidance != "auto" else rd.guidance
-        settings = DriverSettings(
-            kind=rd.kind,
-            guidance=override,
-            stream_hz=rd.stream_hz,
-            max_hz=rd.max_hz,
-            carrot_s=rd.carrot_s,
-            ack_timeout_s=rd.ack_timeout_s,
-            mode_retries=rd.mode_retries,
-            retry_interval_s=rd.retry_interval_s,
-            prime_s=rd.prime_s,
-            reengage=rd.reengage,
-            altitude_m=self.profile.planner.altitude_m,
-        )
+        settings = driver_settings(self.profile)
         assert self.relay_sysid is not None
         return DriverContext(
             clock=self.clock,

@@ -37,8 +37,8 @@ from companion.errors import CompanionError, ParameterError
 from companion.mavlink.dialect import mavlink as mav
 from companion.service.acks import CommandTracker, mission_result_name, result_name
 from companion.service.bus import Bus
+from companion.service.drivers.guidance import GuidanceEncoder, Target
 from companion.service.fleet import Fleet
-from companion.service.guidance import GuidanceEncoder, Target
 
 log = logging.getLogger("companion.service")
 
@@ -50,9 +50,10 @@ class Tasker(Protocol):
 def make_tasker(profile: Any) -> Tasker:
     """The ILP tasker for a profile: :class:`companion.ilp.tracking.TargetTasker` (the one the bench uses)
     from the ``ilp`` section, with the reach rule at the slowest tracker's cruise speed."""
-    from companion.ilp.tracking import TargetTasker
+    from companion.settings import tasker
 
-    return TargetTasker.from_profile(profile)
+    made: Tasker = tasker(profile)
+    return made
 
 
 def count_solve(counts: Counter[str], assignment: Any) -> None:

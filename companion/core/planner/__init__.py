@@ -1,7 +1,7 @@
 """Relay planners: the thesis's receding-horizon planners (4.28), its centre-of-mass baseline, and
 ``lookahead``, a two-level planner that looks minutes ahead.
 
-``make_planner(name, config)`` builds one by name (those of :data:`companion.profiles.PLANNER_ALGORITHMS`).
+``make_planner(name, config)`` builds one by name (:data:`PLANNERS`; profile validation takes its choices).
 Every planner has ``plan(view: TrackerView, relay: RelayState) -> Decision``; the lookahead keeps state
 between calls (its strategic value function), so use one planner object per relay and mission.
 """

@@ -18,12 +18,11 @@ import socket
 import time
 from typing import Any
 
-from companion.core.frames import GeoPoint
+from companion.core.frames import FastLocalFrame, GeoPoint
 from companion.mavlink.codec import MavCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.units import deg_to_e7
-from companion.service.replay_geo import FastLocalFrame
 
 RATES_HZ = {
     "HEARTBEAT": 1.0,

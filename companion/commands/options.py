@@ -29,7 +29,8 @@ import yaml
 
 from companion.errors import ParameterError, ProfileError
 from companion.mavlink.base import Endpoint
-from companion.profiles import PLANNER_ALGORITHMS, Profile, apply_overrides, load_profile
+from companion.profiles import Profile, apply_overrides, load_profile, planner_algorithms
+from companion.service.drivers import driver_names
 
 
 @dataclass
@@ -61,7 +62,7 @@ def add_profile_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--relay", metavar="SYSID", type=int, help="system id of the relay")
     p.add_argument("--range-km", metavar="R", type=float, help="radio range (km)")
     p.add_argument("--mode", choices=("single", "multi"), help="single- or multi-hop network")
-    p.add_argument("--algorithm", metavar="NAME", help=f"planner: {', '.join(PLANNER_ALGORITHMS)}")
+    p.add_argument("--algorithm", metavar="NAME", help=f"planner: {', '.join(planner_algorithms())}")
     p.add_argument("--origin", metavar="LAT,LON", help="geodetic origin of the local frame (degrees)")
     p.add_argument("--seed", type=int, help="seed of the sim vehicles' noise and motion")
     p.add_argument(
@@ -90,7 +91,7 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--mqtt", metavar="URL", help="MQTT broker, e.g. mqtt://127.0.0.1:1883")
     p.add_argument("--tlog", metavar="FILE", help="write every MAVLink message in and out to FILE.tlog")
-    p.add_argument("--relay-driver", choices=("pymavlink", "mavsdk"), help="how the relay is commanded")
+    p.add_argument("--relay-driver", choices=driver_names(), help="how the relay is commanded")
     p.add_argument("--speedup", metavar="K", type=float, help="vehicle time runs K times the wall clock")
     p.add_argument("--duration", metavar="S", type=float, help="stop after S seconds of vehicle time")
     p.add_argument("--sim", action="store_true", help="also fly the profile's sim vehicles (same process)")

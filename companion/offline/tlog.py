@@ -4,7 +4,7 @@ Every record of the log (:func:`companion.mavlink.tlog.read_tlog`) that a vehicl
 live service's receive path (:class:`~companion.service.ingest.Ingest`: timebase, fleet discovery, position
 validation, stale/reboot handling) on a replay clock, into the service's flight logic
 (:class:`~companion.service.mission.Mission`: estimator, planning on the ``planner.step_s`` grid) and a
-*dry* relay driver (:class:`~companion.service.replay_relay.ReplayRelayDriver` with ``send=None``) that
+*dry* relay driver (:class:`~companion.service.drivers.replay.ReplayRelayDriver` with ``send=None``) that
 counts the guidance it would have sent. What the companion itself sent (its own system id with component
 191, or 192 for its MAVSDK bridge) is not fed back; it is counted as ``recorded`` and its guidance targets
 are compared with the replayed ones (``guidance_agreement``: distance between the recorded target and the
@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.core.frames import GeoPoint
+from companion.core.frames import FastLocalFrame, GeoPoint
 from companion.errors import InputError
 from companion.mavlink.codec import MavCodec
 from companion.mavlink.dialect import MAVLinkMessage
@@ -45,15 +45,15 @@ from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.memory import MemoryEndpoint
 from companion.mavlink.router import Router
 from companion.mavlink.tlog import TlogReadStats, read_tlog
+from companion.offline.profile import finish, make_mission, record, run_settings
 from companion.profiles import Profile
 from companion.service.acks import CommandTracker
+from companion.service.drivers.replay import ReplayRelayDriver
 from companion.service.fleet import Fix, FleetEvent, FleetVehicle
 from companion.service.ingest import Ingest, IngestHooks
 from companion.service.links import Links
-from companion.service.replay import driver_settings, finish, make_mission, record, run_settings
-from companion.service.replay_geo import FastLocalFrame
-from companion.service.replay_relay import ReplayRelayDriver
 from companion.service.report import Recorder, Truth, build_report, score_truth
+from companion.settings import driver_settings
 
 _GPI = mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 _SYSTIME = mav.MAVLINK_MSG_ID_SYSTEM_TIME

@@ -41,7 +41,6 @@ import contextlib
 import logging
 import math
 import socket
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -52,18 +51,21 @@ from mavsdk.plugins.action import Action
 from mavsdk.plugins.offboard import Offboard, OffboardResult, PositionGlobalYaw
 from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
+from companion.core.engagement import ModeAnswer
 from companion.errors import EndpointError
 from companion.mavlink.base import Address, EndpointSpec, EndpointStats, Sink, SinkGuard
 from companion.mavlink.dialect import mavlink as mav
-from companion.service.guidance import PlannedPath, Target, target_on_path
-from companion.service.relay_driver import DriverContext, DriverStats
+from companion.service.drivers.autopilots import rules
+from companion.service.drivers.base import DriverContext
+from companion.service.drivers.engage import SPEED_CHANGE_MPS, SPEED_REFRESH_S
+from companion.service.drivers.guidance import Target, target_on_path
+from companion.service.drivers.pymavlink import PymavlinkDriver
 
 log = logging.getLogger("companion.mavsdk")
 _LEVELS = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO, LogLevel.WARN: logging.WARNING,
            LogLevel.ERROR: logging.ERROR}  # fmt: skip
 MAVSDK_COMPONENT_ID = 192  # MAV_COMP_ID_ONBOARD_COMPUTER2 (the service itself is 191)
 BRIDGE_PEER = "mavsdk"
-OPERATOR_GRACE_S = 5.0  # vehicle s: an operator's mode command that never changed the mode is over
 
 
 def route_mavsdk_logs() -> None:
@@ -155,16 +157,20 @@ class MavsdkOptions:
     stop_timeout_wall_s: float = 1.0
 
 
-class MavsdkDriver:
-    """The :class:`~companion.service.relay_driver.RelayDriver` protocol through MAVSDK (module docstring)."""
+class MavsdkDriver(PymavlinkDriver):
+    """The engagement machine through MAVSDK's offboard API (module docstring).
+
+    Who flies the relay is decided by the same machine as the pymavlink driver's; only a mode request
+    (``Offboard.start``, arming first if needed) and the guidance (``set_position_global``) go through
+    MAVSDK. An autopilot that MAVSDK's offboard cannot steer (ArduPilot: ArduPlane ignores setpoint
+    positions) falls back, with a warning, to the pymavlink driver's guidance for its family.
+    """
 
     name = "mavsdk"
 
     def __init__(self, options: MavsdkOptions | None = None) -> None:
+        super().__init__()
         self.options = options or MavsdkOptions()
-        self._ctx: DriverContext | None = None
-        self._stats = DriverStats()
-        self._path: PlannedPath | None = None
         self._sdk: Mavsdk | None = None
         self._bridge: Any = None
         self._offboard: Offboard | None = None
@@ -172,20 +178,15 @@ class MavsdkDriver:
         self._telemetry: Telemetry | None = None
         self._flight_mode = FlightMode.UNKNOWN
         self._armed: bool | None = None
-        self._engaged = False
-        self._streaming = False
-        self._operator = False
-        self._operator_since_s = -math.inf
-        self._operator_saw_other = False
-        self._stopped = asyncio.Event()
-        self._last_sent_s = -math.inf
+        self._offboard_started = False
+        self.fallback: bool | None = None  # None until the relay's family is known
         self._last_speed: float | None = None
         self._last_speed_s = -math.inf
         self.counts: dict[str, int] = {"setpoint_errors": 0, "arm_requests": 0, "arm_failures": 0}
 
     # --- RelayDriver ------------------------------------------------------------------------------------
     async def start(self, ctx: DriverContext) -> None:
-        self._ctx = ctx
+        await super().start(ctx)
         route_mavsdk_logs()
         o = self.options
         sysid = o.system_id if o.system_id is not None else ctx.relay_sysid
@@ -205,43 +206,18 @@ class MavsdkDriver:
             if isinstance(exc, OSError):  # MAVSDK's ConnectionError: the bridge could not be opened
                 raise EndpointError(f"MAVSDK {o.bridge} bridge: {exc}") from exc
             raise
-        self._stats.guidance = "setpoint"
-        self._stats.mode = "OFFBOARD"
-        ctx.spawn(self._engage_loop(), "relay-mavsdk-engage")
-        ctx.spawn(self._stream_loop(), "relay-mavsdk-stream")
-
-    def update_plan(self, path: PlannedPath, t_s: float) -> None:
-        self._path = path
-
-    def on_relay_fix(self, t_s: float, t_in_perf: float | None = None) -> None:
-        ctx = self._ctx
-        if ctx is None or t_s - self._last_sent_s < 1.0 / ctx.settings.max_hz:
-            return
-        if self._send_setpoint(t_s) and t_in_perf is not None:
-            self._stats.latencies_s.append(time.perf_counter() - t_in_perf)
-
-    def operator_override(self) -> None:
-        """A GCS commanded the relay's mode: stop guiding until the relay is back in OFFBOARD *after* having
-        left it (or until ``OPERATOR_GRACE_S`` passed and it never left: the command was refused)."""
-        if not self._operator:
-            self._operator = True
-            self._operator_saw_other = False
-            if self._ctx is not None:
-                self._operator_since_s = self._ctx.clock.now_s()
-                self._ctx.event(
-                    "Relay: operator changed mode, MAVSDK guidance paused", mav.MAV_SEVERITY_NOTICE
-                )
+        ctx.spawn(self._discover(ctx), "relay-mavsdk-discover")
 
     async def stop(self) -> None:
         if self._stopped.is_set():
             return
-        self._stopped.set()
+        ours = self.machine.state == "engaged" and not self.fallback  # not paused: the relay is still ours
+        await super().stop()
         off = self._offboard
-        if off is not None and self._engaged:
+        if off is not None and self._offboard_started and ours:
+            # still ours: leave OFFBOARD the MAVSDK way (PX4 HOLD); never over an operator's mode
             res = await self._call_async(off.stop_async, self.options.stop_timeout_wall_s)
             self._stats.acks[f"stop:{getattr(res, 'name', res)}"] += 1
-        self._engaged = self._streaming = False
-        self._stats.state = "stopped"
         sdk, self._sdk = self._sdk, None
         self._offboard = self._action = self._telemetry = None
         if isinstance(self._bridge, MavsdkBridge):
@@ -249,8 +225,35 @@ class MavsdkDriver:
         if sdk is not None:
             sdk.destroy()  # stops MAVSDK's own 20 Hz setpoint stream and its threads
 
-    def stats(self) -> DriverStats:
-        return self._stats
+    # --- the family decides: MAVSDK offboard, or the fallback ---------------------------------------------
+    def sync(self, now_s: float) -> None:
+        if self.fallback is None and self._ctx is not None:
+            relay = self._relay()
+            if relay is not None and relay.discovered:
+                self.fallback = "mavsdk" not in rules(relay.family).steered_by
+                if self.fallback:
+                    self._ctx.event(
+                        f"Relay {self.relay_sysid}: MAVSDK offboard cannot steer {relay.family} "
+                        f"{relay.vehicle_class} (it ignores setpoint positions); guidance falls back to "
+                        "the pymavlink driver's",
+                        mav.MAV_SEVERITY_WARNING,
+                    )
+                    self._stats.guidance = "fallback"
+        super().sync(now_s)
+
+    def _request_mode(self, now_s: float) -> None:
+        if self.fallback or self._ctx is None:
+            super()._request_mode(now_s)
+            return
+        self._ctx.spawn(self._start_offboard(self._ctx), "relay-mavsdk-start")
+
+    def send_guidance(self, now_s: float) -> bool:
+        if self.fallback:
+            return super().send_guidance(now_s)
+        self.sync(now_s)
+        if not self.machine.streaming or self.path is None:
+            return False
+        return self._send_setpoint(now_s)
 
     # --- MAVSDK helpers -----------------------------------------------------------------------------------
     async def _call_async(self, fn: Callable[..., None], timeout_wall_s: float, *args: Any) -> Any:
@@ -278,16 +281,14 @@ class MavsdkDriver:
     def _on_armed(self, armed: bool) -> None:
         self._armed = bool(armed)
 
-    async def _discover(self, ctx: DriverContext) -> bool:
-        """Wait for the relay's system in MAVSDK, then create the plugins. False when stopped first."""
-        self._stats.state = "waiting"
-        while not self._stopped.is_set() and self._sdk is not None:
+    async def _discover(self, ctx: DriverContext) -> None:
+        """Wait for the relay's system in MAVSDK, then create the plugins (not for a fallback relay)."""
+        while not self._stopped.is_set() and self._sdk is not None and not self.fallback:
             relay = [s for s in self._sdk.get_systems() if s.get_system_id() == ctx.relay_sysid]
             if relay and relay[0].has_autopilot():
                 self._bind(ctx, relay[0])
-                return True
+                return
             await asyncio.sleep(0.1)  # MAVSDK discovers on wall time
-        return False
 
     def _bind(self, ctx: DriverContext, system: Any) -> None:
         hop = asyncio.get_running_loop().call_soon_threadsafe  # telemetry callbacks run on MAVSDK's thread
@@ -304,7 +305,7 @@ class MavsdkDriver:
 
     # --- streaming --------------------------------------------------------------------------------------
     def _target(self, now_s: float) -> Target | None:
-        ctx, path = self._ctx, self._path
+        ctx, path = self._ctx, self.path
         if ctx is None or path is None:
             return None
         relay = ctx.fleet.get(ctx.relay_sysid)
@@ -315,10 +316,8 @@ class MavsdkDriver:
 
     def _send_setpoint(self, now_s: float) -> bool:
         ctx, off = self._ctx, self._offboard
-        if ctx is None or off is None or not self._streaming or self._operator:
-            return False
         t = self._target(now_s)
-        if t is None:
+        if ctx is None or off is None or t is None:
             return False
         lat, lon, _ = ctx.frame.to_geodetic(t.x_m, t.y_m, 0.0)
         yaw_deg = math.degrees(math.atan2(t.vx_mps, t.vy_mps)) % 360.0 if t.speed_mps > 0.1 else 0.0
@@ -331,88 +330,20 @@ class MavsdkDriver:
             why = getattr(getattr(exc, "result", None), "name", type(exc).__name__)
             self._stats.acks[f"setpoint:{why}"] += 1
             return False
-        self._last_sent_s = now_s
+        self.stream.last_sent_s = now_s
         self._stats.setpoints_sent += 1
         relay = ctx.fleet.get(ctx.relay_sysid)
         if relay is not None and relay.vehicle_class == "fixed_wing" and self._action is not None:
             speed = t.speed_mps
             last = self._last_speed
-            if last is None or abs(speed - last) > 0.05 or now_s - self._last_speed_s > 10.0:
+            stale = now_s - self._last_speed_s > SPEED_REFRESH_S
+            if last is None or abs(speed - last) > SPEED_CHANGE_MPS or stale:
                 self._action.set_current_speed_async(speed, lambda _r, _u: None)
                 self._stats.speed_commands += 1
                 self._last_speed, self._last_speed_s = speed, now_s
         return True
 
-    async def _stream_loop(self) -> None:
-        ctx = self._ctx
-        assert ctx is not None
-        period = 1.0 / ctx.settings.stream_hz
-        while not self._stopped.is_set():
-            now = ctx.clock.now_s()
-            due = self._last_sent_s + period
-            if now >= due - 1e-9:
-                self._send_setpoint(now)
-                due = now + period
-            await ctx.clock.sleep_until(min(due, now + period))
-
-    # --- engagement -------------------------------------------------------------------------------------
-    def _in_offboard(self) -> bool:
-        return bool(self._flight_mode == FlightMode.OFFBOARD)
-
-    def _operator_expired(self, ctx: DriverContext) -> bool:
-        return ctx.clock.now_s() - self._operator_since_s > OPERATOR_GRACE_S
-
-    async def _engage_loop(self) -> None:
-        ctx = self._ctx
-        assert ctx is not None
-        s = ctx.settings
-        if not await self._discover(ctx):
-            return
-        backoff = 1.0
-        while not self._stopped.is_set():
-            if self._operator:
-                self._stats.state = "operator"
-                if not self._in_offboard():
-                    self._operator_saw_other = True
-                    self._engaged = False
-                elif self._operator_saw_other or self._operator_expired(ctx):
-                    self._operator = False
-                    self._set_engaged(True, "back in OFFBOARD after operator")
-                await ctx.clock.sleep(0.5)
-                continue
-            if self._engaged:
-                if not self._in_offboard() and self._flight_mode != FlightMode.UNKNOWN:
-                    self._stats.mode_lost += 1
-                    self._set_engaged(False, "")
-                    ctx.event(
-                        f"Relay {ctx.relay_sysid} left OFFBOARD ({self._flight_mode.name})",
-                        mav.MAV_SEVERITY_WARNING,
-                    )
-                    if not s.reengage:
-                        self._operator = True
-                    continue
-                await ctx.clock.sleep(0.5)
-                continue
-            if self._path is None:
-                self._stats.state = "waiting-plan"
-                await ctx.clock.sleep(0.5)
-                continue
-            if self._armed is False and self.options.arm and not await self._arm(ctx):
-                await ctx.clock.sleep(s.retry_interval_s * backoff)
-                backoff = min(backoff * 2.0, 8.0)
-                continue
-            if not self._streaming:
-                self._stats.state = "priming"
-                self._streaming = True
-                self._send_setpoint(ctx.clock.now_s())
-                await ctx.clock.sleep(s.prime_s)
-                continue
-            if await self._start_offboard(ctx):
-                backoff = 1.0
-                continue
-            await ctx.clock.sleep(s.retry_interval_s * backoff)
-            backoff = min(backoff * 2.0, 8.0)
-
+    # --- a mode request the MAVSDK way ------------------------------------------------------------------
     async def _arm(self, ctx: DriverContext) -> bool:
         assert self._action is not None
         self.counts["arm_requests"] += 1
@@ -426,30 +357,19 @@ class MavsdkDriver:
         ctx.event(f"Relay {ctx.relay_sysid}: MAVSDK arm {name}", mav.MAV_SEVERITY_WARNING)
         return False
 
-    async def _start_offboard(self, ctx: DriverContext) -> bool:
-        assert self._offboard is not None
-        self._stats.state = "requesting"
-        self._stats.mode_requests += 1
-        self._send_setpoint(ctx.clock.now_s())  # a fresh setpoint just before the mode change
-        res = await self._call_async(self._offboard.start_async, 10.0)
-        name = res.name if isinstance(res, OffboardResult) else "NO_ANSWER"
+    async def _start_offboard(self, ctx: DriverContext) -> None:
+        """Arm if needed, then ``Offboard.start``; the result goes to the machine as a ModeAnswer."""
+        name = "NO_SYSTEM"
+        if self._offboard is not None:
+            if self._armed is False and self.options.arm and not await self._arm(ctx):
+                name = "ARM_FAILED"
+            else:
+                self._send_setpoint(ctx.clock.now_s())  # a fresh setpoint just before the mode change
+                res = await self._call_async(self._offboard.start_async, 10.0)
+                name = res.name if isinstance(res, OffboardResult) else "NO_ANSWER"
+                if res == OffboardResult.SUCCESS:
+                    self._offboard_started = True
+                    self._flight_mode = FlightMode.OFFBOARD  # MAVSDK saw the ACK; the HEARTBEAT follows
         self._stats.acks[f"start:{name}"] += 1
-        if res == OffboardResult.SUCCESS:
-            self._flight_mode = FlightMode.OFFBOARD  # MAVSDK saw the ACK; the HEARTBEAT follows
-            self._set_engaged(True, "MAVSDK offboard started")
-            return True
-        self._stats.mode_failures += 1
-        self._stats.state = "refused" if res is not None else "no-ack"
-        ctx.event(f"Relay {ctx.relay_sysid}: MAVSDK offboard start {name}", mav.MAV_SEVERITY_WARNING)
-        return False
-
-    def _set_engaged(self, engaged: bool, why: str) -> None:
-        ctx = self._ctx
-        if engaged and not self._engaged and ctx is not None:
-            self._stats.engagements += 1
-            ctx.event(f"Relay {ctx.relay_sysid} engaged: {why}", mav.MAV_SEVERITY_INFO)
-            self._engaged = self._streaming = True
-            self._send_setpoint(ctx.clock.now_s())
-        elif not engaged:
-            self._engaged = False
-        self._stats.state = "engaged" if self._engaged else self._stats.state
+        if not self._stopped.is_set():
+            self.apply(ModeAnswer(ctx.clock.now_s(), name == "SUCCESS", name))

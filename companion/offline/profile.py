@@ -8,7 +8,7 @@ every vehicle reports at the same vehicle instants ``k / stream_hz``, as the sim
 * the service's flight logic (:class:`~companion.service.mission.Mission` around the
   :class:`~companion.core.engine.RelayEngine`: estimator decimation, planning on the ``planner.step_s``
   grid at relay fixes, relay state from its fix) and its fleet records (HEARTBEAT every 1 s, stale checks),
-* the relay driver's rules (:class:`~companion.service.replay_relay.ReplayRelayDriver`): MAVLink guidance
+* the relay driver's rules (:class:`~companion.service.drivers.replay.ReplayRelayDriver`): MAVLink guidance
   messages built by the service's encoder and handed to the sim autopilot (packed by the companion's codec,
   so they carry a real header; then ``Autopilot.handle`` - the same code that answers them on the wire),
 * the ILP tasker (``ilp.enabled``): every ``ilp.update_period_s`` the target-coverage ILP on the target
@@ -36,19 +36,17 @@ from typing import Any
 
 import numpy as np
 
-from companion.core.engine import EngineConfig, RelayEngine
-from companion.core.frames import LocalFrame
+from companion.core.engine import RelayEngine
+from companion.core.frames import FastLocalFrame, LocalFrame
 from companion.errors import CompanionError, ProfileError
 from companion.mavlink.codec import MavCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
 from companion.profiles import Profile
+from companion.service.drivers.replay import ReplayRelayDriver
 from companion.service.fleet import Fix, Fleet
 from companion.service.gcs import severity_name
 from companion.service.mission import Mission
-from companion.service.relay_driver import DriverSettings
-from companion.service.replay_geo import FastLocalFrame
-from companion.service.replay_relay import ReplayRelayDriver
 from companion.service.report import (
     Recorder,
     Truth,
@@ -58,29 +56,18 @@ from companion.service.report import (
     score_truth,
     write_report,
 )
+from companion.settings import driver_settings, engine_config, radio_range_m
 
 #: Report fields measured on the wall clock (everything else is a function of profile, flags and seed).
 WALL_CLOCK_FIELDS = ("wall_s", "plan_latency_ms", "vehicle_s_per_wall_s", "files")
 MAX_EVENTS = 200
 
 
-def driver_settings(profile: Profile) -> DriverSettings:
-    """The relay driver settings of a live run of ``profile`` (as ``Service`` builds them)."""
-    rd = profile.relay_driver
-    relay = profile.relay
-    override = relay.guidance if relay is not None and relay.guidance != "auto" else rd.guidance
-    return DriverSettings(
-        kind=rd.kind, guidance=override, stream_hz=rd.stream_hz, max_hz=rd.max_hz, carrot_s=rd.carrot_s,
-        ack_timeout_s=rd.ack_timeout_s, mode_retries=rd.mode_retries, retry_interval_s=rd.retry_interval_s,
-        prime_s=rd.prime_s, reengage=rd.reengage, altitude_m=profile.planner.altitude_m,
-    )  # fmt: skip
-
-
 def make_mission(profile: Profile, frame: LocalFrame, fleet: Fleet) -> Mission:
     relay = profile.relay
     return Mission(
-        RelayEngine(EngineConfig.from_profile(profile)), frame, fleet,
-        relay_sysid=relay.sysid if relay is not None else None, range_m=profile.radio.range_km * 1000.0,
+        RelayEngine(engine_config(profile)), frame, fleet,
+        relay_sysid=relay.sysid if relay is not None else None, range_m=radio_range_m(profile),
         mode=profile.radio.mode, altitude_m=profile.planner.altitude_m,
     )  # fmt: skip
 

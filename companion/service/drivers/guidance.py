@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
@@ -40,25 +39,7 @@ from companion.core.frames import LocalFrame
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.units import deg_to_e7
-
-Family = Literal["ardupilot", "px4", "generic"]
-VehicleClass = Literal["fixed_wing", "multirotor", "ground", "other"]
-GuidanceKind = Literal["setpoint", "reposition", "mission_item"]
-GUIDANCE_KINDS: tuple[str, ...] = ("auto", "setpoint", "reposition", "mission_item")
-
-_FIXED_WING = {mav.MAV_TYPE_FIXED_WING, mav.MAV_TYPE_FLAPPING_WING, mav.MAV_TYPE_KITE, mav.MAV_TYPE_PARAFOIL}
-_MULTIROTOR = {
-    mav.MAV_TYPE_QUADROTOR,
-    mav.MAV_TYPE_HEXAROTOR,
-    mav.MAV_TYPE_OCTOROTOR,
-    mav.MAV_TYPE_TRICOPTER,
-    mav.MAV_TYPE_COAXIAL,
-    mav.MAV_TYPE_HELICOPTER,
-    mav.MAV_TYPE_DODECAROTOR,
-    mav.MAV_TYPE_DECAROTOR,
-    mav.MAV_TYPE_GENERIC_MULTIROTOR,
-}
-_GROUND = {mav.MAV_TYPE_GROUND_ROVER, mav.MAV_TYPE_SURFACE_BOAT}
+from companion.service.drivers.autopilots import ModeRequest, VehicleClass
 
 # type_mask bits: 1 = ignore. Position + velocity, no acceleration, no yaw / yaw rate.
 MASK_POS_VEL = (
@@ -76,63 +57,6 @@ MASK_ALT_ONLY = MASK_POS_VEL | (
     | mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE
 )
 FRAME = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT  # altitude above home: the sim's ENU up
-
-
-def family(autopilot: int) -> Family:
-    """HEARTBEAT ``autopilot`` -> the family whose mode numbers and guidance rules apply."""
-    if autopilot == mav.MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return "ardupilot"
-    if autopilot == mav.MAV_AUTOPILOT_PX4:
-        return "px4"
-    return "generic"
-
-
-def vehicle_class(mav_type: int) -> VehicleClass:
-    if mav_type in _FIXED_WING:
-        return "fixed_wing"
-    if mav_type in _MULTIROTOR:
-        return "multirotor"
-    if mav_type in _GROUND:
-        return "ground"
-    return "other"
-
-
-def choose_guidance(fam: Family, cls: VehicleClass, override: str = "auto") -> GuidanceKind:
-    """The guidance message kind for a relay (table in the module docstring); ``override`` wins."""
-    if override in ("setpoint", "reposition", "mission_item"):
-        return override  # type: ignore[return-value]
-    if fam == "ardupilot" and cls == "fixed_wing":
-        return "reposition"
-    return "setpoint"
-
-
-@dataclass(frozen=True, slots=True)
-class ModeRequest:
-    """DO_SET_MODE parameters for the guided/offboard mode, and the HEARTBEAT ``custom_mode`` it shows."""
-
-    name: str
-    param1: float
-    param2: float
-    param3: float
-    custom_mode: int
-
-
-def guided_mode(fam: Family, cls: VehicleClass) -> ModeRequest | None:
-    """GUIDED (ArduPilot: plane 15, copter 4, rover 15) or OFFBOARD (PX4); None for other autopilots."""
-    flag = float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-    if fam == "ardupilot":
-        number = 4 if cls == "multirotor" else 15
-        return ModeRequest("GUIDED", flag, float(number), 0.0, number)
-    if fam == "px4":
-        return ModeRequest("OFFBOARD", flag, 6.0, 0.0, 6 << 16)
-    return None
-
-
-def mode_matches(fam: Family, request: ModeRequest, custom_mode: int) -> bool:
-    """Does a HEARTBEAT ``custom_mode`` show ``request``? (PX4: compare the main mode byte only.)"""
-    if fam == "px4":
-        return (custom_mode >> 16) & 0xFF == (request.custom_mode >> 16) & 0xFF
-    return custom_mode == request.custom_mode
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,94 @@
+"""One place that maps a mission profile to the plain configs of the core, the tasker and the drivers.
+
+The core (:mod:`companion.core`) and the ILP take plain dataclasses and know nothing of profiles; the live
+service, both replays and the benches that read profiles build those configs here, so a profile field is
+converted (km -> m, degrees -> rad) exactly once.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from companion.core.engine import EngineConfig
+from companion.core.estimator import EstimatorConfig
+from companion.core.kinematics import ControlSet
+from companion.core.planner import LookaheadSettings, PlannerConfig
+from companion.errors import ParameterError
+from companion.profiles import Profile
+
+KMH = 1.0 / 3.6
+
+
+def radio_range_m(profile: Profile) -> float:
+    """The radio range of ``profile`` in metres (the profile says km)."""
+    return profile.radio.range_km * 1000.0
+
+
+def estimator_config(est: object, **overrides: object) -> EstimatorConfig:
+    """From a :class:`companion.profiles.Estimator` (fields of the same names)."""
+    names = ("sigma_acc_mps2", "sigma_gps_m", "sigma_vel_mps", "noise_scale", "gate_sigma", "process_noise")
+    kw: dict[str, object] = {n: getattr(est, n) for n in names if hasattr(est, n)}
+    kw.update(overrides)
+    return EstimatorConfig(**kw)  # type: ignore[arg-type]
+
+
+def engine_config(profile: Profile) -> EngineConfig:
+    """From a mission profile's ``radio``, ``planner`` and ``estimator`` sections."""
+    p = profile.planner
+    controls = ControlSet.from_degrees(p.speeds_mps, p.heading_changes_deg, p.step_s)
+    planner = PlannerConfig(
+        range_m=radio_range_m(profile),
+        mode=profile.radio.mode,
+        horizon_steps=p.horizon_steps,
+        control_set=controls,
+        lookahead=LookaheadSettings(lookahead_s=max(p.lookahead_s, p.step_s)),
+    )
+    return EngineConfig(
+        planner=planner,
+        algorithm=p.algorithm,
+        estimator=estimator_config(profile.estimator),
+        update_period_s=profile.estimator.update_period_s,
+        uncertainty_k_s=profile.estimator.uncertainty_k_s,
+    )
+
+
+def tasker(profile: Profile) -> Any:
+    """The target tasker of a profile: its ``ilp`` section, the slowest tracker's cruise speed."""
+    from companion.ilp.solve import SolverOptions
+    from companion.ilp.tracking import TargetTasker, TaskerConfig
+
+    ilp = profile.ilp
+    if ilp.formulation != "compact":
+        raise ParameterError("ilp.formulation", "target tasking uses the compact formulation only")
+    speeds = [float(v.cruise_speed_mps) for v in profile.vehicles if v.role == "tracker"]
+    w, length, g = ilp.width_km * 1e3, ilp.length_km * 1e3, ilp.drone_grid_km * 1e3
+    exact = all(abs(side / g - round(side / g)) < 1e-9 for side in (w, length))
+    return TargetTasker(
+        TaskerConfig(
+            width_m=w,
+            length_m=length,
+            drone_grid_m=g,
+            cover_grid_m=ilp.cover_grid_km * 1e3,
+            drone_fit="exact" if exact else "centred",
+            r_cov_m=ilp.r_cov_km * 1e3,
+            r_com_m=ilp.r_com_km * 1e3,
+            hops=ilp.hops,
+            period_s=ilp.update_period_s,
+            tracker_speed_mps=min(speeds) if speeds else 70.0 * KMH,
+            solver=SolverOptions(ilp.solver, ilp.time_limit_s),
+        )
+    )
+
+
+def driver_settings(profile: Profile) -> Any:
+    """The relay driver settings of ``profile`` (the relay's own guidance override wins)."""
+    from companion.service.drivers.base import DriverSettings
+
+    rd = profile.relay_driver
+    relay = profile.relay
+    override = relay.guidance if relay is not None and relay.guidance != "auto" else rd.guidance
+    return DriverSettings(
+        kind=rd.kind, guidance=override, stream_hz=rd.stream_hz, max_hz=rd.max_hz, carrot_s=rd.carrot_s,
+        ack_timeout_s=rd.ack_timeout_s, mode_retries=rd.mode_retries, retry_interval_s=rd.retry_interval_s,
+        prime_s=rd.prime_s, on_start=rd.on_start, altitude_m=profile.planner.altitude_m,
+    )  # fmt: skip
