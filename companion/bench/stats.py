@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
@@ -44,12 +44,12 @@ def _percentiles(values: FloatArray, level: float) -> tuple[float, float] | None
     return float(lo), float(hi)
 
 
-def pooled_ratio(connected_s: Sequence[float], ideal_s: Sequence[float]) -> float | None:
+def pooled_ratio(connected_s: ArrayLike, ideal_s: ArrayLike) -> float | None:
     ideal = float(np.sum(ideal_s))
     return float(np.sum(connected_s)) / ideal if ideal > 0 else None
 
 
-def pooled_ci(connected_s: Sequence[float], ideal_s: Sequence[float], *, n_boot: int = DEFAULT_BOOT,
+def pooled_ci(connected_s: ArrayLike, ideal_s: ArrayLike, *, n_boot: int = DEFAULT_BOOT,
               seed: int = 0, level: float = LEVEL) -> tuple[float, float] | None:
     """Percentile-bootstrap interval of ``sum connected / sum ideal`` over scenarios (None if no ideal)."""
     c = np.asarray(connected_s, dtype=float)
@@ -63,7 +63,7 @@ def pooled_ci(connected_s: Sequence[float], ideal_s: Sequence[float], *, n_boot:
     return _percentiles(boot, level)
 
 
-def paired_diff_ci(conn_a: Sequence[float], conn_b: Sequence[float], ideal_s: Sequence[float], *,
+def paired_diff_ci(conn_a: ArrayLike, conn_b: ArrayLike, ideal_s: ArrayLike, *,
                    n_boot: int = DEFAULT_BOOT, seed: int = 0,
                    level: float = LEVEL) -> tuple[float, float] | None:
     """Interval of pooled(A) - pooled(B) over the same scenarios (the same resample for both)."""
