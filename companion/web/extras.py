@@ -29,13 +29,13 @@ import csv
 import io
 import math
 import statistics
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from companion.core.ideal import ideal_feasible
+from companion.core.ideal import ideal_series
 from companion.core.link import relay_link_vector, tracker_link_matrix
 from companion.core.planner.scoring import connected_series
 
@@ -163,7 +163,8 @@ class HealthTracker:
 
 class TruthScorer:
     """Running connected / ideal seconds on the truth grid (``companion bench relay``'s rules: a step
-    counts when the network is connected at its start). Feed steps in time order."""
+    counts when the network is connected at its start). Feed steps in time order; a batch is scored in one
+    vectorised pass (a 90x run brings ~20 steps per wall second)."""
 
     def __init__(self, range_m: float, mode: str, trackers: list[int], relay: int | None) -> None:
         self.range_m, self.mode, self.trackers, self.relay = range_m, mode, trackers, relay
@@ -173,30 +174,40 @@ class TruthScorer:
 
     def step(self, t_s: float, pos_m: Mapping[int, tuple[float, float]]) -> Payload | None:
         """The truth at ``t_s``; returns the ``truth/score`` of the previous step once it is closed."""
-        if (
-            not self.trackers
-            or self.relay is None
-            or any(s not in pos_m for s in [*self.trackers, self.relay])
-        ):
-            return None
-        pos = np.array([pos_m[s] for s in self.trackers], dtype=float)
-        relay = np.array(pos_m[self.relay], dtype=float)
-        conn = bool(connected_series(pos[:, None, :], relay[None, :], self.range_m, self.mode)[0])  # type: ignore[arg-type]
-        ideal = bool(ideal_feasible(pos, self.range_m, self.mode))  # type: ignore[arg-type]
-        prev, self._prev = self._prev, (t_s, conn, ideal)
-        if prev is None or t_s <= prev[0]:
-            return None
-        dt = t_s - prev[0]
-        self.connected_s += dt if prev[1] else 0.0
-        self.ideal_s += dt if prev[2] else 0.0
-        return {
-            "t_s": prev[0],
-            "connected": prev[1],
-            "ideal": prev[2],
-            "connected_s": self.connected_s,
-            "ideal_s": self.ideal_s,
-            "ratio": self.connected_s / self.ideal_s if self.ideal_s > 0 else None,
-        }
+        out = self.steps([(t_s, pos_m)])
+        return out[-1] if out else None
+
+    def steps(self, batch: Sequence[tuple[float, Mapping[int, tuple[float, float]]]]) -> list[Payload]:
+        """Several steps at once; the ``truth/score`` of every step closed by them (time order)."""
+        rel = self.relay
+        if not self.trackers or rel is None:
+            return []
+        need = [*self.trackers, rel]
+        rows = [(t, pos) for t, pos in batch if all(s in pos for s in need)]
+        if not rows:
+            return []
+        t = np.array([r[0] for r in rows])
+        pos = np.array([[r[1][s] for r in rows] for s in self.trackers], dtype=float)  # (N, T, 2)
+        relay = np.array([r[1][rel] for r in rows], dtype=float)  # (T, 2)
+        conn = connected_series(pos, relay, self.range_m, self.mode)  # type: ignore[arg-type]
+        ideal = ideal_series(pos, self.range_m, self.mode)  # type: ignore[arg-type]
+        out = []
+        for k in range(t.size):
+            prev, self._prev = self._prev, (float(t[k]), bool(conn[k]), bool(ideal[k]))
+            if prev is None or t[k] <= prev[0]:
+                continue
+            dt = float(t[k]) - prev[0]
+            self.connected_s += dt if prev[1] else 0.0
+            self.ideal_s += dt if prev[2] else 0.0
+            out.append({
+                "t_s": prev[0],
+                "connected": prev[1],
+                "ideal": prev[2],
+                "connected_s": self.connected_s,
+                "ideal_s": self.ideal_s,
+                "ratio": self.connected_s / self.ideal_s if self.ideal_s > 0 else None,
+            })  # fmt: skip
+        return out
 
 
 class TruthTail:
@@ -293,10 +304,9 @@ class ExtrasPublisher:
             bus.publish("network/links", links)
         if bus.wants("service/health"):
             bus.publish("service/health", self.health.payload(self.src, now, loop_lag_ms))
-        for t, pos in self._truth_steps():
-            assert self.scorer is not None
-            score = self.scorer.step(t, pos)
-            if score is not None:
+        batch = self._truth_steps()
+        if batch and self.scorer is not None:
+            for score in self.scorer.steps(batch):
                 score["t_s"] -= self._offset_s  # truth clock -> service clock
                 bus.publish("truth/score", score)
         self.ticks += 1

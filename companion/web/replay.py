@@ -109,13 +109,13 @@ class PacedReplay:
         for ev in r.events[self._events_seen :]:
             bus.publish("service/event", ev)
         self._events_seen = len(r.events)
+        batch = []
         while self._truth_seen < len(r.truth_t):
             k = self._truth_seen
-            pos = {s: xy[k] for s, xy in r.truth_xy.items() if k < len(xy)}
-            score = self.scorer.step(r.truth_t[k], pos)
-            if score is not None:
-                bus.publish("truth/score", score)
+            batch.append((r.truth_t[k], {s: xy[k] for s, xy in r.truth_xy.items() if k < len(xy)}))
             self._truth_seen += 1
+        for score in self.scorer.steps(batch):
+            bus.publish("truth/score", score)
         status = self.status("online", t_s)
         status["connected"] = net.connected
         bus.publish("service/status", status, retain=True)
