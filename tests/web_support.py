@@ -128,6 +128,7 @@ def scripted_fleet(bus: Bus, t_s: float, *, partitioned: bool = False) -> None:
             "radius_m": {"2": 150.0, "3": 150.0},
             "relay_m": [0.0, 0.0],
             "guidance_m": [100.0, 50.0],
+            "plan_m": [[0.0, 0.0], [100.0, 50.0], [200.0, 80.0]],
         },
     )
     bus.publish(

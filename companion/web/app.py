@@ -3,7 +3,8 @@
 Routes::
 
     GET  /                 the page (companion/web/static/index.html)
-    GET  /static/...       its script and style sheet (shipped in the package; nothing from elsewhere)
+    GET  /static/NAME      its script and style sheet (shipped in the package, read once at start-up and
+                           served from memory; nothing from elsewhere)
     GET  /api/state        the current snapshot (JSON; the same object the WebSocket pushes)
     WS   /ws               pushes the snapshot at most ``push_hz`` times a second of wall time, and only
                            when it changed (latest wins: a slow browser gets fewer, newer snapshots; the
@@ -32,9 +33,8 @@ from urllib.parse import urlsplit
 
 from starlette.applications import Starlette
 from starlette.requests import HTTPConnection, Request
-from starlette.responses import FileResponse, JSONResponse, Response
-from starlette.routing import Mount, Route, WebSocketRoute
-from starlette.staticfiles import StaticFiles
+from starlette.responses import JSONResponse, Response
+from starlette.routing import Route, WebSocketRoute
 from starlette.types import ASGIApp, Receive, Scope, Send
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
@@ -45,6 +45,7 @@ OperatorHook = Callable[[str, str], tuple[bool, str]]
 ACTIONS = ("pause", "resume")
 CSP = "default-src 'self'; img-src 'self' data:; style-src 'self'; script-src 'self'; connect-src 'self'"
 SEND_TIMEOUT_S = 5.0
+STATIC_FILES = {"index.html": "text/html", "app.js": "text/javascript", "style.css": "text/css"}
 
 
 def _finite(value: Any) -> Any:
@@ -105,13 +106,15 @@ class PageApp:
         self.sent = 0
         self.closing = False
         self.operator_calls: list[tuple[str, bool, str]] = []
+        #: the page's three files, read once (served from memory: no file I/O, no thread pool, on the loop)
+        self.files = {name: ((STATIC_DIR / name).read_bytes(), kind) for name, kind in STATIC_FILES.items()}
         self.state.info["controls"] = {"available": operator is not None, "token_required": token is not None}
         routes = [
             Route("/", self._index),
             Route("/api/state", self._api_state),
             Route("/api/operator", self._api_operator, methods=["POST"]),
             WebSocketRoute("/ws", self._ws),
-            Mount("/static", StaticFiles(directory=STATIC_DIR), name="static"),
+            Route("/static/{name}", self._static),
         ]
         self.asgi: ASGIApp = _SecurityHeaders(Starlette(routes=routes))
 
@@ -138,7 +141,13 @@ class PageApp:
 
     # --- routes -----------------------------------------------------------------------------------------
     async def _index(self, request: Request) -> Response:
-        return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
+        return Response(self.files["index.html"][0], media_type="text/html")
+
+    async def _static(self, request: Request) -> Response:
+        hit = self.files.get(request.path_params["name"])
+        if hit is None:
+            return Response("not found", status_code=404, media_type="text/plain")
+        return Response(hit[0], media_type=hit[1])
 
     async def _api_state(self, request: Request) -> Response:
         if not self._authorised(request):

@@ -6,7 +6,9 @@
                             for the estimates and their uncertainty radii), ``radius_m`` {sysid: r},
                             ``relay_m`` [x, y] | None, ``guidance_m`` [x, y] | None (the point on the
                             planned path at ``t_s``; on a live run the relay driver's last commanded
-                            target when it has one: what the relay is being steered to)
+                            target when it has one: what the relay is being steered to), ``plan_m``
+                            [[x, y]] | None (the planned path in ENU m: the page does not subscribe to
+                            ``relay/plan``, whose geodetic path costs the flight loop ~2 ms a plan)
 ``service/health``          ``t_s``, ``loop_lag_ms`` (wall lateness of this publisher's wake-ups: the event
                             loop's load), ``plan_latency_ms`` {last, p50, p99} (of the last 200 plans),
                             ``fix_lag_s`` (median service time since the vehicles' last fixes),
@@ -56,7 +58,14 @@ REJECTED_INGEST = (
 
 def links_payload(mission: Any, t_s: float) -> Payload:
     """``network/links`` from a :class:`~companion.service.mission.Mission` at service time ``t_s``."""
-    out: Payload = {"t_s": t_s, "links": [], "radius_m": {}, "relay_m": None, "guidance_m": None}
+    out: Payload = {
+        "t_s": t_s,
+        "links": [],
+        "radius_m": {},
+        "relay_m": None,
+        "guidance_m": None,
+        "plan_m": None,
+    }
     relay = mission.relay_state(t_s)
     if relay is not None:
         out["relay_m"] = [round(relay.x_m, 1), round(relay.y_m, 1)]
@@ -64,6 +73,7 @@ def links_payload(mission: Any, t_s: float) -> Payload:
     if path is not None:
         x, y, _, _ = path.at(t_s)
         out["guidance_m"] = [round(float(x), 1), round(float(y), 1)]
+        out["plan_m"] = np.asarray(path.points_m, dtype=float).round(1).tolist()
     engine = mission.engine
     if len(engine.bank) == 0:
         return out

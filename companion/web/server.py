@@ -6,11 +6,12 @@
 >>> task = tg.create_task(web.run())   # serves until stop(); no threads
 >>> web.stop(); await task        # graceful: uvicorn closes the WebSockets (1012) and returns
 
-Flow: ``run()`` subscribes to ``#`` on the Bus (``bus_queue`` messages, drop oldest: the flight loop's
-``publish`` never waits) and a pump task folds every message into :class:`~companion.web.state.LiveState`
-at once; each WebSocket client is sent the latest snapshot at most ``push_hz`` times per wall second
-(:mod:`companion.web.app`). uvicorn's own signal handlers are not installed: SIGINT / SIGTERM belong to
-the service, which calls :meth:`stop`.
+Flow: ``bind()`` subscribes to :data:`TOPICS` on the Bus (``bus_queue`` messages each, drop oldest: the
+flight loop's ``publish`` never waits) and pump tasks fold every message into
+:class:`~companion.web.state.LiveState` at once; each WebSocket client is sent the latest snapshot at
+most ``push_hz`` times per wall second (:mod:`companion.web.app`). uvicorn's own signal handlers are not
+installed: SIGINT / SIGTERM belong to the service, which calls :meth:`stop`. The page's files are served
+from memory (no file I/O, no thread pool).
 """
 
 from __future__ import annotations
@@ -33,6 +34,9 @@ from companion.web.state import LiveState
 
 log = logging.getLogger("companion.web")
 LOOPBACK = ("127.0.0.1", "::1")
+#: what the page subscribes to: everything but ``relay/plan`` (the extras' ``network/links`` carries the
+#: path in ENU; ``relay/plan``'s geodetic conversion would cost the flight loop ~2 ms a plan)
+TOPICS = ("service/#", "vehicle/#", "network/#", "ilp/#", "truth/#")
 STOP_WALL_S = 1
 
 
@@ -87,7 +91,7 @@ class WebServer:
         self._sock: socket.socket | None = None
         self._server: _Server | None = None
         self._stopping = False
-        self._sub: Subscription | None = None
+        self._subs: list[Subscription] = []
 
     @property
     def url(self) -> str:
@@ -113,8 +117,8 @@ class WebServer:
             ) from exc
         self._sock = sock
         self.port = int(sock.getsockname()[1])
-        if self._sub is None:  # subscribe now: what is published before run() starts is not lost
-            self._sub = self.bus.subscribe("#", maxsize=self.bus_queue)
+        if not self._subs:  # subscribe now: what is published before run() starts is not lost
+            self._subs = self._subscribe()
 
     def stop(self) -> None:
         """Ask the server to finish (graceful; the run task returns within about ``STOP_WALL_S``)."""
@@ -123,8 +127,10 @@ class WebServer:
         if self._server is not None:
             self._server.should_exit = True
 
-    async def _pump(self) -> None:
-        sub = self._sub or self.bus.subscribe("#", maxsize=self.bus_queue)
+    def _subscribe(self) -> list[Subscription]:
+        return [self.bus.subscribe(t, maxsize=self.bus_queue) for t in TOPICS]
+
+    async def _pump_one(self, sub: Subscription) -> None:
         feed = self.state.feed
         try:
             while True:
@@ -136,7 +142,12 @@ class WebServer:
             pass
         finally:
             sub.unsubscribe()
-            self._sub = None
+
+    async def _pump(self) -> None:
+        subs, self._subs = self._subs or self._subscribe(), []
+        async with asyncio.TaskGroup() as tg:
+            for sub in subs:
+                tg.create_task(self._pump_one(sub))
 
     async def run(self) -> None:
         self.bind()

@@ -68,9 +68,14 @@ function points() {
     if (e && e.x_m !== undefined && e.x_m !== null) pts.push([e.x_m, e.y_m]);
     for (const p of v.trail) pts.push(p);
   }
-  if (snap.plan && snap.plan.path_m) for (const p of snap.plan.path_m) pts.push(p);
+  for (const p of planPath()) pts.push(p);
   if (snap.ilp && snap.ilp.waypoints_m) for (const p of Object.values(snap.ilp.waypoints_m)) pts.push(p);
   return pts;
+}
+
+function planPath() {
+  if (snap.plan && snap.plan.path_m) return snap.plan.path_m;
+  return (snap.links && snap.links.plan_m) || [];
 }
 
 function updateView(w, h) {
@@ -155,9 +160,10 @@ function drawMap() {
     ctx.stroke();
   }
   // the relay's plan and next guidance point
-  if (snap.plan && snap.plan.path_m && snap.plan.path_m.length) {
+  const path = planPath();
+  if (path.length) {
     ctx.strokeStyle = "#6b21a8"; ctx.lineWidth = 2; ctx.setLineDash([6, 4]); ctx.beginPath();
-    snap.plan.path_m.forEach((p, i) => (i ? ctx.lineTo(X(p[0]), Y(p[1])) : ctx.moveTo(X(p[0]), Y(p[1]))));
+    path.forEach((p, i) => (i ? ctx.lineTo(X(p[0]), Y(p[1])) : ctx.moveTo(X(p[0]), Y(p[1]))));
     ctx.stroke(); ctx.setLineDash([]);
   }
   if (links.guidance_m) {
