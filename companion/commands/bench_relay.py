@@ -67,6 +67,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--from-json", metavar="FILE", action="append", default=None,
                         help="do not run: report (tables, intervals, comparisons) the runs of these JSON "
                              "results of earlier bench relay runs, merged (repeatable)")
+    parser.add_argument("--relays", metavar="K", type=int, default=1,
+                        help="relays flown together, 1..3 (default 1; K >= 2 runs the k-relay planners: "
+                             "joint, independent, kmeans)")
+    parser.add_argument("--trackers", metavar="N", type=int, default=None,
+                        help="trackers of the generated scenarios, 1..12 (default 3, the thesis's)")
 
 
 def _settings(args: argparse.Namespace) -> tuple[BenchSettings, list[int], list[float], list[Mode],
@@ -181,6 +186,10 @@ def _load(paths: list[str]) -> tuple[dict[str, Any], list[dict[str, Any]], list[
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.relays != 1 or args.trackers is not None:
+        from companion.commands.bench_multirelay import run_multi
+
+        return run_multi(args)
     from rich.console import Console
 
     from companion.bench.relay import aggregate, tracker_trajectories

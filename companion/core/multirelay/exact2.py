@@ -83,11 +83,19 @@ def convex_distance(p: FloatArray, q: FloatArray, r: float) -> float:
         qj = np.broadcast_to(q[None, :, :], u.shape)[far]
         pairs.append((pi + r * un, qj - r * un))
     if vp.size:
-        pairs.append((np.repeat(vp, q.shape[0], axis=0), _toward(q, vp, r).reshape(q.shape[0], -1, 2)
-                      .transpose(1, 0, 2).reshape(-1, 2)))
+        pairs.append(
+            (
+                np.repeat(vp, q.shape[0], axis=0),
+                _toward(q, vp, r).reshape(q.shape[0], -1, 2).transpose(1, 0, 2).reshape(-1, 2),
+            )
+        )
     if vq.size:
-        pairs.append((_toward(p, vq, r).reshape(p.shape[0], -1, 2).transpose(1, 0, 2).reshape(-1, 2),
-                      np.repeat(vq, p.shape[0], axis=0)))
+        pairs.append(
+            (
+                _toward(p, vq, r).reshape(p.shape[0], -1, 2).transpose(1, 0, 2).reshape(-1, 2),
+                np.repeat(vq, p.shape[0], axis=0),
+            )
+        )
     if vp.size and vq.size:
         pairs.append((np.repeat(vp, vq.shape[0], axis=0), np.tile(vq, (vp.shape[0], 1))))
     best = np.inf

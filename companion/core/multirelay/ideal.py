@@ -83,7 +83,7 @@ def needed_lower_bound(pos: FloatArray, mode: str, k: int) -> FloatArray:
         return lb
     lb = np.zeros(t)
     for s in range(0, t, 1024):  # the SEC of every instant, in blocks
-        lb[s:s + 1024] = sec_batch(p[s:s + 1024][:, None])[1][:, 0] * (2.0 / (k + 1))
+        lb[s : s + 1024] = sec_batch(p[s : s + 1024][:, None])[1][:, 0] * (2.0 / (k + 1))
     if n >= k + 1:
         diff = p[:, :, None, :] - p[:, None, :, :]
         d = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
@@ -91,8 +91,8 @@ def needed_lower_bound(pos: FloatArray, mode: str, k: int) -> FloatArray:
         pairs = np.array(list(itertools.combinations(range(k + 1), 2)))
         a, b = subsets[:, pairs[:, 0]], subsets[:, pairs[:, 1]]  # (S, P)
         for s in range(0, t, 256):
-            block = d[s:s + 256][:, a, b]  # (B, S, P)
-            lb[s:s + 256] = np.maximum(lb[s:s + 256], 0.5 * block.min(axis=2).max(axis=1))
+            block = d[s : s + 256][:, a, b]  # (B, S, P)
+            lb[s : s + 256] = np.maximum(lb[s : s + 256], 0.5 * block.min(axis=2).max(axis=1))
     return lb
 
 
@@ -123,8 +123,9 @@ class IdealKSeries:
     searches: int
 
 
-def ideal_k_series(pos: FloatArray, ranges_m: Sequence[float], mode: Mode, k: int, *,
-                   refine_every: int = 15) -> IdealKSeries:
+def ideal_k_series(
+    pos: FloatArray, ranges_m: Sequence[float], mode: Mode, k: int, *, refine_every: int = 15
+) -> IdealKSeries:
     """The ideal k-relay bound for trackers (N, T, 2) at each range of ``ranges_m`` (module docstring).
 
     Instants are visited in order, each warm-started from the last placement found; the search runs only

@@ -83,8 +83,9 @@ def needed_range_k(trackers: ArrayLike, relays: ArrayLike, mode: str) -> FloatAr
     return out
 
 
-def connected_series_k(tracker_pos_m: ArrayLike, relay_pos_m: ArrayLike, range_m: float,
-                       mode: str) -> BoolArray:
+def connected_series_k(
+    tracker_pos_m: ArrayLike, relay_pos_m: ArrayLike, range_m: float, mode: str
+) -> BoolArray:
     """(T,) connected flags for trackers (N, T, 2) and k relays (k, T, 2) on the hard range ``range_m``.
 
     Exact up to the comparison ``R* <= R`` (for k = 1 it agrees with
@@ -92,8 +93,9 @@ def connected_series_k(tracker_pos_m: ArrayLike, relay_pos_m: ArrayLike, range_m
     p = np.asarray(tracker_pos_m, dtype=np.float64)
     q = np.asarray(relay_pos_m, dtype=np.float64)
     if p.ndim != 3 or p.shape[2] != 2 or q.ndim != 3 or q.shape[1:] != (p.shape[1], 2):
-        raise ParameterError("relay_pos_m",
-                             f"expected (k, T, 2) with trackers (N, T, 2), got {q.shape}, {p.shape}")
+        raise ParameterError(
+            "relay_pos_m", f"expected (k, T, 2) with trackers (N, T, 2), got {q.shape}, {p.shape}"
+        )
     if not range_m > 0:
         raise ParameterError("range_m", f"must be > 0, got {range_m!r}")
     out = np.empty(p.shape[1], dtype=bool)

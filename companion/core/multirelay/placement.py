@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Generator, Sequence
 
 import numpy as np
 
@@ -77,8 +77,9 @@ def kmeans_centres(points: FloatArray, k: int, iters: int = 20) -> FloatArray:
         centres.append(points[int(np.argmax(d))].copy())
     c = np.array(centres)
     for _ in range(iters):
-        lab = np.argmin(np.hypot(points[:, None, 0] - c[None, :, 0], points[:, None, 1] - c[None, :, 1]),
-                        axis=1)
+        lab = np.argmin(
+            np.hypot(points[:, None, 0] - c[None, :, 0], points[:, None, 1] - c[None, :, 1]), axis=1
+        )
         new = np.array([points[lab == j].mean(axis=0) if np.any(lab == j) else c[j] for j in range(k)])
         if np.allclose(new, c):
             break
@@ -152,8 +153,9 @@ def evaluate(points: FloatArray, configs: FloatArray, mode: str) -> FloatArray:
     return out
 
 
-def local_search(points: FloatArray, start: FloatArray, mode: str, step_m: float, tol_m: float,
-                 max_iter: int = 200) -> tuple[FloatArray, float]:
+def local_search(
+    points: FloatArray, start: FloatArray, mode: str, step_m: float, tol_m: float, max_iter: int = 200
+) -> tuple[FloatArray, float]:
     """Pattern search from ``start`` (k, 2) (module docstring): (configuration, its exact R*)."""
     k = start.shape[0]
     moves = [np.zeros((k, 2))]
@@ -194,8 +196,9 @@ def local_search(points: FloatArray, start: FloatArray, mode: str, step_m: float
     return best_x, best
 
 
-def grid_moves(points: FloatArray, start: FloatArray, mode: str, cells: int = 17,
-               rounds: int = 2) -> FloatArray:
+def grid_moves(
+    points: FloatArray, start: FloatArray, mode: str, cells: int = 17, rounds: int = 2
+) -> FloatArray:
     """Global block moves: each relay in turn jumps to the best node of a ``cells`` x ``cells`` grid over
     the trackers' bounding box (the others held), by the smoothed objective; ``rounds`` sweeps. Escapes the
     local optima of the pattern search (a relay on an MST edge that should be a hub between components)."""
@@ -215,22 +218,51 @@ def grid_moves(points: FloatArray, start: FloatArray, mode: str, cells: int = 17
     return x
 
 
-def search_placement(points: FloatArray, mode: str, k: int, warm: Sequence[FloatArray] = (), *,
-                     tol_m: float = 25.0, starts: int = 3) -> tuple[FloatArray, float]:
+def search_placement(
+    points: FloatArray,
+    mode: str,
+    k: int,
+    warm: Sequence[FloatArray] = (),
+    *,
+    tol_m: float = 25.0,
+    starts: int = 3,
+) -> tuple[FloatArray, float]:
     """A good k-relay placement for trackers ``points`` (N, 2): ``(X (k, 2), R*(X))`` (module docstring).
 
     ``warm``: configurations to try first (e.g. the previous instant's). The ``starts`` best starting
     configurations by R* are refined; the exact R* of the best result is returned.
     """
+    job = placement_steps(points, mode, k, warm, tol_m=tol_m, starts=starts)
+    while True:
+        try:
+            next(job)
+        except StopIteration as done:
+            result: tuple[FloatArray, float] = done.value
+            return result
+
+
+def placement_steps(
+    points: FloatArray,
+    mode: str,
+    k: int,
+    warm: Sequence[FloatArray] = (),
+    *,
+    tol_m: float = 25.0,
+    starts: int = 3,
+) -> Generator[None, None, tuple[FloatArray, float]]:
+    """:func:`search_placement` as a generator that yields between its stages (the starts, the global
+    moves, each refinement), so a planner can spread one search over several cycles."""
     inits = [np.asarray(w, dtype=np.float64).reshape(k, 2) for w in warm]
     inits += initial_placements(points, mode, k)
     if k > 1 and points.shape[0] >= 2:
+        yield
         inits.append(grid_moves(points, inits[0], mode))
     arr = np.array(inits)
     need = evaluate(points, arr, mode)
     order = np.argsort(need, kind="stable")[:starts]
     best_x, best = arr[order[0]].copy(), float(need[order[0]])
     for i in order:
+        yield
         step = max(4.0 * tol_m, 0.1 * float(need[i]))
         x, v = local_search(points, arr[i], mode, step, tol_m)
         if v < best:

@@ -1,0 +1,385 @@
+"""Planning k relays: the joint planner and two honest baselines, ``plan(view, relays) -> k decisions``.
+
+Every planner here takes the trackers' :class:`~companion.core.planner.TrackerView` and the k relays'
+:class:`~companion.core.planner.RelayState` (in a fixed order, one per relay vehicle) and returns one
+:class:`~companion.core.planner.Decision` per relay, in the same order. Keep one planner object per
+mission: they carry state between cycles (targets, clusters, the single-relay planners' value functions).
+
+``joint`` (:class:`JointPlanner`), decomposed so a cycle stays within a few tree searches:
+
+* Strategic level (the long-horizon programme over the joint problem), refreshed like the single-relay
+  lookahead (estimate ``version`` changed, at most every ``min_resolve_s``, at least every ``recompute_s``)
+  and computed over the next cycles (``steps_per_cycle`` stages per cycle, 1 when 0; a stage is one start
+  or refinement of the placement search, or four leads; the previous targets serve meanwhile). Forward:
+  for the trackers predicted at every coarse step of ``lookahead_s``, the k-relay placement that needs
+  the least range (:func:`~companion.core.multirelay.placement.search_placement` at lead 0, warm-started
+  local searches along the leads). Backward, from the last lead (anchored on the relays' positions now)
+  to lead 0: each lead's target is the configuration on the segment from that lead's best placement to
+  the next lead's target that is nearest the latter while still needing at most ``R - u_j`` (the
+  uncertainty margin of the lookahead, growing with lead time; :func:`pull_toward`). So the relays are
+  pre-positioned where later leads need them, as long as every lead keeps its margin, and do not chase
+  the least-range placement when the network does not need it. Roles: each lead's placement points are
+  assigned to the relays by the permutation with the least total squared distance to the next target
+  (to the relays themselves at the last lead), so each relay follows one target trajectory.
+* Tactical level, every cycle, relay after relay (Gauss-Seidel): relay r's F-step control tree
+  maximises the sum over its levels of the JOINT connection probability of trackers + all k relays
+  (:mod:`~companion.core.multirelay.probability`; the relays already planned this cycle on their new
+  paths, the others on last cycle's), plus ``eps`` times minus the distance from the leaf to its target:
+  the point of its target trajectory it can reach soonest at full speed (an intercept, so it leads a
+  moving target). Probabilities dominate; the target breaks the ties (mostly: every link certain).
+
+Baselines: ``independent`` - k single-relay ``lookahead`` planners, relay r serving the r-th cluster of a
+k-means clustering of the trackers and ignoring the other relays; ``kmeans`` - relay r flies to the
+(predicted) centre of its cluster (the centre-of-mass baseline per cluster). Clusters are re-made every
+``recompute_s`` from the previous centres and assigned to the relays by least total distance.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Generator, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.core.multirelay import MAX_RELAYS
+from companion.core.multirelay.network import FloatArray
+from companion.core.multirelay.placement import evaluate, kmeans_centres, local_search, placement_steps
+from companion.core.multirelay.probability import (
+    FallbackCounter,
+    JointContext,
+    augmented_view,
+    joint_multi_stage,
+    joint_single_stage,
+)
+from companion.core.planner.base import Decision, PlannerConfig, RelayState, TrackerView
+from companion.core.planner.lookahead import LookaheadPlanner
+from companion.core.planner.thesis import CenterOfMassPlanner, loiter_decision
+from companion.core.planner.tree import PlanningTree, TreeContext, decision, search
+from companion.errors import ParameterError
+
+
+@dataclass(frozen=True)
+class MultiPlannerConfig:
+    """A k-relay planner's settings: the single-relay :class:`PlannerConfig` (range, mode, horizon,
+    control set, lookahead settings) shared by every relay, and the number of relays."""
+
+    planner: PlannerConfig
+    relays: int
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.relays, int) and 1 <= self.relays <= MAX_RELAYS):
+            raise ParameterError("relays", f"need 1..{MAX_RELAYS} relays, got {self.relays!r}")
+
+
+def _check(config: MultiPlannerConfig, relays: Sequence[RelayState]) -> None:
+    if len(relays) != config.relays:
+        raise ParameterError("relays", f"the planner is set up for {config.relays} relays, got {len(relays)}")
+
+
+def best_assignment(points: FloatArray, anchors: FloatArray) -> tuple[int, ...]:
+    """The permutation ``perm`` (point perm[r] to anchor r) with the least total squared distance."""
+    k = anchors.shape[0]
+    best, best_cost = tuple(range(k)), math.inf
+    for perm in itertools.permutations(range(k)):
+        cost = float(np.sum((points[list(perm)] - anchors) ** 2))
+        if cost < best_cost - 1e-9:
+            best, best_cost = perm, cost
+    return best
+
+
+@dataclass(frozen=True)
+class Targets:
+    """Target placements ``points_m[j, r]`` for relay r at ``t0_s + j * step_s``."""
+
+    t0_s: float
+    step_s: float
+    points_m: FloatArray
+
+    def at(self, t_s: float) -> FloatArray:
+        """Targets (k, 2) at ``t_s``, linearly interpolated between leads (clamped to the span)."""
+        f = min(max((t_s - self.t0_s) / self.step_s, 0.0), self.points_m.shape[0] - 1.0)
+        j = min(int(f), self.points_m.shape[0] - 2) if self.points_m.shape[0] > 1 else 0
+        if self.points_m.shape[0] == 1:
+            only: FloatArray = self.points_m[0]
+            return only
+        a = f - j
+        out: FloatArray = (1.0 - a) * self.points_m[j] + a * self.points_m[j + 1]
+        return out
+
+    def intercept(self, r: int, xy: FloatArray, t_s: float, speed_mps: float) -> FloatArray:
+        """The point of relay r's target trajectory it can reach soonest from ``xy`` at ``speed_mps``."""
+        n = self.points_m.shape[0]
+        for j in range(n):
+            lead = self.t0_s + j * self.step_s - t_s
+            p: FloatArray = self.points_m[j, r]
+            if lead >= 0 and math.hypot(p[0] - xy[0], p[1] - xy[1]) <= speed_mps * lead:
+                return p
+        out: FloatArray = self.points_m[-1, r]
+        return out
+
+
+class JointPlanner:
+    """Strategic joint placement + Gauss-Seidel tactical trees (module docstring)."""
+
+    name = "joint"
+
+    def __init__(self, config: MultiPlannerConfig) -> None:
+        self.config = config
+        pc = config.planner
+        self.tree = PlanningTree(pc.control_set, pc.depth)
+        self.targets: Targets | None = None
+        self.fallbacks = FallbackCounter()
+        self.solves = 0
+        self._job: Generator[None, None, Targets] | None = None
+        self._checked_s = -math.inf
+        self._version: int | None = None
+        self._ids: tuple[object, ...] = ()
+        self._paths: list[FloatArray] | None = None
+
+    # --- strategic ------------------------------------------------------------------------------------
+    def _due(self, view: TrackerView) -> bool:
+        s = self.config.planner.lookahead
+        age = view.t_s - self._checked_s
+        if view.ids != self._ids:
+            return True
+        if view.version != self._version:
+            return age >= s.min_resolve_s - 1e-9
+        return age >= s.recompute_s - 1e-9
+
+    def _solve(self, view: TrackerView, relays_xy: FloatArray) -> Generator[None, None, Targets]:
+        pc = self.config.planner
+        s = pc.lookahead
+        k = self.config.relays
+        n_steps = max(1, math.ceil(s.lookahead_s / s.coarse_step_s - 1e-9))
+        warm = () if self.targets is None else (self.targets.at(view.t_s),)
+        x, _ = yield from placement_steps(view.at(0.0), pc.mode, k, warm)
+        best = [x]
+        speed = float(np.max(np.hypot(view.vel_mps[:, 0], view.vel_mps[:, 1]))) if view.n else 0.0
+        for j in range(1, n_steps + 1):  # forward: the least-range placement at every lead
+            if j % 4 == 1:
+                yield
+            y, _ = local_search(
+                view.at(j * s.coarse_step_s), best[-1], pc.mode, speed * s.coarse_step_s + 100.0, 50.0, 60
+            )
+            best.append(y)
+        yield
+        anchor = relays_xy
+        out: list[FloatArray] = []
+        for j in range(n_steps, -1, -1):  # backward: as close to what later leads need as lead j allows
+            lead = j * s.coarse_step_s
+            goal = pc.range_m - (s.margin0_m + s.margin_rate_mps * lead)
+            xj = best[j][list(best_assignment(best[j], anchor))]
+            anchor = pull_toward(view.at(lead), xj, anchor, goal, pc.mode)
+            out.append(anchor)
+        return Targets(view.t_s, s.coarse_step_s, np.array(out[::-1]))
+
+    def _advance(self) -> None:
+        job = self._job
+        if job is None:
+            return
+        budget = self.config.planner.lookahead.steps_per_cycle or 1
+        while budget != 0:
+            try:
+                next(job)
+            except StopIteration as done:
+                self.targets = done.value
+                self._job = None
+                return
+            budget -= 1
+
+    # --- tactical -------------------------------------------------------------------------------------
+    def _guess_paths(self, relays: Sequence[RelayState]) -> list[FloatArray]:
+        """Each relay's positions at levels 1..D: last cycle's plan shifted one step, else straight on."""
+        d = self.tree.depth
+        step = self.config.planner.step_s
+        out = []
+        for r, rel in enumerate(relays):
+            prev = None if self._paths is None else self._paths[r]
+            if (
+                prev is not None
+                and prev.shape[0] >= 2
+                and math.hypot(*(prev[0] - rel.xy)) < 1e-6 + 60.0 * step
+            ):
+                tail = prev[1:]
+                extra = tail[-1] + (tail[-1] - (tail[-2] if tail.shape[0] > 1 else prev[0]))
+                out.append(np.vstack([tail, extra[None]])[:d])
+            else:
+                lead = step * np.arange(1, d + 1)[:, None]
+                out.append(
+                    rel.xy + lead * rel.speed_mps * np.array([math.cos(rel.yaw_rad), math.sin(rel.yaw_rad)])
+                )
+        return out
+
+    def plan(self, view: TrackerView, relays: Sequence[RelayState]) -> tuple[Decision, ...]:
+        cfg = self.config
+        _check(cfg, relays)
+        if view.n == 0:
+            return tuple(loiter_decision(self.tree, r) for r in relays)
+        pc = cfg.planner
+        xy = np.array([r.xy for r in relays])
+        if self._job is None and self._due(view):  # a solve under way finishes first
+            self._job = self._solve(view, xy)
+            self.solves += 1
+            self._checked_s, self._version, self._ids = view.t_s, view.version, tuple(view.ids)
+        self._advance()
+        if self.targets is None:  # first cycle: finish the first solve now
+            while self._job is not None:
+                self._advance()
+        assert self.targets is not None
+        paths = self._guess_paths(relays)
+        stage = (
+            joint_single_stage(pc.range_m)
+            if pc.mode == "single"
+            else joint_multi_stage(pc.range_m, self.fallbacks)
+        )
+        v_max = pc.control_set.max_speed_mps
+        out: list[Decision] = []
+        for r, rel in enumerate(relays):
+            others_idx = [j for j in range(cfg.relays) if j != r]
+            others = (
+                np.stack([paths[j] for j in others_idx], axis=1)
+                if others_idx
+                else np.empty((self.tree.depth, 0, 2))
+            )
+            aug = augmented_view(view, xy[others_idx])
+            ctx = JointContext(self.tree, rel, aug, view.n, others)
+            goal = self.targets.intercept(r, rel.xy, view.t_s, v_max)
+            result = search(ctx, stage, _pull(goal, pc.eps_per_m))
+            dec = decision(ctx, result, result.first_stage)
+            paths[r] = dec.positions_m
+            out.append(dec)
+        self._paths = paths
+        return tuple(out)
+
+
+def pull_toward(
+    points: FloatArray, best: FloatArray, anchor: FloatArray, goal_m: float, mode: str, steps: int = 16
+) -> FloatArray:
+    """The configuration on the segment from ``best`` (k, 2) to ``anchor`` (k, 2) nearest the anchor that
+    still needs at most ``goal_m`` (``best`` itself when even it does not)."""
+    lam = np.linspace(0.0, 1.0, steps + 1)
+    cand = best[None] + lam[:, None, None] * (anchor - best)[None]
+    ok = np.flatnonzero(evaluate(points, cand, mode) <= goal_m)
+    out: FloatArray = cand[int(ok[-1])] if ok.size else best
+    return out
+
+
+def _pull(goal: FloatArray, eps_per_m: float) -> Callable[[TreeContext], FloatArray]:
+    gx, gy = float(goal[0]), float(goal[1])
+
+    def mayer(ctx: TreeContext) -> FloatArray:
+        x, y = ctx.nodes_xy(ctx.depth)
+        out: FloatArray = -eps_per_m * np.hypot(x - gx, y - gy)
+        return out
+
+    return mayer
+
+
+class _Clustered:
+    """k single-relay planners, relay r on the trackers of its k-means cluster (module docstring)."""
+
+    name = "clustered"
+
+    def __init__(self, config: MultiPlannerConfig, factory: Callable[[PlannerConfig], object]) -> None:
+        self.config = config
+        self.planners = [factory(config.planner) for _ in range(config.relays)]
+        self.tree = PlanningTree(config.planner.control_set, config.planner.depth)
+        self.centres: FloatArray | None = None
+        self._made_s = -math.inf
+        self.labels: np.ndarray | None = None
+
+    def _cluster(self, view: TrackerView, xy: FloatArray) -> np.ndarray:
+        k = self.config.relays
+        stale = self.labels is None or self.labels.size != view.n
+        if stale or view.t_s - self._made_s >= self.config.planner.lookahead.recompute_s - 1e-9:
+            c = kmeans_centres(view.pos_m, k) if self.centres is None else _lloyd(view.pos_m, self.centres)
+            c = c[list(best_assignment(c, xy))] if self.centres is None else c
+            self.centres = c
+            d = np.hypot(view.pos_m[:, None, 0] - c[None, :, 0], view.pos_m[:, None, 1] - c[None, :, 1])
+            self.labels = np.argmin(d, axis=1)
+            self._made_s = view.t_s
+        assert self.labels is not None
+        return self.labels
+
+    def plan(self, view: TrackerView, relays: Sequence[RelayState]) -> tuple[Decision, ...]:
+        _check(self.config, relays)
+        if view.n == 0:
+            return tuple(loiter_decision(self.tree, r) for r in relays)
+        labels = self._cluster(view, np.array([r.xy for r in relays]))
+        out = []
+        for r, rel in enumerate(relays):
+            idx = np.flatnonzero(labels == r)
+            if idx.size == 0:
+                out.append(loiter_decision(self.tree, rel))
+                continue
+            sub = TrackerView(
+                view.t_s,
+                tuple(view.ids[i] for i in idx),
+                view.pos_m[idx],
+                view.vel_mps[idx],
+                view.radius_m[idx],
+                view.version,
+            )
+            out.append(self.planners[r].plan(sub, rel))  # type: ignore[attr-defined]
+        return tuple(out)
+
+
+def _lloyd(points: FloatArray, centres: FloatArray, iters: int = 10) -> FloatArray:
+    c = centres.copy()
+    for _ in range(iters):
+        lab = np.argmin(
+            np.hypot(points[:, None, 0] - c[None, :, 0], points[:, None, 1] - c[None, :, 1]), axis=1
+        )
+        new = np.array(
+            [points[lab == j].mean(axis=0) if np.any(lab == j) else c[j] for j in range(c.shape[0])]
+        )
+        if np.allclose(new, c):
+            break
+        c = new
+    return c
+
+
+class IndependentPlanner(_Clustered):
+    name = "independent"
+
+    def __init__(self, config: MultiPlannerConfig) -> None:
+        super().__init__(config, LookaheadPlanner)
+
+
+class KMeansPlanner(_Clustered):
+    name = "kmeans"
+
+    def __init__(self, config: MultiPlannerConfig) -> None:
+        super().__init__(config, CenterOfMassPlanner)
+
+
+MULTI_PLANNERS: dict[str, Callable[[MultiPlannerConfig], JointPlanner | _Clustered]] = {
+    "joint": JointPlanner,
+    "independent": IndependentPlanner,
+    "kmeans": KMeansPlanner,
+}
+
+
+def make_multi_planner(name: str, config: MultiPlannerConfig) -> JointPlanner | _Clustered:
+    """The k-relay planner called ``name``; :class:`ParameterError` naming ``algorithm`` if unknown."""
+    try:
+        factory = MULTI_PLANNERS[name]
+    except KeyError:
+        raise ParameterError(
+            "algorithm", f"unknown k-relay algorithm {name!r}; expected one of {', '.join(MULTI_PLANNERS)}"
+        ) from None
+    return factory(config)
+
+
+def apply_decision(relay: RelayState, d: Decision, dt_s: float) -> RelayState:
+    """The relay after flying the decision's first control for ``dt_s`` (thesis kinematics (4.22)-(4.25))."""
+    yaw = relay.yaw_rad + d.yaw_change_rad
+    dist = d.speed_mps * dt_s
+    return RelayState(
+        relay.x_m + dist * math.cos(yaw),
+        relay.y_m + dist * math.sin(yaw),
+        math.remainder(yaw, 2.0 * math.pi),
+        d.speed_mps,
+    )
