@@ -206,6 +206,12 @@ class Service(_Model):
     record_period_s: Annotated[float, Field(gt=0.0)] = 2.0
     tasking_ack_timeout_s: Annotated[float, Field(gt=0.0)] = 2.0
     tasking_retries: Annotated[int, Field(ge=0, le=20)] = 2
+    #: MAVLink 2 signing key file (a passphrase or 64 hex characters); ``--signing-key-file`` overrides
+    signing_key_file: str | None = None
+    #: where the companion's parameters (RLY_*) persist between runs (JSON); None = not persisted
+    param_file: str | None = None
+    #: GCS system ids accepted on ``--gcs`` links (empty = any); ``--gcs-sysid`` overrides
+    gcs_sysids: tuple[Annotated[int, Field(ge=1, le=255)], ...] = ()
 
 
 class Sim(_Model):

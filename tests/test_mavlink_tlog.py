@@ -15,7 +15,7 @@ from pymavlink import mavutil
 from companion.errors import InputError
 from companion.mavlink.codec import MavCodec, key_from_passphrase
 from companion.mavlink.dialect import MAVLinkMessage, mavlink
-from companion.mavlink.tlog import TlogWriter, read_tlog
+from companion.mavlink.tlog import TlogWriter, read_tlog, unsigned_frame
 
 T0 = 1_700_000_000.0  # a plausible wall-clock epoch time [s]
 
@@ -70,7 +70,9 @@ def test_pymavlink_reads_our_tlog_like_mavlogdump(tmp_path: Path) -> None:
         if m.get_type() != "BAD_DATA":
             seen.append((round(m._timestamp, 6), bytes(m.get_msgbuf())))
     mlog.close()
-    assert seen == [(round(t, 6), f) for t, f in written]
+    # signatures are stripped from logs (the signing spec); the frames are otherwise the same, valid ones
+    assert seen == [(round(t, 6), unsigned_frame(f)) for t, f in written]
+    assert all(f[2] & 0x01 for _, f in written) and not any(f[2] & 0x01 for _, f in seen)
     ours = [m for _, m in read_tlog(path)]
     assert [m.get_type() for m in ours][:6] == [m.get_type() for m in sample_messages()]
     assert ours[2].text == "relay: plan updated" and ours[3].value == pytest.approx(0.875)
@@ -172,3 +174,46 @@ def test_open_errors_name_the_path(tmp_path: Path) -> None:
         return
     with pytest.raises(InputError, match="Permission denied"):
         list(read_tlog(unreadable))
+
+
+def test_an_existing_tlog_is_never_overwritten_silently(tmp_path: Path) -> None:
+    path = tmp_path / "flight.tlog"
+    write_sample(path)
+    size = path.stat().st_size
+    with pytest.raises(InputError, match="exists"):
+        TlogWriter(path)
+    assert path.stat().st_size == size  # untouched
+    with TlogWriter(path, overwrite=True) as w:  # --force
+        w.write(MavCodec(1, 1).encode(sample_messages()[0]), T0)
+    assert path.stat().st_size < size
+    with TlogWriter(path, append=True) as w:
+        w.write(MavCodec(1, 1).encode(sample_messages()[0]), T0 + 1)
+    assert len(list(read_tlog(path))) == 2
+
+
+def test_stamps_never_step_back(tmp_path: Path) -> None:
+    path = tmp_path / "f.tlog"
+    codec = MavCodec(1, 1)
+    stamps = [T0, T0 + 0.5, T0 + 0.469, T0 + 0.6, T0 + 0.1, T0 + 2.0]
+    with TlogWriter(path) as w:
+        for t in stamps:
+            w.write(codec.encode(sample_messages()[0]), t)
+    got = [t for t, _ in read_tlog(path)]
+    assert len(got) == len(stamps) and got == sorted(got)
+    assert got[2] == pytest.approx(T0 + 0.5) and got[3] == pytest.approx(T0 + 0.6)
+    assert w.stats.clock_held == 2
+
+
+def test_setup_signing_is_never_logged_and_signatures_are_stripped(tmp_path: Path) -> None:
+    path = tmp_path / "s.tlog"
+    signed = MavCodec(1, 1, signing_key=key_from_passphrase("secret"))
+    setup = mavlink.MAVLink_setup_signing_message(1, 1, list(b"K" * 32), 123)
+    with TlogWriter(path) as w:
+        w.write(signed.encode(setup), T0)
+        w.write(MavCodec(1, 1).encode(setup), T0)
+        w.write(signed.encode(sample_messages()[0]), T0 + 1)
+    assert w.stats.withheld == 2 and w.stats.signatures_stripped == 1
+    data = path.read_bytes()
+    assert b"K" * 32 not in data
+    (rec,) = list(read_tlog(path))
+    assert rec[1].get_type() == sample_messages()[0].get_type() and not rec[1].get_signed()

@@ -14,6 +14,7 @@ Profile overrides (names are stable; any other field with ``--set path.to.field=
 ``--gcs URL``          ``endpoints.gcs`` (repeatable)
 ``--mqtt URL``         ``endpoints.mqtt``;  ``--tlog FILE``: ``endpoints.tlog``
 ``--relay-driver K``   ``relay_driver.kind``
+``--signing-key-file`` ``service.signing_key_file``; ``--gcs-sysid 255``: ``service.gcs_sysids``
 ``--seed N``           ``seed``
 =====================  =======================================================================
 """
@@ -54,6 +55,9 @@ class RunOptions:
     truth: str | None = None
     sim_boot_spread_s: float = 30.0
     banner: bool = False  # print the start-up line on stderr (the CLI does)
+    force: bool = False  # overwrite an existing --tlog
+    signing_key_file: str | None = None  # MAVLink 2 signing on every link (companion.mavlink.signing)
+    gcs_sysids: tuple[int, ...] = ()  # system ids accepted from --gcs links (empty: any)
 
 
 def add_profile_flags(p: argparse.ArgumentParser) -> None:
@@ -98,6 +102,15 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--report", metavar="OUT.json", help="write the end report (JSON) and plots beside it")
     p.add_argument("--truth", metavar="FILE.csv", help="score against this truth CSV (from `companion sim`)")
     p.add_argument("--no-console", action="store_true", help="no live view (summary lines instead)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --tlog file")
+    p.add_argument(
+        "--signing-key-file",
+        metavar="PATH",
+        help="MAVLink 2 signing: a file with a passphrase (SHA-256 = key) or 64 hex characters",
+    )
+    p.add_argument(
+        "--gcs-sysid", metavar="SYSIDS", help="accept only these system ids on --gcs links, e.g. 255"
+    )
 
 
 def _ids(text: str, flag: str) -> list[int]:
@@ -205,4 +218,11 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
         console=not getattr(args, "no_console", False),
         banner=True,
         truth=getattr(args, "truth", None),
+        force=bool(getattr(args, "force", False)),
+        signing_key_file=getattr(args, "signing_key_file", None) or profile.service.signing_key_file,
+        gcs_sysids=(
+            tuple(_ids(args.gcs_sysid, "--gcs-sysid"))
+            if getattr(args, "gcs_sysid", None)
+            else tuple(profile.service.gcs_sysids)
+        ),
     )

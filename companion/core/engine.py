@@ -20,6 +20,7 @@ second once it is older than ``update_period_s`` (a silent tracker coasts with g
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Hashable, Sequence
@@ -130,6 +131,23 @@ class RelayEngine:
     @property
     def step_s(self) -> float:
         return self.config.planner.step_s
+
+    def reconfigure(self, *, range_m: float | None = None, mode: str | None = None,
+                    algorithm: str | None = None, horizon_steps: int | None = None) -> None:
+        """New radio range / mode / algorithm / horizon from the next plan on (a live parameter change):
+        a fresh planner on the new config; the estimates stay. ParameterError if a value is invalid."""
+        changes: dict[str, object] = {}
+        if range_m is not None:
+            changes["range_m"] = float(range_m)
+        if mode is not None:
+            changes["mode"] = mode
+        if horizon_steps is not None:
+            changes["horizon_steps"] = int(horizon_steps)
+        planner_cfg = dataclasses.replace(self.config.planner, **changes)  # type: ignore[arg-type]
+        config = dataclasses.replace(self.config, planner=planner_cfg,
+                                     algorithm=algorithm or self.config.algorithm)
+        self.planner = make_planner(config.algorithm, planner_cfg)
+        self.config = config
 
     # --- estimates ---------------------------------------------------------------------------------------
     def observe(self, vid: Hashable, t_s: float, pos_m: Sequence[float],

@@ -115,6 +115,8 @@ class MavCodec:
         sign_outgoing: bool = True,
         link_id: int = 0,
         allow_unsigned: Callable[[int], bool] | None = None,
+        stream_table: dict[tuple[int, int, int], int] | None = None,
+        timestamp: int | None = None,
     ) -> None:
         self._mav = _MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
@@ -126,7 +128,9 @@ class MavCodec:
             s.secret_key = signing_key
             s.link_id = link_id
             s.sign_outgoing = sign_outgoing
-            s.timestamp = signing_timestamp()
+            s.timestamp = max(signing_timestamp(), timestamp or 0)
+            if stream_table is not None:  # shared by several codecs: one replay table across links
+                s.stream_timestamps = stream_table
             if allow_unsigned is not None:
                 s.allow_unsigned_callback = lambda _mav, msg_id: bool(allow_unsigned(msg_id))
 
@@ -141,6 +145,22 @@ class MavCodec:
     @property
     def signing(self) -> bool:
         return self._mav.signing.secret_key is not None
+
+    @property
+    def signing_timestamp(self) -> int:
+        """The last signing timestamp used or seen (10 us since 2015-01-01; 0 without a key)."""
+        return int(self._mav.signing.timestamp) if self.signing else 0
+
+    def signing_counts(self) -> dict[str, int]:
+        """pymavlink's signing counters: ``good`` signatures, ``bad`` (wrong key, replayed, too old),
+        ``allowed_unsigned`` (accepted by the allow-list), ``rejected`` (dropped: unsigned or bad)."""
+        s = self._mav.signing
+        return {
+            "good": int(s.goodsig_count),
+            "bad": int(s.badsig_count),
+            "allowed_unsigned": int(s.unsigned_count),
+            "rejected": int(s.reject_count),
+        }
 
     @property
     def seq(self) -> int:

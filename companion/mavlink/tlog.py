@@ -1,7 +1,11 @@
 """Telemetry logs in the standard ``.tlog`` format that MAVProxy, mavlogdump and MAVExplorer read.
 
 Each record is an 8-byte big-endian timestamp (microseconds since the Unix epoch, wall time unless the
-caller passes its own) followed by one raw MAVLink frame, exactly as it went over the wire.
+caller passes its own) followed by one raw MAVLink frame, as it went over the wire except that signatures
+are stripped and SETUP_SIGNING is never written (the signing spec: logs must not hold what a key can be
+attacked from). Stamps never step back (a record stamped earlier than the previous one gets its stamp).
+An existing file is never overwritten silently: :class:`TlogWriter` refuses it unless ``overwrite=True``
+(``--force``) or ``append=True``.
 
 Flush policy of :class:`TlogWriter`: records collect in memory and are written to the file (the OS page
 cache, which survives a crash of this process) at most ``flush_interval_s`` (default 1 s) after the first
@@ -31,10 +35,34 @@ from typing import IO
 from companion.errors import InputError
 from companion.mavlink.base import log, os_reason
 from companion.mavlink.codec import MavCodec
-from companion.mavlink.dialect import MAVLinkMessage
+from companion.mavlink.dialect import MAVLinkMessage, mavlink
 
 _STAMP = struct.Struct(">Q")
 _V2, _V1 = 0xFD, 0xFE
+_SIGNED = 0x01
+_SIG_LEN = 13
+_SETUP_SIGNING = mavlink.MAVLINK_MSG_ID_SETUP_SIGNING
+
+
+def unsigned_frame(frame: bytes) -> bytes | None:
+    """``frame`` as it goes in a log: a signed MAVLink 2 frame without its 13-byte signature (flag cleared,
+    CRC recomputed), SETUP_SIGNING (it carries the key) None; anything else unchanged. A signed frame of
+    an unknown id (its CRC cannot be recomputed) is None too."""
+    if len(frame) < 12 or frame[0] != _V2:
+        return frame
+    mid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+    if mid == _SETUP_SIGNING:
+        return None
+    if not frame[2] & _SIGNED:
+        return frame
+    cls = mavlink.mavlink_map.get(mid)
+    if cls is None:
+        return None
+    body = bytearray(frame[: 10 + frame[1]])
+    body[2] &= ~_SIGNED & 0xFF
+    crc = mavlink.x25crc(body[1:])
+    crc.accumulate(struct.pack("B", cls.crc_extra))
+    return bytes(body) + struct.pack("<H", crc.crc)
 
 
 @dataclass(slots=True)
@@ -45,6 +73,9 @@ class TlogStats:
     errors: int = 0  # failed writes (disk full, ...); their records are lost and counted in dropped
     dropped: int = 0
     last_error: str = ""
+    signatures_stripped: int = 0
+    withheld: int = 0  # SETUP_SIGNING (the key) and signed frames of unknown ids: never logged
+    clock_held: int = 0  # records stamped with the previous stamp because the clock went back
 
 
 class TlogWriter:
@@ -58,11 +89,15 @@ class TlogWriter:
         max_buffer_bytes: int = 256 * 1024,
         fsync: bool = False,
         append: bool = False,
+        overwrite: bool = False,
         now: Callable[[], float] = time.time,
     ) -> None:
         self.path = Path(path)
+        if not append and not overwrite and self.path.exists():
+            raise InputError(f"{self.path}: tlog exists; not overwritten (use --force, or another name)")
+        mode = "ab" if append else "wb"
         try:
-            self._file: IO[bytes] | None = open(self.path, "ab" if append else "wb", buffering=0)  # noqa: SIM115
+            self._file: IO[bytes] | None = open(self.path, mode, buffering=0)  # noqa: SIM115
         except OSError as exc:
             raise InputError(f"{self.path}: cannot open tlog for writing: {os_reason(exc)}") from exc
         self._interval_s = flush_interval_s
@@ -73,17 +108,29 @@ class TlogWriter:
         self._pending = 0  # records in _buf
         self._lock = threading.Lock()
         self._timer: asyncio.TimerHandle | threading.Timer | None = None
+        self._last_us = 0
         self.stats = TlogStats()
 
     def write(self, frame: bytes, t_unix_s: float | None = None) -> None:
         """Log one raw frame stamped ``t_unix_s`` (default: now). Never raises once the file is open."""
         t = self._now() if t_unix_s is None else t_unix_s
+        clean = unsigned_frame(frame) if frame[:1] == b"\xfd" else frame
         with self._lock:
             if self._file is None:
                 self.stats.dropped += 1
                 return
-            self._buf += _STAMP.pack(max(0, int(t * 1e6)))
-            self._buf += frame
+            if clean is None:
+                self.stats.withheld += 1
+                return
+            if clean is not frame:
+                self.stats.signatures_stripped += 1
+            us = max(0, int(t * 1e6))
+            if us < self._last_us:  # stamps never step back (callers read the clock at different moments)
+                us = self._last_us
+                self.stats.clock_held += 1
+            self._last_us = us
+            self._buf += _STAMP.pack(us)
+            self._buf += clean
             self._pending += 1
             if len(self._buf) >= self._max_buffer:
                 self._flush_locked()

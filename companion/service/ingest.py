@@ -72,6 +72,12 @@ class IngestHooks:
 class Ingest:
     """See the module docstring. ``own`` = the companion's (system, component) ids."""
 
+    #: set by the service (issue 11): ``admit(msg, kind)`` -> '' or why a GCS-link message is dropped
+    #: (counted as ``gcs_<why>``: signing, allow-list); ``component(msg, endpoint, peer)`` -> True when
+    #: the companion's component handler answered it
+    admit: Callable[[MAVLinkMessage, str], str] | None = None
+    component: Callable[[MAVLinkMessage, Endpoint, Address], bool] | None = None
+
     def __init__(
         self,
         *,
@@ -186,8 +192,18 @@ class Ingest:
         self, msg: MAVLinkMessage, endpoint: Endpoint, peer: Address, kind: str, now: float, t_in: float
     ) -> None:
         self.counts[f"from_{kind}"] += 1
+        if self.admit is not None:
+            why = self.admit(msg, kind)
+            if why:
+                self.counts[f"gcs_{why}"] += 1
+                where = self._where(endpoint, peer)
+                self._warn(f"gcs_{why}", "dropped %s from %s: %s", msg.get_type(), where, why)
+                return
+        answered = self.component is not None and self.component(msg, endpoint, peer)
         if self._for_companion(msg):
-            return  # addressed to us: nothing the companion answers yet besides HEARTBEAT
+            if not answered:
+                self.counts["for_companion_ignored"] += 1
+            return  # addressed to us alone; broadcasts the component answered still go on to the fleet
         self.links.forward_from_observer(msg, endpoint, peer)
         if kind == "gcs" and msg.get_msgId() in OPERATOR_MESSAGE_IDS:  # the relay driver says what it means
             self.hooks.on_operator(int(getattr(msg, "target_system", 0)), msg)

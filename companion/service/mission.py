@@ -70,6 +70,19 @@ class Mission:
         self.path: PlannedPath | None = None
         self.targets: dict[int, Fix] = {}
         self.counts: Counter[str] = Counter()
+        self._pending: dict[str, Any] = {}  # live parameter changes, applied at the next plan
+
+    def reconfigure(self, **changes: Any) -> None:
+        """A live change of ``range_m`` / ``mode`` / ``algorithm`` / ``horizon_steps`` (the companion's
+        parameters), applied at the next planning slot: planner, link model and reported network use it."""
+        self._pending.update(changes)
+
+    def _apply_pending(self) -> None:
+        changes, self._pending = self._pending, {}
+        self.engine.reconfigure(**changes)
+        self.range_m = float(changes.get("range_m", self.range_m))
+        self.mode = str(changes.get("mode", self.mode))
+        self.counts["reconfigured"] += 1
 
     # --- inputs -----------------------------------------------------------------------------------------
     def observe_tracker(self, sysid: int, fix: Fix) -> UpdateResult:
@@ -120,6 +133,8 @@ class Mission:
         """Plan when due (module docstring); the new path, or None (not due / cannot plan, counted)."""
         if not self.plan_due(t_s):
             return None
+        if self._pending:
+            self._apply_pending()
         relay = self.relay_state(t_s)
         if relay is None:
             self.counts["plan_skipped_no_relay"] += 1

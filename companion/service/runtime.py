@@ -214,6 +214,7 @@ def make_report(svc: Service) -> dict[str, Any]:
         "tasking": dict(svc.tasking.counts) if svc.tasking is not None else {},
         "events": svc.announcer.events,
         "service": dict(svc.counts),
+        **svc.component.counters(),
     }
     if svc.sim is not None:
         counters["sim"] = {

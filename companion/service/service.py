@@ -40,7 +40,7 @@ from companion.core.engine import RelayEngine
 from companion.core.frames import FastLocalFrame, GeoPoint, LocalFrame
 from companion.errors import EndpointError
 from companion.mavlink.base import Endpoint
-from companion.mavlink.codec import MavCodec
+from companion.mavlink.codec import MavCodec, PeerCodecs
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.endpoints import create_endpoint
@@ -48,6 +48,7 @@ from companion.mavlink.router import Router
 from companion.mavlink.tlog import TlogWriter
 from companion.service.acks import CommandTracker
 from companion.service.bus import Bus
+from companion.service.component import ServiceComponent, make_signing
 from companion.service.drivers import make_driver
 from companion.service.drivers.base import DriverContext, RelayDriver
 from companion.service.fleet import Fix, Fleet, FleetEvent, FleetVehicle
@@ -90,8 +91,10 @@ class Service:
         sysid = p.service.system_id or self.relay_sysid or 1
         self.own = (sysid, p.service.component_id)
         self.router = Router(now=self.clock.now_s, on_conflict="keep")
-        self.tlog = TlogWriter(options.tlog) if options.tlog else None
-        self.links = Links(self.router, MavCodec(*self.own), self.tlog)
+        self.signing = make_signing(options.signing_key_file)  # InputError for a bad key file
+        codec = self.signing.sending_codec(*self.own) if self.signing is not None else MavCodec(*self.own)
+        self.tlog = TlogWriter(options.tlog, overwrite=options.force) if options.tlog else None
+        self.links = Links(self.router, codec, self.tlog)
         s = p.service
         # the offset window: timebase_window_s of vehicle time, but never under 30 s of wall time (a wall
         # hiccup at a large speed-up must not leave only delayed samples in the window)
@@ -130,6 +133,10 @@ class Service:
             own=self.own,
             tlog=self.tlog,
         )
+        if self.signing is not None:  # every link's receiving codecs check signatures (one stream table)
+            self.ingest.codecs = PeerCodecs(*self.own, **self.signing.receive_options())
+        self.component = ServiceComponent(self, self.signing)  # PING, commands, parameters (issue 11)
+        self.ingest.admit, self.ingest.component = self.component.admit, self.component.receive
         self.recorder = Recorder()
         self.driver: RelayDriver = make_driver(options.relay_driver or p.relay_driver.kind)
         self.counts: Counter[str] = Counter()
@@ -188,6 +195,7 @@ class Service:
                 await self.open_link(ep, "fleet")
             for url in self.opt.gcs:
                 await self.open_link(url, "gcs")
+            self.component.warn_insecure(self.opt.gcs)
         except EndpointError:
             await self.links.close()
             raise
@@ -300,6 +308,7 @@ class Service:
         self.bus.publish("service/status", self.status_payload("online"), retain=True)
 
     def _supervise(self, now: float) -> None:
+        self.component.tick()
         for ev in self.fleet.check_stale(now):
             self._on_event(ev)
         tot = self.ingest.codec_totals()
@@ -421,7 +430,9 @@ class Service:
                     tg.create_task(self._every(self.mission.step_s, self._plan), name="planning")
                     tg.create_task(self._every(s.record_period_s, self._record), name="recorder")
                     if self.relay_sysid is not None:
-                        await self.driver.start(self._driver_context())
+                        ctx = self._driver_context()
+                        self.component.attach_driver(ctx)
+                        await self.driver.start(ctx)
                     runtime.spawn_optional(self, tg)
                     tg.create_task(self._stopper(), name="stopper")
             except* _Stop:
@@ -438,6 +449,7 @@ class Service:
             await runtime.after_run(self)
             self.bus.publish("service/status", self.status_payload("offline"), retain=True)
             await self.links.close()
+            self.component.close()
             if self.tlog is not None:
                 self.tlog.close()
         report = runtime.make_report(self)

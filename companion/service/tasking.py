@@ -172,7 +172,13 @@ class TrackerTasking:
                 self.event(f"Tasking failed: {exc}", mav.MAV_SEVERITY_ERROR)
             await self.clock.sleep_until(t0 + self.settings.period_s)
 
+    #: RLY_TASK_EN (the companion's parameter): False = no re-tasking until set again
+    enabled = True
+
     async def update(self, t_s: float) -> None:
+        if not self.enabled:
+            self.counts["disabled"] += 1
+            return
         inputs = tasking_inputs(self.fleet, self.targets())
         if inputs is None:
             self.counts["skipped"] += 1

@@ -98,8 +98,8 @@ class PymavlinkDriver(MachineDriver):
     async def _stream_loop(self) -> None:
         ctx = self._ctx
         assert ctx is not None
-        period = 1.0 / ctx.settings.stream_hz
         while not self._stopped.is_set():
+            period = 1.0 / ctx.settings.stream_hz  # read each time: RLY_SP_RATE_HZ may change it
             now = ctx.clock.now_s()
             due = self.stream.last_sent_s + period
             if now >= due - 1e-9:
