@@ -37,6 +37,17 @@ class LatencyCase:
     mode: Mode
     algorithm: str
     horizon_steps: int
+    relays: int = 1
+
+
+def multi_cases(sizes: tuple[int, ...], relays: int) -> list[LatencyCase]:
+    """Every size x mode x k-relay planner (``joint`` and ``independent`` at F = 4, ``kmeans``)."""
+    out = []
+    for n in sizes:
+        for mode in ("single", "multi"):
+            for alg, h in (("joint", 4), ("independent", 4), ("kmeans", 0)):
+                out.append(LatencyCase(n, mode, alg, h, relays))
+    return out
 
 
 def default_cases(sizes: tuple[int, ...] = (3, 6, 10)) -> list[LatencyCase]:
@@ -89,6 +100,8 @@ def _near_boundary(view_pos: np.ndarray, r: np.ndarray, relay: RelayState, range
 
 def measure(case: LatencyCase, cycles: int = 600, start_s: float = 2400.0, seed: int = 0) -> dict[str, Any]:
     """Closed-loop latency of one case (see the module docstring)."""
+    if case.relays > 1:
+        return measure_k(case, cycles, start_s, seed)
     step = 2.0
     warm = 30  # cycles flown before timing (the estimator's first refreshes)
     tracks = fleet(case.n_trackers, seed, start_s + (cycles + warm) * step + step)
@@ -136,3 +149,60 @@ def run_cases(cases: list[LatencyCase], cycles: int, start_s: float, seed: int,
         if on_done is not None:
             on_done(case, res)
     return out
+
+
+def realistic_range_k_m(tracks: Tracks, mode: Mode, k: int, start: int, stop: int) -> float:
+    """Median over samples start:stop (every 30th) of the range k relays placed at best need
+    (:func:`~companion.core.multirelay.placement.search_placement`)."""
+    from companion.core.multirelay.placement import search_placement
+
+    need = []
+    warm: tuple[np.ndarray, ...] = ()
+    for j in range(start, stop, 30):
+        x, v = search_placement(tracks.pos_m[:, j, :], mode, k, warm)
+        warm = (x,)
+        need.append(v)
+    return float(np.median(need))
+
+
+def measure_k(case: LatencyCase, cycles: int, start_s: float, seed: int) -> dict[str, Any]:
+    """:func:`measure` for k relays: a :class:`~companion.core.multirelay.engine.MultiRelayEngine` plans
+    all k each cycle (latency = prediction + the k-relay planner), the relays fly their plans; the range
+    is the median of what k relays placed at best need over the window (links near the boundary)."""
+    from companion.core.multirelay.engine import MultiRelayEngine
+
+    step = 2.0
+    warm = 30
+    tracks = fleet(case.n_trackers, seed, start_s + (cycles + warm) * step + step)
+    meas = scenario_measurements(tracks, measurement_rng(seed, 0))
+    k0 = round(start_s / step)
+    range_m = realistic_range_k_m(tracks, case.mode, case.relays, k0, k0 + cycles + warm)
+    planner = PlannerConfig(range_m=range_m, mode=case.mode, horizon_steps=case.horizon_steps)
+    engine = MultiRelayEngine(EngineConfig(planner=planner), case.relays, case.algorithm)
+    c = tracks.pos_m[:, k0, :].mean(axis=0)
+    relays = [RelayState(float(c[0]), float(c[1]), 2.0 * math.pi * r / case.relays, 30.0)
+              for r in range(case.relays)]
+    lat: list[float] = []
+    cpu: list[float] = []
+    for k in range(k0 - warm, k0 + cycles):
+        t = float(tracks.t_s[k])
+        for i, name in enumerate(tracks.names):
+            engine.observe(name, t, meas.pos_m[i, k], meas.vel_mps[i, k])
+        if k < k0 - warm + 2:
+            continue
+        c0 = time.process_time()
+        plans = engine.plan(t, relays)
+        if k >= k0:
+            lat.append(plans[0].latency_s)
+            cpu.append(time.process_time() - c0)
+        relays = [p.apply(r, step) for p, r in zip(plans, relays, strict=True)]
+    a = np.asarray(lat) * 1e3
+    return {
+        "n_trackers": case.n_trackers, "relays": case.relays, "mode": case.mode, "algorithm": case.algorithm,
+        "horizon_steps": case.horizon_steps, "cycles": len(lat), "range_km": range_m / 1000.0,
+        "p50_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()),
+        "mean_ms": float(a.mean()),
+        "cpu_p50_ms": float(np.median(cpu)) * 1e3, "cpu_p99_ms": float(np.percentile(cpu, 99)) * 1e3,
+        "strategic_solves": int(getattr(engine.planner, "solves", 0)),
+        "stage_fallbacks": int(getattr(getattr(engine.planner, "fallbacks", None), "count", 0)),
+    }

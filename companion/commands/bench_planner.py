@@ -24,6 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start", metavar="S", type=float, default=2400.0,
                         help="flight time at which timing starts, s (default 2400: trackers spread out)")
     parser.add_argument("--seed", metavar="N", type=int, default=0, help="scenario seed (default 0)")
+    parser.add_argument("--relays", metavar="K", type=int, default=1,
+                        help="relays planned together, 1..3 (default 1; K >= 2 times the k-relay planners)")
     parser.add_argument("--json", metavar="OUT", default="out/bench_planner.json", help="results JSON")
 
 
@@ -47,11 +49,19 @@ def run(args: argparse.Namespace) -> int:
         raise ParameterError("--start", f"must be finite and >= 0, got {args.start!r}")
     if args.seed < 0:
         raise ParameterError("--seed", f"must be >= 0, got {args.seed}")
+    from companion.bench.planner import multi_cases
+    from companion.core.multirelay import MAX_RELAYS
+    from companion.core.multirelay.planner import MULTI_PLANNERS
+
+    if not 1 <= args.relays <= MAX_RELAYS:
+        raise ParameterError("--relays", f"the planners fly 1..{MAX_RELAYS} relays, got {args.relays}")
+    known = PLANNERS if args.relays == 1 else MULTI_PLANNERS
     for a in args.algorithm or []:
-        if a not in PLANNERS:
-            raise ParameterError("--algorithm",
-                                 f"unknown algorithm {a!r}; expected one of {', '.join(PLANNERS)}")
-    cases = [c for c in default_cases(sizes)
+        if a not in known:
+            raise ParameterError("--algorithm", f"unknown algorithm {a!r} for {args.relays} relay(s); "
+                                                f"expected one of {', '.join(known)}")
+    all_cases = default_cases(sizes) if args.relays == 1 else multi_cases(sizes, args.relays)
+    cases = [c for c in all_cases
              if (args.mode is None or c.mode == args.mode)
              and (not args.algorithm or c.algorithm in args.algorithm)]
     console = Console()
@@ -59,7 +69,9 @@ def run(args: argparse.Namespace) -> int:
 
     def done(case: Any, res: dict[str, Any]) -> None:
         console.print(f"  N={case.n_trackers} {case.mode:6} {case.algorithm:14} F{case.horizon_steps}: "
-                      f"p50 {res['p50_ms']:.2f} ms, p99 {res['p99_ms']:.2f} ms")
+                      f"p50 {res['p50_ms']:.2f} ms, p99 {res['p99_ms']:.2f} ms"
+                      + (f" (CPU p50 {res['cpu_p50_ms']:.2f} ms, p99 {res['cpu_p99_ms']:.2f} ms)"
+                         if "cpu_p50_ms" in res else ""))
 
     results = run_cases(cases, args.cycles, args.start, args.seed, done)
     table = Table(title="Planning latency per cycle (ms): p50 / p99")
@@ -78,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
     console.print(table)
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
-    settings = {"trackers": list(sizes), "cycles": args.cycles, "start_s": args.start, "seed": args.seed}
+    settings = {"trackers": list(sizes), "relays": args.relays, "cycles": args.cycles, "start_s": args.start,
+                "seed": args.seed}
     doc = {"settings": settings, "results": results}
     try:
         out.write_text(json.dumps(doc, indent=1))

@@ -157,7 +157,17 @@ def local_search(
     points: FloatArray, start: FloatArray, mode: str, step_m: float, tol_m: float, max_iter: int = 200
 ) -> tuple[FloatArray, float]:
     """Pattern search from ``start`` (k, 2) (module docstring): (configuration, its exact R*)."""
-    k = start.shape[0]
+    job = local_steps(points, start, mode, step_m, tol_m, max_iter)
+    while True:
+        try:
+            next(job)
+        except StopIteration as done:
+            result: tuple[FloatArray, float] = done.value
+            return result
+
+
+def _basis(k: int) -> FloatArray:
+    """Unit moves (B, k, 2): stay, each relay alone in 8 directions, each pair together and opposite."""
     moves = [np.zeros((k, 2))]
     for r in range(k):
         for d in _DIRS:
@@ -175,13 +185,29 @@ def local_search(
                 mv2[a] = d
                 mv2[b] = -d
                 moves.append(mv2)
-    basis = np.array(moves)  # (B, k, 2); row 0 = stay
+    return np.array(moves)
+
+
+def local_steps(
+    points: FloatArray,
+    start: FloatArray,
+    mode: str,
+    step_m: float,
+    tol_m: float,
+    max_iter: int = 200,
+    chunk: int = 12,
+) -> Generator[None, None, tuple[FloatArray, float]]:
+    """:func:`local_search` as a generator yielding every ``chunk`` iterations."""
+    k = start.shape[0]
+    basis = _basis(k)  # row 0 = stay
     x = start.copy()
     best_x, best = x.copy(), float(evaluate(points, x[None], mode)[0])
     step = step_m
-    for _ in range(max_iter):
+    for it in range(max_iter):
         if step < tol_m:
             break
+        if it and it % chunk == 0:
+            yield
         cand = x[None] + step * basis
         allp = np.concatenate([np.broadcast_to(points, (cand.shape[0], *points.shape)), cand], axis=1)
         exact, soft = _score(_edges(allp, mode, k), tau=0.25 * step)
@@ -264,7 +290,7 @@ def placement_steps(
     for i in order:
         yield
         step = max(4.0 * tol_m, 0.1 * float(need[i]))
-        x, v = local_search(points, arr[i], mode, step, tol_m)
+        x, v = yield from local_steps(points, arr[i], mode, step, tol_m)
         if v < best:
             best_x, best = x, v
     return best_x, best

@@ -10,7 +10,7 @@ mission: they carry state between cycles (targets, clusters, the single-relay pl
 * Strategic level (the long-horizon programme over the joint problem), refreshed like the single-relay
   lookahead (estimate ``version`` changed, at most every ``min_resolve_s``, at least every ``recompute_s``)
   and computed over the next cycles (``steps_per_cycle`` stages per cycle, 1 when 0; a stage is one start
-  or refinement of the placement search, or four leads; the previous targets serve meanwhile). Forward:
+  or refinement of the placement search, or one lead; the previous targets serve meanwhile). Forward:
   for the trackers predicted at every coarse step of ``lookahead_s``, the k-relay placement that needs
   the least range (:func:`~companion.core.multirelay.placement.search_placement` at lead 0, warm-started
   local searches along the leads). Backward, from the last lead (anchored on the relays' positions now)
@@ -40,12 +40,13 @@ import itertools
 import math
 from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
 from companion.core.multirelay import MAX_RELAYS
 from companion.core.multirelay.network import FloatArray
-from companion.core.multirelay.placement import evaluate, kmeans_centres, local_search, placement_steps
+from companion.core.multirelay.placement import evaluate, kmeans_centres, local_steps, placement_steps
 from companion.core.multirelay.probability import (
     FallbackCounter,
     JointContext,
@@ -71,6 +72,15 @@ class MultiPlannerConfig:
     def __post_init__(self) -> None:
         if not (isinstance(self.relays, int) and 1 <= self.relays <= MAX_RELAYS):
             raise ParameterError("relays", f"need 1..{MAX_RELAYS} relays, got {self.relays!r}")
+
+
+class MultiPlanner(Protocol):
+    """A k-relay planner: ``plan(view, relays) -> one Decision per relay``, in the relays' order."""
+
+    name: str
+    config: MultiPlannerConfig
+
+    def plan(self, view: TrackerView, relays: Sequence[RelayState]) -> tuple[Decision, ...]: ...
 
 
 def _check(config: MultiPlannerConfig, relays: Sequence[RelayState]) -> None:
@@ -128,7 +138,7 @@ class JointPlanner:
     def __init__(self, config: MultiPlannerConfig) -> None:
         self.config = config
         pc = config.planner
-        self.tree = PlanningTree(pc.control_set, pc.depth)
+        self.tree = PlanningTree(pc.control_set, tactical_depth(pc.depth, config.relays))
         self.targets: Targets | None = None
         self.fallbacks = FallbackCounter()
         self.solves = 0
@@ -158,10 +168,9 @@ class JointPlanner:
         best = [x]
         speed = float(np.max(np.hypot(view.vel_mps[:, 0], view.vel_mps[:, 1]))) if view.n else 0.0
         for j in range(1, n_steps + 1):  # forward: the least-range placement at every lead
-            if j % 4 == 1:
-                yield
-            y, _ = local_search(
-                view.at(j * s.coarse_step_s), best[-1], pc.mode, speed * s.coarse_step_s + 100.0, 50.0, 60
+            yield
+            y, _ = yield from local_steps(
+                view.at(j * s.coarse_step_s), best[-1], pc.mode, speed * s.coarse_step_s + 100.0, 150.0, 24
             )
             best.append(y)
         yield
@@ -252,6 +261,12 @@ class JointPlanner:
             out.append(dec)
         self._paths = paths
         return tuple(out)
+
+
+def tactical_depth(depth: int, relays: int) -> int:
+    """The joint planner's tree depth: the configured one, but at most 3 for 3 relays (3 trees of 9^3
+    leaves a cycle cost less than one of 9^4; the strategic targets carry the long horizon)."""
+    return min(depth, 3) if relays >= 3 else depth
 
 
 def pull_toward(
@@ -355,14 +370,14 @@ class KMeansPlanner(_Clustered):
         super().__init__(config, CenterOfMassPlanner)
 
 
-MULTI_PLANNERS: dict[str, Callable[[MultiPlannerConfig], JointPlanner | _Clustered]] = {
+MULTI_PLANNERS: dict[str, Callable[[MultiPlannerConfig], MultiPlanner]] = {
     "joint": JointPlanner,
     "independent": IndependentPlanner,
     "kmeans": KMeansPlanner,
 }
 
 
-def make_multi_planner(name: str, config: MultiPlannerConfig) -> JointPlanner | _Clustered:
+def make_multi_planner(name: str, config: MultiPlannerConfig) -> MultiPlanner:
     """The k-relay planner called ``name``; :class:`ParameterError` naming ``algorithm`` if unknown."""
     try:
         factory = MULTI_PLANNERS[name]

@@ -102,7 +102,11 @@ def _hard_multi(ctx: TreeContext, k: int, range_m: float) -> FloatArray:
 
 
 def joint_single_stage(range_m: float) -> Stage:
-    """The single-hop stage with k relays (module docstring); the context is a :class:`JointContext`."""
+    """The single-hop stage with k relays (module docstring); the context is a :class:`JointContext`.
+
+    Exact shortcuts: a tracker surely covered by another relay, or whose link to every node of the level
+    is certain (root distance +- the level's reach against ``R +- r``), contributes a constant factor;
+    only the others are evaluated per node, and a level whose every factor is constant is one float."""
 
     def stage(ctx: TreeContext, k: int) -> float | FloatArray:
         assert isinstance(ctx, JointContext)
@@ -110,36 +114,58 @@ def joint_single_stage(range_m: float) -> Stage:
         p_all = ctx.trackers(k)
         p, others = p_all[:n], p_all[n:]
         r = ctx.view.radius_m[:n]
-        d = ctx.distances(k, p)  # (N, M)
-        p_self = relay_link_probability(d, range_m, r[:, None])
         if others.shape[0]:
             do = np.hypot(p[:, None, 0] - others[None, :, 0], p[:, None, 1] - others[None, :, 1])
             miss_others = np.prod(1.0 - relay_link_probability(do, range_m, r[:, None]), axis=1)
         else:
-            miss_others = np.zeros(n)
-        covered = 1.0 - (1.0 - p_self) * miss_others[:, None]
-        out: FloatArray = np.prod(covered, axis=0) * backbone(ctx, k, others, range_m)
+            miss_others = np.ones(n)
+        d0 = ctx.root_distances(p)
+        reach = ctx.reach_m(k)
+        sure = d0 + reach + r <= range_m
+        never = d0 - reach >= range_m + r
+        const = float(np.prod(np.where(never, 1.0 - miss_others, 1.0)))
+        todo = np.flatnonzero(~sure & ~never & (miss_others > 0.0))
+        bb = backbone(ctx, k, others, range_m)
+        if todo.size == 0:
+            return const * bb
+        d = ctx.distances(k, p[todo])  # (|todo|, M)
+        p_self = relay_link_probability(d, range_m, r[todo][:, None])
+        covered = 1.0 - (1.0 - p_self) * miss_others[todo][:, None]
+        out: FloatArray = const * np.prod(covered, axis=0) * bb
         return out
 
     return stage
 
 
-def backbone(ctx: TreeContext, k: int, others: FloatArray, range_m: float) -> FloatArray:
-    """1.0 where the candidate relay and the others (j, 2) form a connected relay graph, else 0.0."""
-    x, y = ctx.nodes_xy(k)
+def backbone(ctx: TreeContext, k: int, others: FloatArray, range_m: float) -> float | FloatArray:
+    """1.0 where the candidate relay and the others (j, 2) form a connected relay graph, else 0.0 (one
+    float when every candidate's relay links are certain from the root distance and the level's reach)."""
     j = others.shape[0]
     if j == 0:
-        return np.ones(x.size)
-    link = np.hypot(x[:, None] - others[None, :, 0], y[:, None] - others[None, :, 1]) <= range_m  # (M, j)
-    if j == 1:
-        return link[:, 0].astype(np.float64)
-    if j != 2:
+        return 1.0
+    if j > 2:
         raise ParameterError(
             "relays", f"the single-hop backbone is implemented for up to 3 relays, got {j + 1}"
         )
-    ab = bool(np.hypot(*(others[0] - others[1])) <= range_m)
+    ab = j == 1 or bool(np.hypot(*(others[0] - others[1])) <= range_m)
+    d0 = np.hypot(others[:, 0] - ctx.relay.x_m, others[:, 1] - ctx.relay.y_m)
+    reach = ctx.reach_m(k)
+    if np.all((d0 + reach <= range_m) | (d0 - reach > range_m)):  # every candidate links alike
+        a = (d0 + reach <= range_m).tolist()
+        return 1.0 if _joined(a, ab) else 0.0
+    x, y = ctx.nodes_xy(k)
+    link = np.hypot(x[:, None] - others[None, :, 0], y[:, None] - others[None, :, 1]) <= range_m  # (M, j)
+    if j == 1:
+        return link[:, 0].astype(np.float64)
     ok = (link[:, 0] & link[:, 1]) | (ab & (link[:, 0] | link[:, 1]))
     return ok.astype(np.float64)
+
+
+def _joined(links: list[bool], others_linked: bool) -> bool:
+    """The candidate + 1 or 2 other relays connected: its links to them, and theirs to each other."""
+    if len(links) == 1:
+        return links[0]
+    return (links[0] and links[1]) or (others_linked and (links[0] or links[1]))
 
 
 def planning_tree(control_set: ControlSet, depth: int) -> PlanningTree:
