@@ -32,6 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gcs", metavar="URL", action="append", default=[],
                         help="also show it in a ground station, e.g. udpout:127.0.0.1:14550")  # fmt: skip
     parser.add_argument("--mqtt", metavar="URL", help="also publish to an MQTT broker")
+    parser.add_argument("--web", metavar="HOST:PORT",
+                        help="live page address (default 127.0.0.1:8765, else a free port)")  # fmt: skip
+    parser.add_argument("--no-web", action="store_true", help="no live page")
     parser.add_argument("--tlog", metavar="FILE", help="record every MAVLink message in and out")
     parser.add_argument("--no-console", action="store_true", help="no live view")
     parser.add_argument("-v", "--verbose", action="store_true", help="log every event")
@@ -43,6 +46,10 @@ def run(args: argparse.Namespace) -> int:
     args.sim = True
     args.report = str(out / "report.json")
     args.mavlink, args.relay_driver, args.truth = [], None, None
+    from companion.web.live import DEFAULT_ADDRESS
+
+    args.web_fallback = not args.web  # the default port may be taken: then any free one
+    args.web = None if args.no_web else (args.web or DEFAULT_ADDRESS)
     options = options_from_args(args)
     from companion.service.service import Service
 

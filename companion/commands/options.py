@@ -55,6 +55,9 @@ class RunOptions:
     truth: str | None = None
     sim_boot_spread_s: float = 30.0
     banner: bool = False  # print the start-up line on stderr (the CLI does)
+    web: str | None = None  # --web HOST:PORT: the operator's page (companion.web)
+    web_fallback: bool = False  # the default address of the demo: any free port when its port is taken
+    pin_routes: bool = False  # no route ever moves to another address (fixed topologies)
     force: bool = False  # overwrite an existing --tlog
     signing_key_file: str | None = None  # MAVLink 2 signing on every link (companion.mavlink.signing)
     gcs_sysids: tuple[int, ...] = ()  # system ids accepted from --gcs links (empty: any)
@@ -94,6 +97,7 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
         help="ground station link, e.g. udpout:127.0.0.1:14550 (repeatable)",
     )
     p.add_argument("--mqtt", metavar="URL", help="MQTT broker, e.g. mqtt://127.0.0.1:1883")
+    p.add_argument("--web", metavar="HOST:PORT", help="serve the operator's live page, e.g. 127.0.0.1:8765")
     p.add_argument("--tlog", metavar="FILE", help="write every MAVLink message in and out to FILE.tlog")
     p.add_argument("--relay-driver", choices=driver_names(), help="how the relay is commanded")
     p.add_argument("--speedup", metavar="K", type=float, help="vehicle time runs K times the wall clock")
@@ -110,6 +114,11 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--gcs-sysid", metavar="SYSIDS", help="accept only these system ids on --gcs links, e.g. 255"
+    )
+    p.add_argument(
+        "--pin-routes",
+        action="store_true",
+        help="fixed topology: a vehicle's route never moves to another address, whatever the evidence",
     )
 
 
@@ -218,6 +227,9 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
         console=not getattr(args, "no_console", False),
         banner=True,
         truth=getattr(args, "truth", None),
+        web=getattr(args, "web", None),
+        web_fallback=bool(getattr(args, "web_fallback", False)),
+        pin_routes=bool(getattr(args, "pin_routes", False)),
         force=bool(getattr(args, "force", False)),
         signing_key_file=getattr(args, "signing_key_file", None) or profile.service.signing_key_file,
         gcs_sysids=(

@@ -29,6 +29,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --tlog: the recording's speed-up (default: inferred from the log)")
     parser.add_argument("--no-plots", action="store_true", help="do not write plots beside the report")
     parser.add_argument("--quiet", action="store_true", help="no summary table")
+    parser.add_argument("--web", metavar="HOST:PORT", help="play the replay in the live page served here")
+    parser.add_argument("--web-speed", metavar="K", type=float, default=60.0,
+                        help="with --web: vehicle seconds per wall second (default 60)")
+    parser.add_argument("--web-hold", action="store_true", help="with --web: keep the page up after the end")
 
 
 def _positive(name: str, value: float | None) -> float | None:
@@ -44,7 +48,16 @@ def run(args: argparse.Namespace) -> int:
         raise ParameterError("--speedup", "only applies to --tlog (a replay runs as fast as it can)")
     profile = apply_flags(load_profile(args.profile), args)
     plots = not args.no_plots
-    if args.tlog:
+    web_speed = _positive("--web-speed", args.web_speed)
+    if args.web and args.tlog:
+        raise ParameterError("--web", "plays profile replays, not --tlog logs")
+    if args.web:
+        from companion.web.replay import replay_in_page
+
+        report = replay_in_page(profile, args.web, speed=float(web_speed or 60.0), hold=args.web_hold,
+                                profile_path=str(resolve_profile_path(args.profile)), seed=args.seed,
+                                duration_s=duration, report_path=args.report, plots=plots)  # fmt: skip
+    elif args.tlog:
         from companion.offline.tlog import replay_tlog
 
         report = replay_tlog(profile, args.tlog, speedup=speedup, duration_s=duration,

@@ -78,6 +78,10 @@ async def before_run(svc: Service) -> None:
         except ImportError as exc:
             raise EndpointError(f"{svc.opt.mqtt}: the MQTT publisher is not available: {exc}") from exc
         svc.mqtt = MqttPublisher(svc.bus, svc.opt.mqtt, profile=p.name)
+    if svc.opt.web:
+        from companion.web.live import make_web
+
+        svc.web = make_web(svc, svc.opt.web, fallback_port=svc.opt.web_fallback)
     if not svc.opt.sim:
         return
     from companion.service.simproc import SimProcess, effective_profile_yaml
@@ -117,6 +121,8 @@ def banner(svc: Service) -> str:
         if local is not None and lk.endpoint.spec.kind in ("udpin", "tcpin"):
             where = f"{lk.endpoint.spec.kind}:{local[0]}:{local[1]}"
         parts.append(f"{lk.kind} {where}")
+    if svc.web is not None:
+        parts.append(f"page {svc.web.url}")
     sim = " with sim vehicles" if svc.sim is not None else ""
     return (
         f"companion: running {svc.profile.name}{sim} at x{svc.clock.speedup:g}: {', '.join(parts)} "
@@ -147,6 +153,8 @@ def spawn_optional(svc: Service, tg: asyncio.TaskGroup) -> None:
         tg.create_task(svc.tasking.run(), name="tasking")
     if svc.mqtt is not None:
         svc.mqtt_task = tg.create_task(svc.mqtt.run(), name="mqtt")
+    if svc.web is not None:
+        svc.web.spawn(tg)
     import sys
 
     tg.create_task(
@@ -166,6 +174,8 @@ async def before_stop(svc: Service) -> None:
     if svc.mqtt is not None and svc.mqtt_task is not None:
         svc.mqtt.stop("service stopped")
         await asyncio.wait([svc.mqtt_task], timeout=MQTT_STOP_WALL_S)
+    if svc.web is not None:
+        await svc.web.stop()
 
 
 async def after_run(svc: Service) -> None:
@@ -261,6 +271,9 @@ def make_report(svc: Service) -> dict[str, Any]:
                     truth,
                     out.with_suffix(""),
                     title=f"{p.name}: {plan_cfg.algorithm}, {p.radio.mode}-hop, {p.radio.range_km:g} km",
+                    range_m=p.radio.range_km * 1000.0,
+                    mode=p.radio.mode,
+                    truth_offset_s=svc.truth_offset_s or 0.0,
                 )
             except (OSError, ValueError) as exc:  # a plot must never lose the report
                 log.warning("plots not written: %s", exc)

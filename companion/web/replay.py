@@ -22,6 +22,7 @@ import signal
 import sys
 from typing import Any
 
+from companion.errors import ParameterError
 from companion.service.bus import Bus
 from companion.service.telemetry import estimate_payloads, network_payload, vehicle_state_payload
 from companion.web.extras import HealthTracker, TruthScorer, links_payload
@@ -202,6 +203,8 @@ def replay_in_page(profile: Any, address: str, *, speed: float, hold: bool = Fal
     ``replay_profile`` returns it)."""
     from companion.offline.profile import ProfileReplay
 
+    if not hasattr(ProfileReplay, "steps"):  # the tick-at-a-time loop this needs (see the module docstring)
+        raise ParameterError("--web", "this offline replay cannot be paced (no ProfileReplay.steps())")
     r = ProfileReplay(profile, profile_path=profile_path, seed=seed, duration_s=duration_s)
     info = {"profile": profile.name, "mode": profile.radio.mode, "range_m": profile.radio.range_km * 1000.0,
             "relay": r.relay_sysid}  # fmt: skip

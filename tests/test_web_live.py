@@ -1,0 +1,196 @@
+"""End to end: ``companion run ci --sim --web 127.0.0.1:0`` in a child process, its page in chromium.
+
+The page names the fleet, shows the network state and the running truth ratio; pause on the page stops
+the companion's guidance to the relay on the MAVLink side (read back from the run's tlog: no guidance
+message leaves between the pause and the resume) and resume restarts it."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import re
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from web_support import browser_page
+
+from companion.mavlink.dialect import mavlink as mav
+from companion.mavlink.tlog import read_tlog
+
+pytestmark = pytest.mark.timeout(180)
+GUIDANCE_IDS = {
+    mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT,
+    mav.MAVLINK_MSG_ID_COMMAND_INT,
+    mav.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+}
+
+
+def _guidance_times(tlog: Path, relay: int) -> list[float]:
+    """Wall times of the guidance messages the companion sent to the relay."""
+    out = []
+    for t, msg in read_tlog(tlog):
+        if msg.get_msgId() not in GUIDANCE_IDS or getattr(msg, "target_system", None) != relay:
+            continue
+        if msg.get_msgId() == mav.MAVLINK_MSG_ID_COMMAND_INT and msg.command != mav.MAV_CMD_DO_REPOSITION:
+            continue
+        out.append(t)
+    return out
+
+
+async def _wait_text(page: Any, selector: str, text: str, timeout_ms: float = 60_000) -> None:
+    await page.wait_for_function(
+        "([s, t]) => (document.querySelector(s)?.textContent || '').includes(t)",
+        arg=[selector, text],
+        timeout=timeout_ms,
+    )
+
+
+async def test_live_page_and_pause_resume_on_the_wire(tmp_path: Path) -> None:
+    tlog = tmp_path / "run.tlog"
+    # at x25 (an hour of vehicle time at most: the test stops it with SIGINT, as Ctrl-C would, once done)
+    args = ["-m", "companion", "run", "ci", "--sim", "--web", "127.0.0.1:0", "--speedup", "25",
+            "--duration", "3600", "--no-console", "--tlog", str(tlog)]  # fmt: skip
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable,
+        *args,
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+        env=dict(os.environ),
+    )
+    assert proc.stderr is not None and proc.stdout is not None
+    lines: list[str] = []
+    url: asyncio.Future[str] = asyncio.get_running_loop().create_future()
+
+    async def drain() -> None:  # keep reading: a full pipe would stall the child
+        assert proc.stderr is not None
+        while line := (await proc.stderr.readline()).decode():
+            lines.append(line)
+            m = re.search(r"page (http://127\.0\.0\.1:\d+/)", line)
+            if m and not url.done():
+                url.set_result(m.group(1))
+        if not url.done():
+            url.set_exception(AssertionError("no page URL on stderr:\n" + "".join(lines)))
+
+    reader = asyncio.create_task(drain())
+    try:
+        async with browser_page(await asyncio.wait_for(url, 60)) as (page, watch):
+            for sysid, role in ((1, "relay"), (2, "tracker"), (3, "tracker"), (4, "tracker")):
+                await page.wait_for_selector(f'#vehicles tr[data-sysid="{sysid}"][data-role="{role}"]',
+                                             timeout=60_000)  # fmt: skip
+            await page.wait_for_function(
+                "['connected', 'partitioned'].includes(document.querySelector('#banner').dataset.state)",
+                timeout=60_000,
+            )
+            assert "multi-hop" in await page.text_content("#banner-detail")
+            await _wait_text(page, "#ratio", "(truth)")  # the running score, from the sim's truth
+            await _wait_text(page, "#health", "engaged")  # the relay driver streams guidance
+            assert not await page.is_disabled("#pause")
+            await page.click("#pause")
+            await _wait_text(page, "#control-result", "pause: done")
+            t_paused = time.time()
+            await asyncio.sleep(3.0)  # 75 s of vehicle time
+            t_resume = time.time()
+            await page.click("#resume")
+            await _wait_text(page, "#control-result", "resume: done")
+            await asyncio.sleep(2.0)
+            assert watch.errors == [] or all("WebSocket" in e for e in watch.errors), watch.errors
+            assert watch.off_machine() == []
+        proc.send_signal(signal.SIGINT)
+        await asyncio.wait_for(proc.wait(), 60)
+        await reader
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+        reader.cancel()
+    assert proc.returncode == 0, "".join(lines[-20:])
+    sent = _guidance_times(tlog, relay=1)
+    before = [t for t in sent if t < t_paused - 0.5]
+    during = [t for t in sent if t_paused + 0.5 < t < t_resume]
+    after = [t for t in sent if t > t_resume]
+    assert before, "no guidance before the pause?"
+    assert during == [], f"{len(during)} guidance messages to the relay while paused"
+    assert after, "guidance did not restart after resume"
+
+
+async def _start(args: list[str]) -> tuple[asyncio.subprocess.Process, str, list[str], asyncio.Task[None]]:
+    """The CLI in a child; its page URL (from the start-up line on stderr) and the stderr lines so far."""
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-m",
+        "companion",
+        *args,
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+    )
+    lines: list[str] = []
+    url: asyncio.Future[str] = asyncio.get_running_loop().create_future()
+
+    async def drain() -> None:
+        assert proc.stderr is not None
+        while line := (await proc.stderr.readline()).decode():
+            lines.append(line)
+            m = re.search(r"page (http://127\.0\.0\.1:\d+/)", line)
+            if m and not url.done():
+                url.set_result(m.group(1))
+        if not url.done():
+            url.set_exception(AssertionError("no page URL on stderr:\n" + "".join(lines)))
+
+    reader = asyncio.create_task(drain())
+    return proc, await asyncio.wait_for(url, 60), lines, reader
+
+
+async def _service_time(page: Any) -> float:
+    text = await page.text_content("#clock") or ""
+    m = re.search(r"service time ([0-9.]+) s", text)
+    assert m, text
+    return float(m.group(1))
+
+
+def _replay_can_be_paced() -> bool:
+    from companion.offline.profile import ProfileReplay
+
+    return hasattr(ProfileReplay, "steps")
+
+
+@pytest.mark.xfail(not _replay_can_be_paced(), reason="no ProfileReplay.steps() yet",
+                   strict=True)  # fmt: skip
+async def test_replay_plays_in_the_page_and_pauses(tmp_path: Path) -> None:
+    report = tmp_path / "replay.json"
+    args = ["replay", "ci", "--web", "127.0.0.1:0", "--web-speed", "60", "--duration", "3600",
+            "--report", str(report), "--quiet"]  # fmt: skip
+    proc, url, lines, reader = await _start(args)
+    try:
+        async with browser_page(url) as (page, watch):
+            await _wait_text(page, "#clock", "replay at x60")
+            await page.wait_for_selector('#vehicles tr[data-sysid="1"][data-role="relay"]', timeout=60_000)
+            await _wait_text(page, "#ratio", "(truth)")
+            await page.click("#pause")
+            await _wait_text(page, "#control-result", "pause: done - replay paused at")
+            await asyncio.sleep(0.6)  # the paused tick's state reaches the page
+            t_paused = await _service_time(page)
+            await asyncio.sleep(1.5)  # 90 s of replay time, were it playing
+            assert await _service_time(page) == t_paused
+            await page.click("#resume")
+            await _wait_text(page, "#control-result", "resume: done")
+            await page.wait_for_function(
+                "(t) => parseFloat((document.querySelector('#clock').textContent"
+                " .match(/service time ([0-9.]+)/) || [0, 0])[1]) > t",
+                arg=t_paused,
+                timeout=60_000,
+            )
+            assert watch.errors == [] and watch.off_machine() == []
+        proc.send_signal(signal.SIGINT)  # ends the replay early; the report covers what was played
+        await asyncio.wait_for(proc.wait(), 60)
+        await reader
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+        reader.cancel()
+    assert proc.returncode == 0, "".join(lines[-20:])
+    assert report.exists() and (tmp_path / "replay_connectivity.png").exists()
