@@ -156,6 +156,7 @@ class Service:
         self.tasking: Any = None  # companion.service.tasking.TrackerTasking with ilp.enabled
         self.mqtt: Any = None  # companion.service.mqtt.MqttPublisher with --mqtt
         self.mqtt_task: asyncio.Task[None] | None = None
+        self.web: Any = None  # companion.web.live.LiveWeb with --web
         self.executors: list[Any] = []  # worker pools (the ILP) shut down after the run
         self.truth_path: str | None = options.truth
         self.truth_offset_s: float | None = None  # sim clock - service clock (in-process sim only)
