@@ -53,7 +53,6 @@ from companion.service.drivers import make_driver
 from companion.service.drivers.base import DriverContext, RelayDriver
 from companion.service.fleet import Fix, Fleet, FleetEvent, FleetVehicle
 from companion.service.gcs import Announcer, severity_name
-from companion.service.identity import Claims
 from companion.service.ingest import Ingest, IngestHooks
 from companion.service.links import Links
 from companion.service.mission import Mission, NetworkState
@@ -69,8 +68,6 @@ TIMEBASE_MIN_WALL_S = 30.0
 #: second is a few ms of wall time, shorter than an ordinary scheduling hiccup, so a vehicle would flap
 #: stale / back and the timebase would re-synchronise on every stall.
 TIMEOUT_MIN_WALL_S = 0.25
-REBOOT_CONFIRM_MIN_WALL_S = 0.3
-IDENTITY_EVENT_EVERY_S = 10.0  # wall seconds between announcements of conflicts for one vehicle
 
 
 class _Stop(Exception):
@@ -93,11 +90,7 @@ class Service:
         self.relay_sysid = relay.sysid if relay is not None else None
         sysid = p.service.system_id or self.relay_sysid or 1
         self.own = (sysid, p.service.component_id)
-        # a route moves only on evidence (companion.service.identity), never because its holder went quiet
-        self.router = Router(
-            now=self.clock.now_s, on_conflict="keep", move_on_silence=False, pinned=options.pin_routes
-        )
-        self.router.protected = {v.sysid for v in p.vehicles}
+        self.router = Router(now=self.clock.now_s, on_conflict="keep")
         self.signing = make_signing(options.signing_key_file)  # InputError for a bad key file
         codec = self.signing.sending_codec(*self.own) if self.signing is not None else MavCodec(*self.own)
         self.tlog = TlogWriter(options.tlog, overwrite=options.force) if options.tlog else None
@@ -113,8 +106,6 @@ class Service:
                 window_s=window,
                 reboot_backstep_s=s.reboot_backstep_s,
                 resync_s=max(5.0, TIMEOUT_MIN_WALL_S * options.speedup),
-                # a reboot is confirmed over a span no wall jitter covers (0.3 s of wall time at least)
-                confirm_s=max(1.0, REBOOT_CONFIRM_MIN_WALL_S * options.speedup),
             ),
         )
         self.acks = CommandTracker(self.links.send, options.speedup)
@@ -141,12 +132,9 @@ class Service:
             hooks=hooks,
             own=self.own,
             tlog=self.tlog,
-            claims=Claims(silent_s=self.fleet.stale_after_s, pinned=options.pin_routes),
         )
-        self._identity_said: dict[int, float] = {}  # sysid -> wall time of its last conflict announcement
         if self.signing is not None:  # every link's receiving codecs check signatures (one stream table)
             self.ingest.codecs = PeerCodecs(*self.own, **self.signing.receive_options())
-            self.ingest.signed_evidence = True  # a verified signature may move a vehicle's route
         self.component = ServiceComponent(self, self.signing)  # PING, commands, parameters (issue 11)
         self.ingest.admit, self.ingest.component = self.component.admit, self.component.receive
         self.recorder = Recorder()
@@ -217,9 +205,7 @@ class Service:
     def _on_event(self, ev: FleetEvent) -> None:
         v = ev.vehicle
         label = f"{v.role.capitalize()} {v.sysid}"
-        if ev.kind in ("unexpected", "conflict", "route_moved") or not v.expected:
-            self._on_identity_event(ev, label)
-        elif ev.kind == "discovered":
+        if ev.kind == "discovered":
             if not self.sim_started.is_set():
                 self.first_vehicle_s = ev.t_s
                 self.sim_started.set()
@@ -235,32 +221,6 @@ class Service:
             self.mission.reset_vehicle(v.sysid)
             self.announcer.event(f"{label} rebooted: estimate re-initialised", mav.MAV_SEVERITY_WARNING)
         self.bus.publish(f"vehicle/{v.sysid}/state", vehicle_state_payload(v), retain=True)
-
-    def _on_identity_event(self, ev: FleetEvent, label: str) -> None:
-        """Unexpected ids, conflicts, route moves (announced, rate-limited per vehicle on wall time)."""
-        v = ev.vehicle
-        self.counts[f"identity_{ev.kind}"] += 1
-        if ev.kind == "route_moved":
-            self.mission.reset_vehicle(v.sysid)  # a new source: its estimate starts afresh
-            self.announcer.event(f"{label} route moved to {ev.detail}", mav.MAV_SEVERITY_WARNING)
-        elif ev.kind in ("unexpected", "conflict"):
-            wall, key = time.monotonic(), v.sysid if ev.kind == "conflict" else -1
-            if wall - self._identity_said.get(key, -1e9) < IDENTITY_EVENT_EVERY_S:
-                return
-            self._identity_said[key] = wall
-            if ev.kind == "unexpected":
-                ids = ",".join(str(i) for i in sorted(self.fleet.unexpected_ids))
-                self.announcer.event(
-                    f"Unexpected system ids (not planned with): {ids}", mav.MAV_SEVERITY_WARNING
-                )
-            else:
-                self.announcer.event(
-                    f"{label}: identity conflict, {ev.detail} ignored", mav.MAV_SEVERITY_CRITICAL
-                )
-        else:
-            return  # stale / back / reboot of an unexpected vehicle: not the operator's concern
-        if v.expected:
-            self.bus.publish(f"vehicle/{v.sysid}/state", vehicle_state_payload(v), retain=True)
 
     def _on_fix(self, v: FleetVehicle, fix: Fix, t_in: float) -> None:
         if v.role == "tracker":
