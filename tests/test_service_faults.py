@@ -170,9 +170,11 @@ async def test_vehicles_booted_at_different_times_share_one_timebase_and_a_reboo
     assert await wait_for(lambda: ing.counts["positions"] == 10)
     ta, tb = fleet.get(2).fix.t_s, fleet.get(3).fix.t_s  # type: ignore[union-attr]
     assert abs(ta - tb) < 0.1 and abs(ta - rig.svc.clock.now_s()) < 0.5
-    for boot in (1_000, 1_200, 1_400):  # vehicle 2 rebooted
-        a.position(boot)
-        await asyncio.sleep(0.05)
+    for k in range(12):  # vehicle 2 rebooted: a new clock, its HEARTBEAT, positions for over a second
+        a.position(1_000 + 200 * k)
+        if k == 1:
+            a.heartbeat()
+        await asyncio.sleep(0.15)
     assert await wait_for(lambda: ing.counts["reboot"] == 1)
     assert fleet.get(2).boots == 1  # type: ignore[union-attr]
     assert rig.svc.mission.counts["estimator_initialised"] >= 3  # a fresh filter after the reboot

@@ -99,10 +99,12 @@ def test_timebase_drops_backwards_stamps_and_confirms_reboots() -> None:
     assert tb.observe(61_900, 2.2).event == "ok"  # ... it was a lone bad stamp
     assert tb.boots == 0
     assert tb.observe(500, 2.4).event == "pending"
-    st = tb.observe(700, 2.6)
+    assert tb.observe(700, 2.6).event == "pending"  # consistent, but no HEARTBEAT since the reset yet
+    tb.heartbeat(2.65)
+    st = tb.observe(900, 2.8)  # the third consistent stamp of the new epoch, after a HEARTBEAT
     assert st.event == "reboot" and tb.boots == 1
-    assert st.t_s == pytest.approx(2.6)
-    assert tb.observe(900, 2.8).event == "ok"
+    assert st.t_s == pytest.approx(2.8)
+    assert tb.observe(1_100, 3.0).event == "ok"
     assert tb.observe(float("nan"), 3.0).event == "backwards"
 
 

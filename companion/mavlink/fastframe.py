@@ -29,7 +29,8 @@ _CRC = struct.Struct("<H")
 # pymavlink's own CRC-16/MCRF4XX (fastcrc's C function, a pymavlink dependency); None: not installed
 _mcrf4xx: Callable[[bytes, int], int] | None = getattr(mavlink, "mcrf4xx", None)
 
-# per message id: (class, unpacker, payload size, crc extra byte, field order or None, char field indices)
+# per message id: (class, unpacker, payload size, crc extra byte, field order or None, char field indices);
+# only ids of the dialect are cached, so the table is bounded by the dialect's size
 _Plan = tuple[type[MAVLinkMessage], struct.Struct, int, bytes, Callable[[Any], Any] | None, tuple[int, ...]]
 _plans: dict[int, _Plan | None] = {}
 
@@ -71,6 +72,8 @@ def decode_frame(data: bytes) -> MAVLinkMessage | None:
     try:
         plan = _plans[msg_id]
     except KeyError:
+        if msg_id not in mavlink.mavlink_map:
+            return None  # an id the dialect does not define: never cached (a peer picks 2^24 of them)
         plan = _plans[msg_id] = _plan(msg_id)
     if plan is None:
         return None

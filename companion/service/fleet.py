@@ -1,8 +1,13 @@
 """The fleet as the service sees it: vehicles discovered by HEARTBEAT, bound to profile roles, stale/back.
 
 A :class:`FleetVehicle` appears at the first HEARTBEAT of a system id whose sender is a vehicle (not a GCS,
-not another onboard controller, autopilot not INVALID). Its role comes from the profile by system id
-(``other`` when the profile does not list it: it is shown and forwarded but never planned for).
+not another onboard controller, autopilot not INVALID). Its identity is the (system id, component) that
+sent that HEARTBEAT (:attr:`FleetVehicle.compid`): positions and modes count only from that component
+(:mod:`companion.service.identity` handles the rest). Its role comes from the profile by system id.
+
+*Expected* vehicles are the profile's (all of them when the profile lists none). An unexpected system id
+is listed (:attr:`Fleet.unexpected`, role ``other``), never planned for, and kept out of iteration and
+``len``; at most ``max_unexpected`` are kept as records (the rest only counted in ``unexpected_dropped``).
 
 * *Stale*: no message of any kind for ``stale_after_s`` of service time. The estimate is not touched: it
   coasts on the Kalman prediction and the engine grows its uncertainty radius with the age
@@ -18,6 +23,7 @@ from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
+from companion.core.plausibility import JumpGate
 from companion.mavlink.dialect import mavlink as mav
 from companion.service.drivers.autopilots import Family, VehicleClass, family, mode_name, vehicle_class
 from companion.service.timebase import VehicleTimebase
@@ -67,6 +73,8 @@ class Fix:
 class FleetVehicle:
     sysid: int
     role: str
+    compid: int = 1  # the component whose autopilot HEARTBEAT made this vehicle
+    expected: bool = True
     autopilot: int = mav.MAV_AUTOPILOT_INVALID
     mav_type: int = mav.MAV_TYPE_GENERIC
     base_mode: int = 0
@@ -80,6 +88,7 @@ class FleetVehicle:
     fix: Fix | None = None
     groundspeed_mps: float = math.nan
     timebase: VehicleTimebase = field(default_factory=VehicleTimebase)
+    jump_gate: JumpGate = field(default_factory=JumpGate)
     counts: Counter[str] = field(default_factory=Counter)
 
     @property
@@ -107,11 +116,14 @@ class FleetVehicle:
 
 @dataclass(frozen=True, slots=True)
 class FleetEvent:
-    """Something that happened to a vehicle: ``discovered``, ``stale``, ``back``, ``reboot``."""
+    """Something that happened to a vehicle: ``discovered``, ``stale``, ``back``, ``reboot``, ``unexpected``
+    (an undeclared system id), ``conflict`` (another component or address claims it; ``detail`` says who),
+    ``route_moved`` (its route moved on evidence; ``detail`` says why and where)."""
 
     kind: str
     vehicle: FleetVehicle
     t_s: float
+    detail: str = ""
 
 
 class Fleet:
@@ -123,13 +135,17 @@ class Fleet:
         *,
         stale_after_s: float = 5.0,
         timebase: Callable[[], VehicleTimebase] = VehicleTimebase,
+        max_unexpected: int = 16,
     ) -> None:
         if not (math.isfinite(stale_after_s) and stale_after_s > 0):
             raise ValueError(f"stale_after_s must be finite and > 0, got {stale_after_s!r}")
         self.roles = dict(roles)
         self._timebase = timebase
         self.stale_after_s = stale_after_s
+        self.max_unexpected = max_unexpected
         self._vehicles: dict[int, FleetVehicle] = {}
+        self.unexpected: dict[int, FleetVehicle] = {}  # undeclared system ids (bounded records)
+        self.unexpected_ids: set[int] = set()  # every undeclared id heard (1..255: bounded by MAVLink)
         self.counts: Counter[str] = Counter()
 
     def __iter__(self) -> Iterator[FleetVehicle]:
@@ -139,7 +155,11 @@ class Fleet:
         return len(self._vehicles)
 
     def get(self, sysid: int) -> FleetVehicle | None:
-        return self._vehicles.get(sysid)
+        v = self._vehicles.get(sysid)
+        return v if v is not None else self.unexpected.get(sysid)
+
+    def is_expected(self, sysid: int) -> bool:
+        return not self.roles or sysid in self.roles
 
     def with_role(self, role: str) -> list[FleetVehicle]:
         return [v for v in self._vehicles.values() if v.role == role]
@@ -153,17 +173,27 @@ class Fleet:
         custom_mode: int,
         system_status: int,
         now_s: float,
+        compid: int = 1,
     ) -> FleetEvent | None:
-        """Record a vehicle HEARTBEAT; returns ``discovered`` for a new vehicle (or ``back`` from stale)."""
-        v = self._vehicles.get(sysid)
+        """Record a vehicle HEARTBEAT (from its bound component: the caller checks); returns ``discovered``
+        for a new expected vehicle, ``unexpected`` for a new undeclared one, or ``back`` from stale."""
+        v = self.get(sysid)
         event: FleetEvent | None = None
         if v is None:
-            v = FleetVehicle(sysid, self.roles.get(sysid, "other"), timebase=self._timebase())
-            self._vehicles[sysid] = v
+            expected = self.is_expected(sysid)
+            if not expected:
+                self.unexpected_ids.add(sysid)
+                if len(self.unexpected) >= self.max_unexpected:
+                    self.counts["unexpected_dropped"] += 1
+                    return None
+            v = FleetVehicle(
+                sysid, self.roles.get(sysid, "other"), compid, expected, timebase=self._timebase()
+            )
+            (self._vehicles if expected else self.unexpected)[sysid] = v
         if not v.discovered:
             v.discovered_s = now_s
-            self.counts["discovered"] += 1
-            event = FleetEvent("discovered", v, now_s)
+            self.counts["discovered" if v.expected else "unexpected"] += 1
+            event = FleetEvent("discovered" if v.expected else "unexpected", v, now_s)
         v.autopilot, v.mav_type, v.base_mode = autopilot, mav_type, base_mode
         v.custom_mode, v.system_status = custom_mode, system_status
         v.last_heartbeat_s = now_s
@@ -181,13 +211,24 @@ class Fleet:
     def reboot(self, v: FleetVehicle, now_s: float) -> FleetEvent:
         v.boots += 1
         v.fix = None
+        v.jump_gate.reset()
         self.counts["reboot"] += 1
         return FleetEvent("reboot", v, now_s)
+
+    def rebind(self, v: FleetVehicle, compid: int, now_s: float, detail: str) -> FleetEvent:
+        """``v``'s identity moved to another component / address on evidence (the caller moved the route):
+        a fresh timebase and jump gate, no fix; the caller re-initialises its estimate."""
+        v.compid = compid
+        v.timebase = self._timebase()
+        v.fix = None
+        v.jump_gate.reset()
+        self.counts["route_moved"] += 1
+        return FleetEvent("route_moved", v, now_s, detail)
 
     def check_stale(self, now_s: float) -> list[FleetEvent]:
         """Mark vehicles silent for more than ``stale_after_s`` as stale; returns the new ``stale`` events."""
         out: list[FleetEvent] = []
-        for v in self._vehicles.values():
+        for v in [*self._vehicles.values(), *self.unexpected.values()]:
             if v.discovered and not v.stale and now_s - v.last_msg_s > self.stale_after_s:
                 v.stale = True
                 self.counts["stale"] += 1

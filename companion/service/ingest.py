@@ -12,12 +12,20 @@ What is rejected, each with a counter in :attr:`Ingest.counts` (and a rate-limit
 =======================  =========================================================================
 ``bad_data``...          garbage, bad CRCs, unknown ids, bad signatures: counted by the codecs
                          (``codec_totals()``), logged by the service's supervisor once per second
-``sysid_conflict``       a second address claiming a system id heard within the router's window:
-                         the first holder keeps the id; the claimant's messages are dropped
+``sysid_conflict``       a second address claiming a (system, component) the router holds: the holder
+                         keeps it; the claimant's messages go to :mod:`~companion.service.identity` only
+``identity_conflict``    a claimant's message for a fleet vehicle (another address or component); the
+                         conflict is reported once per claimant, the identity moves only on evidence
+                         (``route_moved``)
 ``undiscovered``         position from a system no HEARTBEAT announced yet (dropped)
 ``bad_position``         lat/lon out of range or INT32_MAX (unknown), non-finite altitude
-``time_backwards``       ``time_boot_ms`` older than the last one (``pending`` a possible reboot)
-``reboot``               ``time_boot_ms`` jumped back and stayed: the vehicle is re-initialised
+``implausible_<reason>`` a fix that failed a plausibility gate (:mod:`companion.core.plausibility`:
+                         null_island, altitude, velocity, heading, jump); it never reaches the estimator
+``time_backwards``       ``time_boot_ms`` older than the newest one (late, reordered, duplicate: dropped)
+``reboot_pending``       ``time_boot_ms`` far back: a reboot candidate, dropped until confirmed (also
+                         counted in ``time_backwards``)
+``reboot``               ``time_boot_ms`` reset, confirmed (see :mod:`~companion.service.timebase`): the
+                         vehicle is re-initialised
 ``nonfinite``            NaN / inf in a float field used (VFR_HUD speeds, ...)
 =======================  =========================================================================
 """
@@ -33,6 +41,7 @@ from dataclasses import dataclass
 
 from companion.clock import Clock
 from companion.core.frames import FastLocalFrame, LocalFrame
+from companion.core.plausibility import check_report, heading_rad, limits_for
 from companion.mavlink.base import Address, Endpoint
 from companion.mavlink.codec import CodecStats, PeerCodecs
 from companion.mavlink.dialect import MAVLinkMessage
@@ -42,6 +51,7 @@ from companion.mavlink.units import lat_lon_from_e7
 from companion.service.acks import CommandTracker
 from companion.service.drivers.operator import OPERATOR_MESSAGE_IDS
 from companion.service.fleet import Fix, Fleet, FleetEvent, FleetVehicle, is_vehicle_heartbeat
+from companion.service.identity import Claims
 from companion.service.links import Links
 
 log = logging.getLogger("companion.service")
@@ -90,6 +100,7 @@ class Ingest:
         own: tuple[int, int],
         tlog: TlogWriter | None = None,
         wall_time: Callable[[], float] = time.time,
+        claims: Claims | None = None,
     ) -> None:
         self.clock = clock
         self.frame = frame
@@ -102,6 +113,9 @@ class Ingest:
         self.tlog = tlog
         self._wall = wall_time
         self.codecs = PeerCodecs(own[0], own[1])
+        self.claims = claims if claims is not None else Claims(silent_s=fleet.stale_after_s)
+        # a verified signature moves an identity only when the codecs check signatures (a signing key)
+        self.signed_evidence = False
         self.counts: Counter[str] = Counter()
         self.by_type: Counter[str] = Counter()
         self._logged: dict[str, float] = {}
@@ -172,11 +186,16 @@ class Ingest:
                     self._where(endpoint, peer),
                     header.srcSystem,
                 )
+                v = self.fleet.get(header.srcSystem)
+                if kind == "fleet" and v is not None and v.discovered:
+                    self._claimant(v, msg, header.msgId, header.srcComponent, endpoint, peer, now)
                 continue
             if kind == "fleet":
                 if observers and not self._for_companion(msg):
                     self.links.forward_to_observers(frame or bytes(msg.get_msgbuf()))
-                self._dispatch(msg, header.msgId, header.srcSystem, now, t_in)
+                self._dispatch(
+                    msg, header.msgId, header.srcSystem, now, t_in, header.srcComponent, endpoint, peer
+                )
             else:
                 self._from_observer(msg, endpoint, peer, kind, now, t_in)
 
@@ -209,12 +228,28 @@ class Ingest:
             self.hooks.on_operator(int(getattr(msg, "target_system", 0)), msg)
 
     # --- dispatch ---------------------------------------------------------------------------------------
-    def _dispatch(self, msg: MAVLinkMessage, mid: int, sysid: int, now: float, t_in: float) -> None:
+    def _dispatch(
+        self,
+        msg: MAVLinkMessage,
+        mid: int,
+        sysid: int,
+        now: float,
+        t_in: float,
+        compid: int = 1,
+        endpoint: Endpoint | None = None,
+        peer: Address = "",
+    ) -> None:
         self.by_type[msg.get_type()] += 1
-        if mid == _HB:
-            self._heartbeat(msg, sysid, now)
-            return
         v = self.fleet.get(sysid)
+        if v is not None and v.discovered and compid != v.compid:  # not the vehicle's autopilot
+            if mid in (_HB, _GPI) and endpoint is not None:
+                self._claimant(v, msg, mid, compid, endpoint, peer, now)
+            else:
+                self.counts["other_component"] += 1
+            return
+        if mid == _HB:
+            self._heartbeat(msg, sysid, now, compid)
+            return
         if v is None or not v.discovered:
             if mid == _GPI:
                 self.counts["undiscovered"] += 1
@@ -250,7 +285,7 @@ class Ingest:
         text = msg.text if isinstance(msg.text, str) else str(msg.text)
         self.hooks.on_statustext(v.sysid, text.rstrip("\x00"), int(msg.severity))
 
-    def _heartbeat(self, msg: MAVLinkMessage, sysid: int, now: float) -> None:
+    def _heartbeat(self, msg: MAVLinkMessage, sysid: int, now: float, compid: int = 1) -> None:
         if not is_vehicle_heartbeat(int(msg.type), int(msg.autopilot)):
             self.counts["heartbeat_not_vehicle"] += 1
             return
@@ -262,20 +297,73 @@ class Ingest:
             int(msg.custom_mode),
             int(msg.system_status),
             now,
+            compid,
         )
+        if not self.fleet.is_expected(sysid):
+            self.router.quiet.add(sysid)  # listed, not answered (bounded: system ids are 8 bits)
         if ev is not None:
+            if ev.kind in ("discovered", "unexpected"):
+                self.router.bind(sysid, compid)  # commands go to the autopilot, not to a claimant
             self.hooks.on_event(ev)
+        v = self.fleet.get(sysid)
+        if v is not None:
+            v.timebase.heartbeat(now)
+
+    # --- identity -----------------------------------------------------------------------------------------
+    def _claimant(
+        self,
+        v: FleetVehicle,
+        msg: MAVLinkMessage,
+        mid: int,
+        compid: int,
+        endpoint: Endpoint,
+        peer: Address,
+        now: float,
+    ) -> None:
+        """A message for ``v`` from another component or address: evidence for :class:`Claims`, never data."""
+        self.counts["identity_conflict"] += 1
+        position: tuple[float, float, float, float, float, float, float, float] | None = None
+        boot_ms: int | None = None
+        if mid == _GPI:
+            try:
+                lat, lon = lat_lon_from_e7(int(msg.lat), int(msg.lon))
+            except ValueError:
+                lat = lon = 0.0
+            alt = msg.alt / 1000.0
+            e, n, _ = self._enu(lat, lon, alt) if (lat, lon) != (0.0, 0.0) else (0.0, 0.0, 0.0)
+            position = (lat, lon, alt, msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0, e, n)
+            boot_ms = int(msg.time_boot_ms)
+        heartbeat = mid == _HB and is_vehicle_heartbeat(int(msg.type), int(msg.autopilot))
+        signed = self.signed_evidence and bool(getattr(msg, "_signed", False))
+        key = (v.sysid, compid, id(endpoint), peer)
+        verdict = self.claims.observe(
+            v, key, now, signed=signed, heartbeat=heartbeat, position=position, boot_ms=boot_ms
+        )
+        if verdict.report:
+            where = f"component {compid} at {self._where(endpoint, peer)}"
+            self.hooks.on_event(FleetEvent("conflict", v, now, where))
+        if verdict.move is not None and self.router.move(v.sysid, compid, endpoint, peer):
+            self.router.bind(v.sysid, compid)
+            self.counts["route_moved"] += 1
+            where = f"component {compid} at {self._where(endpoint, peer)} ({verdict.move})"
+            self.hooks.on_event(self.fleet.rebind(v, compid, now, where))
 
     def _stamp(self, v: FleetVehicle, time_boot_ms: int, now: float) -> float:
         """Map a vehicle stamp to service time; NaN when the message's time cannot be used."""
         st = v.timebase.observe(time_boot_ms, now)
         if st.event == "reboot":
             self.counts["reboot"] += 1
-            log.warning("system %d rebooted (time_boot_ms jumped back): re-initialised", v.sysid)
+            self._warn(
+                "reboot", "system %d rebooted (time_boot_ms reset, confirmed): re-initialised", v.sysid
+            )
             self.hooks.on_event(self.fleet.reboot(v, now))
-        elif st.event in ("backwards", "pending"):
+        elif st.event == "backwards":
             self.counts["time_backwards"] += 1
-            self._warn("time_backwards", "system %d: time_boot_ms went backwards (message dropped)", v.sysid)
+            self._warn("time_backwards", "system %d: time_boot_ms older than the newest (dropped)", v.sysid)
+        elif st.event == "pending":
+            self.counts["time_backwards"] += 1
+            self.counts["reboot_pending"] += 1
+            self._warn("reboot_pending", "system %d: time_boot_ms far back, a reboot? (dropped)", v.sysid)
         elif st.event == "jump":
             self.counts["time_jump"] += 1
             self._warn("time_jump", "system %d: time_boot_ms jumped ahead, timebase re-synchronised", v.sysid)
@@ -292,21 +380,32 @@ class Ingest:
             self._warn("bad_position", "system %d: GLOBAL_POSITION_INT rejected: %s", v.sysid, exc)
             return
         alt = msg.alt / 1000.0
-        e, n, _ = self._enu(lat, lon, alt)
         hdg = int(msg.hdg)
+        lim = limits_for(v.vehicle_class)
+        vn, ve = msg.vx / 100.0, msg.vy / 100.0
+        reason = check_report(lat, lon, alt, vn, ve, msg.vz / 100.0, hdg, lim)
+        e, n, _ = self._enu(lat, lon, alt) if reason is None else (0.0, 0.0, 0.0)
+        if reason is None and not v.jump_gate.check(t_s, e, n, lim):
+            reason = "jump"
+        if reason is not None:
+            key = "implausible_" + reason
+            self.counts[key] += 1
+            self._warn(key, "system %d: GLOBAL_POSITION_INT rejected (" + reason + ")", v.sysid)
+            return
         fix = Fix(
             t_s,
             e,
             n,
             msg.relative_alt / 1000.0,
-            msg.vy / 100.0,
-            msg.vx / 100.0,
+            ve,
+            vn,
             lat,
             lon,
             alt,
-            math.radians(hdg / 100.0) if hdg != 65535 else math.nan,
+            heading_rad(hdg),
         )
         v.fix = fix
+        v.counts["positions"] += 1
         self.counts["positions"] += 1
         self.hooks.on_fix(v, fix, t_in)
 

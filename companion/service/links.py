@@ -87,11 +87,12 @@ class Links:
         return sent > 0
 
     def broadcast(self, msg: MAVLinkMessage) -> bool:
-        """Pack once and send to every peer of every link (HEARTBEAT, STATUSTEXT, NAMED_VALUE_FLOAT)."""
+        """Pack once and send to every peer of every link (HEARTBEAT, STATUSTEXT, NAMED_VALUE_FLOAT) - except
+        addresses heard only as unexpected systems or identity claimants (the router's broadcast routes)."""
         frame = self.pack(msg)
         sent = 0
-        for lk in self.links:
-            sent += lk.endpoint.send(frame, None)
+        for ep, peer in self.router.route(0):
+            sent += ep.send(frame, peer)
         return sent > 0
 
     def to_observers(self, msg: MAVLinkMessage) -> bool:

@@ -15,11 +15,16 @@ Events of :meth:`VehicleTimebase.observe` (each counted in :attr:`VehicleTimebas
 
 * ``first``    - the first stamped message: the offset is initialised.
 * ``ok``       - a normal, newer message.
-* ``backwards``- older than the newest stamp by at most ``reboot_backstep_s``, or a lone message far in
-  the past that the next message contradicts: the message is dropped (its time is not trusted).
-* ``reboot``   - the stamp jumped back by more than ``reboot_backstep_s`` and the next message confirmed
-  it (two consistent stamps): the vehicle rebooted. The offset restarts; the caller re-initialises the
-  vehicle's estimate. The first of the two is reported as ``pending`` (dropped, not yet trusted).
+* ``backwards``- older than the newest stamp (late, reordered, duplicated) or not a time at all: dropped.
+  A late message is never a reason to reset anything.
+* ``pending``  - more than ``reboot_backstep_s`` older than the newest stamp: a possible reboot (or a very
+  late message), dropped until confirmed.
+* ``reboot``   - confirmed only when the reset *replaces* the old clock: ``confirm_messages`` increasing
+  stamps of the new epoch, consistent with each other (their offsets within ``resync_s``), a HEARTBEAT
+  (:meth:`VehicleTimebase.heartbeat`) since the first of them, at least ``confirm_s`` of service time
+  between the first and the last, and no message of the old epoch (a stamp newer than the newest) in
+  between - jitter and reordering keep delivering those, a rebooted vehicle does not. The offset restarts
+  at the new epoch; the caller re-initialises the vehicle's estimate.
 * ``jump``     - the stamp ran ahead of service time by more than ``resync_s`` (after a long silence, or a
   vehicle clock set forward): the offset is re-initialised from this message.
 """
@@ -51,7 +56,13 @@ class VehicleTimebase:
     """``time_boot_ms`` of one vehicle -> service seconds (see the module docstring)."""
 
     def __init__(
-        self, *, window_s: float = 30.0, reboot_backstep_s: float = 1.0, resync_s: float = 5.0
+        self,
+        *,
+        window_s: float = 30.0,
+        reboot_backstep_s: float = 1.0,
+        resync_s: float = 5.0,
+        confirm_messages: int = 3,
+        confirm_s: float = 0.0,
     ) -> None:
         for name, v in (
             ("window_s", window_s),
@@ -60,13 +71,19 @@ class VehicleTimebase:
         ):
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        if confirm_messages < 2 or not (math.isfinite(confirm_s) and confirm_s >= 0):
+            raise ValueError(
+                f"need confirm_messages >= 2 and confirm_s >= 0, got {confirm_messages}, {confirm_s}"
+            )
         self.window_s = window_s
         self.reboot_backstep_s = reboot_backstep_s
         self.resync_s = resync_s
+        self.confirm_messages = confirm_messages
+        self.confirm_s = confirm_s
         self.counts: Counter[str] = Counter()
         self.boots = 0
         self._last_boot_s: float | None = None
-        self._pending_boot_s: float | None = None
+        self._cand: _Candidate | None = None
         # monotonic deque of (service_now_s, offset_s) with increasing offsets: front = window minimum
         self._window: deque[tuple[float, float]] = deque()
 
@@ -85,11 +102,16 @@ class VehicleTimebase:
         off = self.offset_s
         return math.nan if off is None else boot_s + off
 
-    def _restart(self, boot_s: float, now_s: float) -> None:
+    def heartbeat(self, now_s: float) -> None:
+        """The vehicle's HEARTBEAT arrived (one of the signs a reboot candidate needs)."""
+        if self._cand is not None:
+            self._cand.heartbeat = True
+
+    def _restart(self, boot_s: float, now_s: float, offset_s: float | None = None) -> None:
         self._window.clear()
-        self._window.append((now_s, now_s - boot_s))
+        self._window.append((now_s, now_s - boot_s if offset_s is None else offset_s))
         self._last_boot_s = boot_s
-        self._pending_boot_s = None
+        self._cand = None
 
     def _add(self, boot_s: float, now_s: float) -> None:
         off = now_s - boot_s
@@ -119,19 +141,39 @@ class VehicleTimebase:
             self._restart(boot_s, now_s)
             return "first"
         if boot_s < last - self.reboot_backstep_s:
-            pending = self._pending_boot_s
-            if pending is not None and pending <= boot_s < last:
-                self.boots += 1
-                self._restart(boot_s, now_s)
-                return "reboot"
-            self._pending_boot_s = boot_s
-            return "pending"
-        self._pending_boot_s = None
+            return self._candidate(boot_s, now_s)
         if boot_s < last:
             return "backwards"
+        self._cand = None  # the old clock goes on: whatever looked like a reset was late messages
         predicted = boot_s + self._window[0][1]
         if predicted > now_s + self.resync_s:
             self._restart(boot_s, now_s)
             return "jump"
         self._add(boot_s, now_s)
         return "ok"
+
+    def _candidate(self, boot_s: float, now_s: float) -> Event:
+        off = now_s - boot_s
+        c = self._cand
+        if c is None or boot_s <= c.last_boot_s or abs(off - c.min_offset_s) > self.resync_s:
+            self._cand = _Candidate(now_s, boot_s, off)
+            return "pending"
+        c.n += 1
+        c.last_boot_s = boot_s
+        c.min_offset_s = min(c.min_offset_s, off)
+        if c.n >= self.confirm_messages and c.heartbeat and now_s - c.first_now_s >= self.confirm_s:
+            self.boots += 1
+            self._restart(boot_s, now_s, c.min_offset_s)
+            return "reboot"
+        return "pending"
+
+
+@dataclass(slots=True)
+class _Candidate:
+    """A possible new boot epoch: when it started, its newest stamp, its best offset, how many, heartbeat."""
+
+    first_now_s: float
+    last_boot_s: float
+    min_offset_s: float
+    n: int = 1
+    heartbeat: bool = False
