@@ -51,6 +51,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--disarmed", action="store_true", help="guided vehicles start disarmed on the ground"
     )
     parser.add_argument("--quiet", action="store_true", help="no live table, only the summary line")
+    parser.add_argument(
+        "--signing-key-file",
+        metavar="PATH",
+        help="MAVLink 2 signing key file (passphrase or 64 hex characters; wins over sim.signing_key)",
+    )
 
 
 def _positive(name: str, value: float | None) -> None:
@@ -74,6 +79,10 @@ def run(args: argparse.Namespace) -> int:
 
     parse_endpoint(connect)  # EndpointError naming the URL before anything starts
     key = signing_key_bytes(sim.signing_key) if sim.signing_key else None
+    if getattr(args, "signing_key_file", None):
+        from companion.mavlink.signing import load_key
+
+        key = load_key(args.signing_key_file)  # InputError naming the file (never the key)
     fleet = build_fleet(profile, profile_path=path, seed=args.seed, armed=False if args.disarmed else None)
     roles = [r.strip() for r in args.truth_roles.split(",") if r.strip()] if args.truth_roles else None
     truth = TruthWriter(args.truth, roles=roles) if args.truth else None

@@ -96,6 +96,7 @@ async def before_run(svc: Service) -> None:
         duration_s=svc.opt.duration_s,
         truth=truth_path,
         log_path=base / "sim.log",
+        signing_key_file=svc.opt.signing_key_file,
     )
     await sim.start()
     svc.sim = sim

@@ -61,6 +61,7 @@ class SimProcess:
         truth: Path,
         log_path: Path,
         stop_wall_s: float = 1.0,
+        signing_key_file: str | None = None,
     ) -> None:
         self.cmd = [
             sys.executable, "-m", "companion", "sim", str(profile_yaml), "--connect", connect,
@@ -68,6 +69,8 @@ class SimProcess:
         ]  # fmt: skip
         if duration_s is not None:
             self.cmd += ["--duration", repr(float(duration_s) + DURATION_MARGIN_S * 1.0)]
+        if signing_key_file is not None:  # the path, never the key, on the command line
+            self.cmd += ["--signing-key-file", str(signing_key_file)]
         self.truth = truth
         self.log_path = log_path
         self.stop_wall_s = stop_wall_s

@@ -1,0 +1,159 @@
+"""MAVLink 2 signing on the companion's links over 127.0.0.1, with the signing sim fleet (``--sim`` hands
+it the key file): a signed ground station is answered and commands the relay; every frame the companion
+sends is signed with the key; a stranger's unsigned PING, DISARM, DO_SET_MODE and DO_REPOSITION reach
+neither the companion nor a vehicle (counted); the tlog holds no signed frame."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import threading
+from pathlib import Path
+from typing import Any
+
+import pytest
+from service_support import options, wait_for
+
+from companion.mavlink.codec import MavCodec
+from companion.mavlink.dialect import MAVLinkMessage
+from companion.mavlink.dialect import mavlink as mav
+from companion.mavlink.signing import key_from_text
+from companion.mavlink.tlog import read_tlog
+from companion.service.service import Service
+
+pytestmark = pytest.mark.timeout(180)
+COMP, RELAY = (1, 191), (1, 1)
+PASSPHRASE = "correct horse battery staple"
+
+
+class _Peer:
+    """A ground station on its own thread and blocking socket (it reads whatever the service's loop is
+    doing); signs with ``key`` if given; hears everything, signed or not (``rx`` verifies signatures)."""
+
+    def __init__(self, sysid: int, key: bytes | None) -> None:
+        if key is None:
+            self.codec, self.rx = MavCodec(sysid, 190), MavCodec(sysid, 0)
+        else:
+            self.codec = MavCodec(sysid, 190, signing_key=key)
+            self.rx = MavCodec(sysid, 0, signing_key=key, allow_unsigned=lambda _mid: True)
+        self.received: list[MAVLinkMessage] = []
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(65536)
+            except (TimeoutError, OSError):
+                continue
+            self.received.extend(self.rx.decode_datagram(data))
+
+    def send(self, msg: MAVLinkMessage, to: tuple[str, int]) -> None:
+        self.sock.sendto(self.codec.encode(msg), to)
+
+    def of(self, name: str, src: tuple[int, int]) -> list[MAVLinkMessage]:
+        return [
+            m
+            for m in list(self.received)
+            if m.get_type() == name and (m.get_srcSystem(), m.get_srcComponent()) == src
+        ]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.sock.close()
+
+
+async def _peer(sysid: int, key: bytes | None) -> _Peer:
+    return _Peer(sysid, key)
+
+
+async def _heartbeats(peers: list[_Peer], to: tuple[str, int]) -> None:
+    """A GCS sends HEARTBEAT at 1 Hz (udpin links forget peers silent for 10 s)."""
+    hb = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)
+    while True:
+        for p in peers:
+            p.send(hb, to)
+        await asyncio.sleep(1.0)
+
+
+def _cmd(target: tuple[int, int], command: int, *p: float) -> MAVLinkMessage:
+    params = [*p, *([0.0] * (7 - len(p)))]
+    return mav.MAVLink_command_long_message(target[0], target[1], command, 0, *params)
+
+
+async def test_signed_gcs_is_answered_a_strangers_unsigned_commands_reach_nothing(tmp_path: Path) -> None:
+    keyfile = tmp_path / "key.txt"
+    keyfile.write_text(PASSPHRASE + "\n")
+    key = key_from_text(PASSPHRASE)
+    tlog = tmp_path / "f.tlog"
+    opts = options(
+        "ci", "--sim", "--speedup", "20", "--duration", "5000", "--no-console",
+        "--signing-key-file", str(keyfile), "--gcs", "udpin:127.0.0.1:0", "--tlog", str(tlog),
+    )  # fmt: skip
+    svc = Service(opts)
+    task: asyncio.Task[dict[str, Any]] = asyncio.create_task(svc.run())
+    gcs, stranger = await _peer(255, key), await _peer(250, None)
+    try:
+        assert await wait_for(lambda: svc.started, 60.0)
+        ep = svc.links.of_kind("gcs")[0]
+        to = ep.local_address  # type: ignore[attr-defined]
+        beat = asyncio.create_task(_heartbeats([gcs, stranger], to))
+        assert await wait_for(lambda: gcs.of("HEARTBEAT", RELAY) and gcs.of("HEARTBEAT", COMP), 60.0)
+        # an unsigned PING is not answered; the signed one after it is
+        stranger.send(mav.MAVLink_ping_message(1, 77, 0, 0), to)
+        gcs.send(mav.MAVLink_ping_message(1, 77, 0, 0), to)
+        gcs.send(mav.MAVLink_ping_message(2, 78, 0, 0), to)
+        assert await wait_for(lambda: [m for m in gcs.of("PING", COMP) if m.seq == 78], 30.0)
+        assert [m.target_system for m in gcs.of("PING", COMP)] == [255, 255]  # none for the stranger
+        assert not stranger.of("PING", COMP)
+        # the parameter protocol works over the signed link
+        gcs.send(mav.MAVLink_param_request_list_message(*COMP), to)
+        assert await wait_for(lambda: len({m.param_index for m in gcs.of("PARAM_VALUE", COMP)}) >= 7, 30.0)
+        # the stranger: disarm, RTL, reposition the flying relay - unsigned, so dropped at the companion
+        stranger.send(_cmd(RELAY, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0), to)
+        stranger.send(_cmd(RELAY, mav.MAV_CMD_DO_SET_MODE, 1.0, 11.0), to)
+        stranger.send(
+            mav.MAVLink_command_int_message(
+                *RELAY, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0,
+                -1, 1, 0, 0, 473000000, 85000000, 500.0,
+            ),
+            to,
+        )  # fmt: skip
+        # the signed GCS's mode change reaches the relay and is ACCEPTED
+        gcs.send(_cmd(RELAY, mav.MAV_CMD_DO_SET_MODE, 1.0, 12.0), to)
+
+        def mode_ack() -> list[MAVLinkMessage]:
+            return [m for m in gcs.of("COMMAND_ACK", RELAY) if m.command == mav.MAV_CMD_DO_SET_MODE]
+
+        assert await wait_for(mode_ack, 30.0)
+        assert mode_ack()[0].result == mav.MAV_RESULT_ACCEPTED
+        n = len(gcs.of("HEARTBEAT", RELAY))
+        assert await wait_for(lambda: len(gcs.of("HEARTBEAT", RELAY)) > n, 30.0)  # one after the ACK
+        last = gcs.of("HEARTBEAT", RELAY)[-1]
+        assert last.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED  # still armed: the DISARM never arrived
+        assert last.custom_mode == 12  # LOITER, the signed GCS's mode; not RTL (11)
+        assert not [m for m in stranger.of("COMMAND_ACK", RELAY) if m.target_system == 250]  # none of its
+        beat.cancel()
+    finally:
+        svc.stop()
+        report = await asyncio.wait_for(task, 60.0)
+        for p in (gcs, stranger):
+            p.close()
+    # every frame from the companion is signed with the key (the GCS's codec verified each one)
+    ours = gcs.of("HEARTBEAT", COMP) + gcs.of("PING", COMP) + gcs.of("PARAM_VALUE", COMP)
+    assert ours and all(m.get_signed() for m in ours)
+    assert gcs.rx.signing_counts()["bad"] == 0
+    links = report["counters"]["signing"]["links"]
+    gcs_link = next(v for k, v in links.items() if k.startswith("gcs"))
+    assert gcs_link["rejected"] >= 5  # the HEARTBEAT, PING and three commands of the stranger
+    assert gcs_link["good"] > 0 and report["counters"]["signing"]["key_id"] not in PASSPHRASE
+    assert PASSPHRASE not in str(report) and key.hex() not in str(report)
+    # the tlog: no signed frame, and it still holds the run
+    records = list(read_tlog(tlog))
+    assert len(records) > 100 and not any(m.get_signed() for _, m in records)
+    assert (keyfile.parent / "key.txt.timestamp").read_text().strip().isdigit()
