@@ -80,6 +80,15 @@ class ManualClock:
         self._changed.set()
         self._changed = asyncio.Event()
 
+    def set(self, t_s: float) -> None:
+        """Move to ``t_s`` (an offline driver's time: the tlog replay's record times); never backwards."""
+        if t_s > self._now:
+            self.advance(t_s - self._now)
+
+    @property
+    def t(self) -> float:
+        return self._now
+
     async def sleep(self, dt_s: float) -> None:
         await self.sleep_until(self._now + dt_s)
 

@@ -252,3 +252,23 @@ class OperatorRules(RuleBasedStateMachine):
 
 TestOperatorRules = OperatorRules.TestCase
 TestOperatorRules.settings = settings(max_examples=300, stateful_step_count=40, deadline=None)
+
+
+# --- the MAVSDK gate: nothing steering passes while the machine holds guidance back ------------------
+def test_frame_gate_drops_only_steering_frames_while_closed() -> None:
+    from companion.mavlink.codec import MavCodec
+    from companion.mavlink.dialect import mavlink as mav
+    from companion.service.drivers.gate import FrameGate, split_frames
+
+    codec = MavCodec(1, 192)
+    hb = codec.encode(mav.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3))
+    sp = codec.encode(mav.MAVLink_set_position_target_global_int_message(0, 1, 1, 6, 0, 1, 2, 3.0,
+                                                                         0, 0, 0, 0, 0, 0, 0, 0))  # fmt: skip
+    cmd = codec.encode(mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, 4, 3, 0, 0, 0, 0))  # noqa: E501
+    assert [i for i, _ in split_frames(hb + sp + cmd)] == [0, 86, 76]
+    allowed = [False]
+    gate = FrameGate(lambda: allowed[0])
+    assert gate.filter(hb + sp + cmd) == hb and gate.dropped == 2
+    allowed[0] = True
+    assert gate.filter(hb + sp + cmd) == hb + sp + cmd
+    assert split_frames(sp[:7]) == [(-1, sp[:7])]  # a truncated frame passes as one (counted downstream)

@@ -26,10 +26,10 @@ from companion.mavlink.endpoints import create_endpoint
 from companion.mavlink.router import Router
 from companion.profiles import parse_profile
 from companion.service.acks import CommandTracker
-from companion.service.drivers.guidance import PlannedPath
-from companion.service.drivers.mavsdk import MavsdkDriver, MavsdkOptions
 from companion.service.drivers import make_driver
 from companion.service.drivers.base import DriverContext, DriverSettings
+from companion.service.drivers.guidance import PlannedPath
+from companion.service.drivers.mavsdk import MavsdkDriver, MavsdkOptions
 from companion.service.fleet import Fleet
 from companion.service.ingest import Ingest, IngestHooks
 from companion.service.links import Links

@@ -57,6 +57,7 @@ class RunOptions:
     banner: bool = False  # print the start-up line on stderr (the CLI does)
     web: str | None = None  # --web HOST:PORT: the operator's page (companion.web)
     web_fallback: bool = False  # the default address of the demo: any free port when its port is taken
+    pin_routes: bool = False  # no route ever moves to another address (fixed topologies)
     force: bool = False  # overwrite an existing --tlog
     signing_key_file: str | None = None  # MAVLink 2 signing on every link (companion.mavlink.signing)
     gcs_sysids: tuple[int, ...] = ()  # system ids accepted from --gcs links (empty: any)
@@ -113,6 +114,11 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--gcs-sysid", metavar="SYSIDS", help="accept only these system ids on --gcs links, e.g. 255"
+    )
+    p.add_argument(
+        "--pin-routes",
+        action="store_true",
+        help="fixed topology: a vehicle's route never moves to another address, whatever the evidence",
     )
 
 
@@ -223,6 +229,7 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
         truth=getattr(args, "truth", None),
         web=getattr(args, "web", None),
         web_fallback=bool(getattr(args, "web_fallback", False)),
+        pin_routes=bool(getattr(args, "pin_routes", False)),
         force=bool(getattr(args, "force", False)),
         signing_key_file=getattr(args, "signing_key_file", None) or profile.service.signing_key_file,
         gcs_sysids=(

@@ -10,6 +10,7 @@ import sys
 from rich.console import Console
 
 from companion.commands.options import add_profile_flags, add_run_flags, options_from_args
+from companion.service.gcs import NOTICE
 from companion.service.report import report_table
 
 HELP = "run the companion service: MAVLink in, estimator and planner, guidance to the relay"
@@ -24,7 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def setup_logging(verbose: bool) -> None:
     logging.basicConfig(
-        level=logging.INFO if verbose else logging.WARNING,
+        level=logging.INFO if verbose else NOTICE,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
         stream=sys.stderr,
     )

@@ -223,7 +223,7 @@ class EngagementMachine:
         if self.config.on_start == "wait":
             self.state = "standby"
             text = f"{self.label}: waiting for the operator to hand it over (GUIDED/OFFBOARD or resume)"
-            return [Notice("standby", text)]
+            return [Notice("standby", text, "notice")]
         return self._attempt(ev.t_s)
 
     def _attempt(self, t_s: float) -> list[Action]:
@@ -254,7 +254,7 @@ class EngagementMachine:
         self.confirm_until_s = t_s + self.config.confirm_s
         self.backoff = 1.0
         self.counts["engagements"] += 1
-        return [Notice(kind, f"{self.label} {kind}: {why}"), GuidanceNow(t_s)]
+        return [Notice(kind, f"{self.label} {kind}: {why}", "notice"), GuidanceNow(t_s)]
 
     def _pause(self, t_s: float, reason: str) -> list[Action]:
         self.state = "paused"

@@ -132,6 +132,14 @@ class RelayEngine:
     def step_s(self) -> float:
         return self.config.planner.step_s
 
+    def shed_load(self, on: bool) -> bool:
+        """Drop (``on``) or restore the planner's strategic programme, the first thing shed when the host
+        falls behind; the tactical search goes on. False if this planner has none."""
+        if not hasattr(self.planner, "strategic_paused"):
+            return False
+        self.planner.strategic_paused = on
+        return True
+
     def reconfigure(self, *, range_m: float | None = None, mode: str | None = None,
                     algorithm: str | None = None, horizon_steps: int | None = None) -> None:
         """New radio range / mode / algorithm / horizon from the next plan on (a live parameter change):

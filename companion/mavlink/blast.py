@@ -92,6 +92,9 @@ class IngestResult:
         return asdict(self)
 
 
+SPAWN_WAIT_S = 60.0  # wall s the senders may take to start before the window opens anyway
+
+
 async def measure_ingest(
     duration_s: float = 3.0, *, warmup_s: float = 0.5, senders: int = 1, host: str = "127.0.0.1"
 ) -> IngestResult:
@@ -116,7 +119,12 @@ async def measure_ingest(
             pool.apply_async(blast, (host, port), {"duration_s": total_s, "system_id": 1 + k})
             for k in range(senders)
         ]
-        await asyncio.sleep(warmup_s + 0.3)  # spawn + warm-up
+        # the window opens a warm-up after the first datagram, however long the senders took to spawn (a busy
+        # machine takes seconds), so it never measures an idle socket
+        deadline = loop.time() + SPAWN_WAIT_S
+        while ep.stats.rx_datagrams == 0 and loop.time() < deadline:
+            await asyncio.sleep(0.01)
+        await asyncio.sleep(warmup_s)
         n0, c0, t0 = count, time.process_time(), loop.time()
         await asyncio.sleep(duration_s)
         n1, c1, t1 = count, time.process_time(), loop.time()

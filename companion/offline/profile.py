@@ -30,7 +30,6 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter
-from collections.abc import Hashable
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +45,7 @@ from companion.profiles import Profile
 from companion.service.drivers.replay import ReplayRelayDriver
 from companion.service.fleet import Fix, Fleet
 from companion.service.gcs import severity_name
+from companion.service.host import FlightHost, Schedule
 from companion.service.mission import Mission
 from companion.service.report import (
     Recorder,
@@ -70,26 +70,6 @@ def make_mission(profile: Profile, frame: LocalFrame, fleet: Fleet) -> Mission:
         relay_sysid=relay.sysid if relay is not None else None, range_m=radio_range_m(profile),
         mode=profile.radio.mode, altitude_m=profile.planner.altitude_m,
     )  # fmt: skip
-
-
-def record(recorder: Recorder, mission: Mission, t_s: float, dt_s: float) -> None:
-    """One recorder sample, as the live service's recorder task takes it."""
-    est = mission.estimates(t_s)
-    relay = mission.relay_state(t_s)
-    net = mission.network(t_s)
-    xy = (relay.x_m, relay.y_m) if relay is not None else None
-    estimates: dict[Hashable, tuple[float, float]] = {s: (e[0], e[1]) for s, e in est.items()}
-    recorder.sample(t_s, xy, estimates, net.connected, net.probability, dt_s)
-
-
-class _Every:
-    """A period on the replay's tick grid (an integer number of ticks, at least one)."""
-
-    def __init__(self, period_s: float, tick_s: float) -> None:
-        self.ticks = max(1, round(period_s / tick_s))
-
-    def due(self, k: int) -> bool:
-        return k % self.ticks == 0
 
 
 class ProfileReplay:
@@ -132,6 +112,9 @@ class ProfileReplay:
                 driver_settings(p), self.frame, self.fleet, self.relay_sysid,
                 lambda msg: self.deliver(relay_ap, msg), self.event,
             )  # fmt: skip
+        self.host = FlightHost(self.mission, self.recorder, self.driver, self.event,
+                               record_period_s=p.service.record_period_s,
+                               stale_after_s=p.estimator.stale_after_s)  # fmt: skip
         self.tasker: Any = tasker
         if p.ilp.enabled and tasker is None:
             from companion.service.tasking import make_tasker
@@ -163,11 +146,20 @@ class ProfileReplay:
 
     # --- the loop ---------------------------------------------------------------------------------------
     def run(self) -> None:
+        """The fixed-step loop: at each tick the vehicles move, the jobs due before the fixes run (HEARTBEATs,
+        stale checks, truth), every vehicle reports, the plan slot and the driver's timers, then the jobs
+        after the fixes (tasking, the recorder) - on the host's :class:`Schedule` grids."""
         p = self.profile
         tick = 1.0 / p.sim.stream_hz
-        heartbeat, stale = _Every(1.0, tick), _Every(p.service.stale_check_period_s, tick)
-        rec, truth = _Every(p.service.record_period_s, tick), _Every(p.sim.truth_period_s, tick)
-        task = _Every(p.ilp.update_period_s, tick)
+        before, after = Schedule(), Schedule()
+        before.every(1.0, self._heartbeats, "heartbeat")
+        before.every(p.service.stale_check_period_s, self._stale, "supervisor")
+        before.every(p.sim.truth_period_s, self._truth, "truth")
+        if self.tasker is not None:
+            after.every(p.ilp.update_period_s, self._task, "tasking")
+        after.every(p.service.record_period_s, self.host.record, "recorder")
+        before.start(0.0)
+        after.start(0.0)
         steps = math.floor(self.duration_s / tick + 1e-9)
         origin_alt = p.origin.alt_m
         wall0 = time.perf_counter()
@@ -176,23 +168,19 @@ class ProfileReplay:
             for ap in self.aps:
                 ap.vehicle.advance_to(t)
                 self._replies(ap, [o.msg for o in ap.poll(t)])
-            if heartbeat.due(k):
-                self._heartbeats(t)
-            if stale.due(k):
-                for ev in self.fleet.check_stale(t):
-                    self.event(f"{ev.vehicle.role} {ev.vehicle.sysid} {ev.kind}", mav.MAV_SEVERITY_WARNING)
-            if truth.due(k):
-                self._truth(t)
+            before.until(t)
             for ap in self.aps:
                 self._fix(ap, t, origin_alt)
             if self.driver is not None:
-                self._plan(t)
+                self.host.plan(t)
                 self.driver.tick(t)
-            if self.tasker is not None and task.due(k):
-                self._task(t)
-            if rec.due(k):
-                record(self.recorder, self.mission, t, p.service.record_period_s)
+            after.until(t)
+        self.counts.update(before.counts + after.counts)
         self.wall_s = time.perf_counter() - wall0
+
+    def _stale(self, t: float) -> None:
+        for ev in self.fleet.check_stale(t):
+            self.host.on_fleet_event(ev)
 
     def _heartbeats(self, t: float) -> None:
         for ap in self.aps:
@@ -201,7 +189,7 @@ class ProfileReplay:
             ev = self.fleet.heartbeat(ap.sysid, hb.type, hb.autopilot, hb.base_mode, hb.custom_mode,
                                       hb.system_status, t)  # fmt: skip
             if ev is not None:
-                self.event(f"{ev.vehicle.role.capitalize()} {ap.sysid} {ev.kind}", mav.MAV_SEVERITY_INFO)
+                self.host.on_fleet_event(ev)
 
     def _fix(self, ap: Any, t: float, origin_alt: float) -> None:
         v = self.fleet.get(ap.sysid)
@@ -212,28 +200,13 @@ class ProfileReplay:
         self.counts["positions"] += 1
         ev = self.fleet.touch(v, t)
         if ev is not None:
-            self.event(f"{v.role} {v.sysid} {ev.kind}", mav.MAV_SEVERITY_INFO)
+            self.host.on_fleet_event(ev)
         heading = math.pi / 2.0 - ap.vehicle.yaw_rad
         fix = Fix(
             t, m.x_m, m.y_m, m.up_m, m.vx_mps, m.vy_mps, math.nan, math.nan, origin_alt + m.up_m, heading
         )
         v.fix = fix
-        if v.role == "tracker":
-            self.mission.observe_tracker(v.sysid, fix)
-        elif v.role == "target":
-            self.mission.observe_target(v.sysid, fix)
-        elif v.sysid == self.relay_sysid and self.driver is not None:
-            self._plan(t)
-            self.driver.on_fix(t)
-
-    def _plan(self, t: float) -> None:
-        path = self.mission.plan_if_due(t)
-        if path is None or self.driver is None:
-            return
-        plan = self.mission.last_plan
-        assert plan is not None
-        self.recorder.plan(plan.latency_s)
-        self.driver.update_plan(path, t)
+        self.host.on_fix(v, fix, t)
 
     def _truth(self, t: float) -> None:
         self.truth_t.append(t)

@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.clock import ManualClock
 from companion.core.frames import FastLocalFrame, GeoPoint
 from companion.errors import InputError
 from companion.mavlink.codec import MavCodec
@@ -45,11 +46,12 @@ from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.memory import MemoryEndpoint
 from companion.mavlink.router import Router
 from companion.mavlink.tlog import TlogReadStats, read_tlog
-from companion.offline.profile import finish, make_mission, record, run_settings
+from companion.offline.profile import finish, make_mission, run_settings
 from companion.profiles import Profile
 from companion.service.acks import CommandTracker
 from companion.service.drivers.replay import ReplayRelayDriver
 from companion.service.fleet import Fix, FleetEvent, FleetVehicle
+from companion.service.host import FlightHost, Schedule
 from companion.service.ingest import Ingest, IngestHooks
 from companion.service.links import Links
 from companion.service.report import Recorder, Truth, build_report, score_truth
@@ -59,36 +61,6 @@ _GPI = mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 _SYSTIME = mav.MAVLINK_MSG_ID_SYSTEM_TIME
 MAVSDK_COMPONENT = 192
 SCORE_STEP_S = 2.0
-
-
-class _Clock:
-    """The replay's service time (what ``Ingest`` and the fleet read)."""
-
-    speedup = 1.0
-
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def now_s(self) -> float:
-        return self.t
-
-    async def sleep(self, dt_s: float) -> None:  # pragma: no cover - the replay never sleeps
-        raise RuntimeError("the replay clock does not sleep")
-
-    async def sleep_until(self, t_s: float) -> None:  # pragma: no cover
-        raise RuntimeError("the replay clock does not sleep")
-
-
-class _Grid:
-    """Calls ``fn(t)`` at every ``k * period_s`` up to the time given to :meth:`until`."""
-
-    def __init__(self, period_s: float, fn: Any) -> None:
-        self.period_s, self.fn, self.k = period_s, fn, 0
-
-    def until(self, t: float) -> None:
-        while self.k * self.period_s <= t:
-            self.fn(self.k * self.period_s)
-            self.k += 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,7 +128,7 @@ class TlogReplay:
 
         self.fleet = Fleet({v.sysid: v.role for v in p.vehicles}, stale_after_s=p.estimator.stale_after_s)
         self.mission = make_mission(p, self.frame, self.fleet)
-        self.clock = _Clock()
+        self.clock = ManualClock()
         self.t_first_s = 0.0  # service time of the first record
         self.links = Links(Router(now=self.clock.now_s), MavCodec(*self.own))
         self.endpoint = MemoryEndpoint("tlog")
@@ -173,6 +145,9 @@ class TlogReplay:
         if self.relay_sysid is not None:
             self.driver = ReplayRelayDriver(driver_settings(p), self.frame, self.fleet, self.relay_sysid,
                                             None, self._event, keep_targets=True)  # fmt: skip
+        self.host = FlightHost(self.mission, self.recorder, self.driver, self._event,
+                               record_period_s=p.service.record_period_s,
+                               stale_after_s=p.estimator.stale_after_s)  # fmt: skip
         self.read_stats = TlogReadStats()
         self.wall_s = 0.0
 
@@ -183,30 +158,14 @@ class TlogReplay:
             self.events.append({"t_s": round(self.clock.t, 3), "severity": int(severity), "text": text})
 
     def _on_event(self, ev: FleetEvent) -> None:
-        if ev.kind == "reboot":
-            self.mission.reset_vehicle(ev.vehicle.sysid)
-        self._event(f"{ev.vehicle.role} {ev.vehicle.sysid} {ev.kind}", mav.MAV_SEVERITY_INFO)
+        self.host.on_fleet_event(ev)
 
     def _on_text(self, sysid: int, text: str, severity: int) -> None:
         self._event(f"{sysid}: {text}", severity)
 
     def _on_fix(self, v: FleetVehicle, fix: Fix, _t_in: float) -> None:
         self.fixes.setdefault(v.sysid, []).append((fix.t_s, fix.x_m, fix.y_m))
-        if v.role == "tracker":
-            self.mission.observe_tracker(v.sysid, fix)
-        elif v.role == "target":
-            self.mission.observe_target(v.sysid, fix)
-        elif v.sysid == self.relay_sysid and self.driver is not None:
-            self._plan(self.clock.t)
-            self.driver.on_fix(self.clock.t)
-
-    def _plan(self, t: float) -> None:
-        path = self.mission.plan_if_due(t)
-        if path is not None and self.driver is not None:
-            plan = self.mission.last_plan
-            assert plan is not None
-            self.recorder.plan(plan.latency_s)
-            self.driver.update_plan(path, t)
+        self.host.on_fix(v, fix, self.clock.t)
 
     # --- what the companion sent ------------------------------------------------------------------------
     def _is_own(self, msg: MAVLinkMessage) -> bool:
@@ -230,13 +189,13 @@ class TlogReplay:
     # --- the loop ---------------------------------------------------------------------------------------
     def run(self) -> None:
         p = self.profile
-        grids = [_Grid(p.service.record_period_s,
-                       lambda t: record(self.recorder, self.mission, t, p.service.record_period_s)),
-                 _Grid(p.service.stale_check_period_s, self._stale)]  # fmt: skip
+        sched = Schedule()
+        sched.every(p.service.record_period_s, self.host.record, "recorder")
+        sched.every(p.service.stale_check_period_s, self._stale, "supervisor")
         if self.driver is not None:
-            drv = self.driver
-            grids += [_Grid(p.planner.step_s, self._plan),
-                      _Grid(1.0 / driver_settings(p).stream_hz, drv.tick)]  # fmt: skip
+            sched.every(p.planner.step_s, self.host.plan, "planning")
+            sched.every(1.0 / driver_settings(p).stream_hz, self.driver.tick, "relay-stream")
+        sched.start(0.0)
         reader = read_tlog(self.path)
         wall0 = time.perf_counter()
         t0: float | None = None
@@ -244,15 +203,14 @@ class TlogReplay:
             if t0 is None:
                 t0 = t_unix
                 if self.anchor is not None:  # the grids start with the log, as the live timers did
-                    self.t_first_s = self.clock.t = self._service_s(t_unix, t0)
-                    for g in grids:
-                        g.k = math.ceil(self.t_first_s / g.period_s - 1e-9)
+                    self.t_first_s = self._service_s(t_unix, t0)
+                    self.clock.set(self.t_first_s)
+                    sched.start(self.t_first_s)
             now = max(self.clock.t, self._service_s(t_unix, t0))
             if self.duration_s is not None and now - self.t_first_s > self.duration_s:
                 break
-            for g in grids:
-                g.until(now)
-            self.clock.t = now
+            sched.until(now)
+            self.clock.set(now)
             self.counts["records"] += 1
             if self._is_own(msg):
                 self._recorded_guidance(msg, now)

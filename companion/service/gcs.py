@@ -29,13 +29,16 @@ from companion.mavlink.dialect import mavlink as mav
 log = logging.getLogger("companion.service")
 
 CHUNK = 50
+#: MAV_SEVERITY_NOTICE on the console: normal but significant (engaged, paused, resumed); shown by default
+NOTICE = 25
+logging.addLevelName(NOTICE, "NOTICE")
 _LOG_LEVEL = {
     mav.MAV_SEVERITY_EMERGENCY: logging.CRITICAL,
     mav.MAV_SEVERITY_ALERT: logging.CRITICAL,
     mav.MAV_SEVERITY_CRITICAL: logging.CRITICAL,
     mav.MAV_SEVERITY_ERROR: logging.ERROR,
     mav.MAV_SEVERITY_WARNING: logging.WARNING,
-    mav.MAV_SEVERITY_NOTICE: logging.INFO,
+    mav.MAV_SEVERITY_NOTICE: NOTICE,
     mav.MAV_SEVERITY_INFO: logging.INFO,
     mav.MAV_SEVERITY_DEBUG: logging.DEBUG,
 }

@@ -384,6 +384,15 @@ def report_table(report: Mapping[str, Any]) -> Any:
         solves = int(tasking["solves"])
         mean = tasking.get("targets_watched", 0) / solves
         rows.append(("ILP updates, targets watched", f"{solves}, {mean:.2f} per update (planned)"))
+    health = report.get("health") or {}
+    if health.get("episode_count"):
+        n, lag = health["episode_count"], health["max_lag_s"]
+        rows.append(("FELL BEHIND", f"{n} time(s), up to {lag:.1f} s late (vehicle time); see report health"))
+    if health.get("clock_rate_mismatch"):
+        rows.append(("VEHICLE CLOCK", f"x{health['clock_rate_mismatch']:.3g} of wall time, "
+                     f"the service ran at x{report.get('speedup')}"))
+    if not report.get("messages_in"):
+        rows.append(("NO INPUT", "no MAVLink message arrived: is the fleet sending to this endpoint?"))
     for k, v in rows:
         t.add_row(k, v)
     return t

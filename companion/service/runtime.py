@@ -11,9 +11,11 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import logging
 import multiprocessing
+import signal
 import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -172,6 +174,10 @@ MQTT_STOP_WALL_S = 0.5
 async def before_stop(svc: Service) -> None:
     """Inside the group, just before it is cancelled: let MQTT publish its "offline" status."""
     svc.bus.publish("service/status", svc.status_payload("stopping"), retain=True)
+    sim = svc.sim
+    if sim is not None and sim.proc is not None and sim.proc.returncode is None:
+        with contextlib.suppress(ProcessLookupError):  # its shutdown overlaps ours (SimProcess.stop waits)
+            sim.proc.send_signal(signal.SIGTERM)
     if svc.mqtt is not None and svc.mqtt_task is not None:
         svc.mqtt.stop("service stopped")
         await asyncio.wait([svc.mqtt_task], timeout=MQTT_STOP_WALL_S)
@@ -224,7 +230,7 @@ def make_report(svc: Service) -> dict[str, Any]:
         "acks": {f"{c}:{r}": n for (c, r), n in svc.acks.results.items()},
         "tasking": dict(svc.tasking.counts) if svc.tasking is not None else {},
         "events": svc.announcer.events,
-        "service": dict(svc.counts),
+        "service": dict(svc.counts + svc.schedule.counts + svc.host.counts),
         **svc.component.counters(),
     }
     if svc.sim is not None:
@@ -263,9 +269,12 @@ def make_report(svc: Service) -> dict[str, Any]:
         counters=counters,
         files=files,
     )
+    report["health"] = svc.health.as_dict()
     if svc.opt.report:
         out = Path(svc.opt.report)
-        if svc.opt.plots:
+        if svc.opt.plots and svc.stopped_by_signal:  # a signal asks for a stop within a second
+            log.warning("stopped by a signal: report written without its plots (seconds of drawing)")
+        elif svc.opt.plots:
             try:
                 report["files"]["plots"] = save_plots(
                     svc.recorder,

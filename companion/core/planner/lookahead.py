@@ -79,6 +79,9 @@ class LookaheadPlanner:
         self._job: Generator[None, None, ValueGrid] | None = None
         self.solves = 0
         self.skips = 0
+        #: shed load: while True, no strategic solve starts or advances (the last value grid stays in use);
+        #: the tactical tree search goes on every cycle
+        self.strategic_paused = False
 
     # --- strategic level ---------------------------------------------------------------------------------
     def _due(self, view: TrackerView) -> bool:
@@ -180,9 +183,10 @@ class LookaheadPlanner:
         if view.n == 0:
             return loiter_decision(self.tree, relay)
         cfg = self.config
-        if self._due(view):
-            self._refresh(view, relay)
-        self._advance()
+        if not self.strategic_paused:
+            if self._due(view):
+                self._refresh(view, relay)
+            self._advance()
         ctx = self.tree.context(relay, view)
         result = search(ctx, mode_stage(cfg.mode, cfg.range_m), self._mayer(self.grid))
         return decision(ctx, result, result.first_stage)

@@ -55,9 +55,11 @@ from companion.core.engagement import ModeAnswer
 from companion.errors import EndpointError
 from companion.mavlink.base import Address, EndpointSpec, EndpointStats, Sink, SinkGuard
 from companion.mavlink.dialect import mavlink as mav
+from companion.mavlink.endpoints import create_endpoint
 from companion.service.drivers.autopilots import rules
 from companion.service.drivers.base import DriverContext
 from companion.service.drivers.engage import SPEED_CHANGE_MPS, SPEED_REFRESH_S
+from companion.service.drivers.gate import FrameGate, GatedEndpoint
 from companion.service.drivers.guidance import Target, target_on_path
 from companion.service.drivers.pymavlink import PymavlinkDriver
 
@@ -81,8 +83,9 @@ def route_mavsdk_logs() -> None:
 class MavsdkBridge:
     """An Endpoint over MAVSDK's ``raw://`` connection (see the module docstring). One peer: ``"mavsdk"``."""
 
-    def __init__(self, sdk: Mavsdk) -> None:
+    def __init__(self, sdk: Mavsdk, gate: FrameGate | None = None) -> None:
         self._sdk = sdk
+        self.gate = gate
         self._spec = EndpointSpec(url="memory:mavsdk-raw", kind="memory", device=BRIDGE_PEER)
         self._stats = EndpointStats()
         self._sink: SinkGuard | None = None
@@ -116,6 +119,10 @@ class MavsdkBridge:
     def _deliver(self, data: bytes) -> None:
         if self._closed or self._sink is None:
             return
+        if self.gate is not None:
+            data = self.gate.filter(data)
+            if not data:
+                return
         self._stats.rx_datagrams += 1
         self._stats.rx_bytes += len(data)
         self._sink(data, BRIDGE_PEER)
@@ -179,6 +186,8 @@ class MavsdkDriver(PymavlinkDriver):
         self._flight_mode = FlightMode.UNKNOWN
         self._armed: bool | None = None
         self._offboard_started = False
+        self._stopping_ours = False
+        self.gate = FrameGate(lambda: self.machine.streaming or self._stopping_ours)
         self.fallback: bool | None = None  # None until the relay's family is known
         self._last_speed: float | None = None
         self._last_speed_s = -math.inf
@@ -194,11 +203,12 @@ class MavsdkDriver(PymavlinkDriver):
         try:
             if o.bridge == "raw":
                 sdk.add_any_connection_with_handle("raw://")
-                self._bridge = MavsdkBridge(sdk)
+                self._bridge = MavsdkBridge(sdk, self.gate)
                 await ctx.attach(self._bridge)  # the service's attach opens an Endpoint as well as a URL
             else:
                 port = _free_udp_port()
-                self._bridge = await ctx.attach(f"udpin:127.0.0.1:{port}")
+                self._bridge = GatedEndpoint(create_endpoint(f"udpin:127.0.0.1:{port}"), self.gate)
+                await ctx.attach(self._bridge)
                 sdk.add_any_connection_with_handle(f"udpout://127.0.0.1:{port}")
         except BaseException as exc:
             self._sdk = None
@@ -212,12 +222,15 @@ class MavsdkDriver(PymavlinkDriver):
         if self._stopped.is_set():
             return
         ours = self.machine.state == "engaged" and not self.fallback  # not paused: the relay is still ours
-        await super().stop()
         off = self._offboard
         if off is not None and self._offboard_started and ours:
             # still ours: leave OFFBOARD the MAVSDK way (PX4 HOLD); never over an operator's mode
+            self._stopping_ours = True
             res = await self._call_async(off.stop_async, self.options.stop_timeout_wall_s)
             self._stats.acks[f"stop:{getattr(res, 'name', res)}"] += 1
+        await super().stop()
+        self._stopping_ours = False
+        self._stats.acks["gated"] = self.gate.dropped
         sdk, self._sdk = self._sdk, None
         self._offboard = self._action = self._telemetry = None
         if isinstance(self._bridge, MavsdkBridge):

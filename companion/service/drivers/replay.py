@@ -82,7 +82,7 @@ class ReplayRelayDriver(MachineDriver):
         self.apply(ModeAnswer(now_s, result == mav.MAV_RESULT_ACCEPTED, result_name(result)))
 
     # --- plan and fixes ---------------------------------------------------------------------------------
-    def on_fix(self, t_s: float) -> None:
+    def on_relay_fix(self, t_s: float, t_in_perf: float | None = None) -> None:
         if t_s - self.stream.last_sent_s >= 1.0 / self.settings.max_hz:
             self.send_guidance(t_s)
 

@@ -1,0 +1,185 @@
+"""The flight host: what happens to a fix, a fleet event, a plan slot and a record slot - written once.
+
+Three drivers host the same flight: the live :class:`~companion.service.service.Service` (fixes from the
+ingest, periodic tasks on a :class:`~companion.clock.ScaledClock`), the profile replay
+(:mod:`companion.offline.profile`, fixes from steppable sim vehicles) and the tlog replay
+(:mod:`companion.offline.tlog`, fixes from a recorded log). Each calls :class:`FlightHost`:
+
+* :meth:`FlightHost.on_fix` - a vehicle's fix, routed by role: trackers to the engine (a re-initialised
+  estimate is announced), targets kept for tasking, the relay's fix triggers the due plan and the
+  driver's guidance (position in to guidance out in one pass);
+* :meth:`FlightHost.on_fleet_event` - discovered / stale / back / reboot, announced; a reboot resets the
+  vehicle's estimate;
+* :meth:`FlightHost.plan` - the planning slot on the ``planner.step_s`` grid (a relay fix usually comes
+  first); a new path goes to the driver and ``on_plan``;
+* :meth:`FlightHost.record` - one report sample (estimates, relay, estimated connectivity; the truth time
+  when the sim runs in-process).
+
+:class:`Schedule` is the one scheduler of periodic work on a grid of service time: the live service runs it
+as one task (:meth:`Schedule.run` on its clock), the replays call :meth:`Schedule.until` as their time
+advances. Missed slots are skipped, not made up, and a failing job is counted, logged once, and does not
+stop the others.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from collections.abc import Callable, Hashable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from companion.clock import Clock
+from companion.mavlink.dialect import mavlink as mav
+from companion.service.drivers.guidance import PlannedPath
+from companion.service.fleet import Fix, FleetEvent, FleetVehicle
+from companion.service.mission import Mission
+from companion.service.report import Recorder
+
+log = logging.getLogger("companion.service")
+Announce = Callable[[str, int], None]  # (text, MAV_SEVERITY)
+
+
+class GuidedRelay(Protocol):
+    """What the host needs of a relay driver (live, MAVSDK or replay)."""
+
+    def update_plan(self, path: PlannedPath, t_s: float) -> None: ...
+
+    def on_relay_fix(self, t_s: float, t_in_perf: float | None = None) -> None: ...
+
+
+class FlightHost:
+    """See the module docstring. ``driver`` None: no relay (estimates only)."""
+
+    def __init__(self, mission: Mission, recorder: Recorder, driver: GuidedRelay | None,
+                 announce: Announce, *, record_period_s: float, stale_after_s: float,
+                 on_plan: Callable[[], None] | None = None) -> None:  # fmt: skip
+        self.mission = mission
+        self.recorder = recorder
+        self.driver = driver
+        self.announce = announce
+        self.record_period_s = record_period_s
+        self.stale_after_s = stale_after_s
+        self.on_plan = on_plan
+        self.relay_sysid = mission.relay_sysid
+        self.truth_offset_s: float | None = None  # sim clock - service clock (in-process sim only)
+        self.counts: Counter[str] = Counter()
+
+    # --- inputs -----------------------------------------------------------------------------------------
+    def on_fix(self, v: FleetVehicle, fix: Fix, t_s: float, t_in_perf: float | None = None) -> None:
+        if v.role == "tracker":
+            res = self.mission.observe_tracker(v.sysid, fix)
+            if res.reason == "reinitialised":
+                self.announce(f"Tracker {v.sysid}: estimate re-initialised (jump)", mav.MAV_SEVERITY_NOTICE)
+        elif v.role == "target":
+            self.mission.observe_target(v.sysid, fix)
+        elif v.sysid == self.relay_sysid and self.driver is not None:
+            self.plan(t_s)
+            self.driver.on_relay_fix(t_s, t_in_perf)
+
+    def on_fleet_event(self, ev: FleetEvent) -> None:
+        v = ev.vehicle
+        label = f"{v.role.capitalize()} {v.sysid}"
+        self.counts[f"fleet_{ev.kind}"] += 1
+        if ev.kind == "discovered":
+            self.announce(f"{label} discovered: {v.family} {v.vehicle_class}", mav.MAV_SEVERITY_INFO)
+        elif ev.kind == "stale":
+            self.announce(f"{label} stale: silent {self.stale_after_s:g}s, estimate coasts",
+                          mav.MAV_SEVERITY_WARNING)  # fmt: skip
+        elif ev.kind == "back":
+            self.announce(f"{label} back", mav.MAV_SEVERITY_INFO)
+        elif ev.kind == "reboot":
+            self.mission.reset_vehicle(v.sysid)
+            self.announce(f"{label} rebooted: estimate re-initialised", mav.MAV_SEVERITY_WARNING)
+
+    # --- slots ------------------------------------------------------------------------------------------
+    def plan(self, t_s: float) -> None:
+        path = self.mission.plan_if_due(t_s)
+        if path is None:
+            return
+        plan = self.mission.last_plan
+        assert plan is not None
+        self.recorder.plan(plan.latency_s)
+        if self.driver is not None:
+            self.driver.update_plan(path, t_s)
+        if self.on_plan is not None:
+            self.on_plan()
+
+    def record(self, t_s: float) -> None:
+        m = self.mission
+        est = m.estimates(t_s)
+        relay = m.relay_state(t_s)
+        net = m.network(t_s)
+        xy = (relay.x_m, relay.y_m) if relay is not None else None
+        estimates: dict[Hashable, tuple[float, float]] = {s: (e[0], e[1]) for s, e in est.items()}
+        t_truth = t_s + self.truth_offset_s if self.truth_offset_s is not None else None
+        rec = self.recorder
+        rec.sample(t_s, xy, estimates, net.connected, net.probability, self.record_period_s, t_truth)
+
+
+@dataclass
+class _Job:
+    period_s: float
+    fn: Callable[[float], Any]
+    name: str
+    next_s: float = math.nan
+    failed: bool = False
+
+
+@dataclass
+class Schedule:
+    """Periodic jobs on a grid of service time (module docstring)."""
+
+    jobs: list[_Job] = field(default_factory=list)
+    counts: Counter[str] = field(default_factory=Counter)
+    max_late_s: float = 0.0  # the largest lateness of a live slot since take_late() (vehicle s)
+
+    def take_late(self) -> float:
+        """The largest lateness since the last call (how far the loop ran behind vehicle time), reset."""
+        late, self.max_late_s = self.max_late_s, 0.0
+        return late
+
+    def every(self, period_s: float, fn: Callable[[float], Any], name: str) -> None:
+        self.jobs.append(_Job(float(period_s), fn, name))
+
+    def start(self, t_s: float) -> None:
+        """Phase the grids: each job's first slot is the first multiple of its period at or after ``t_s``."""
+        for j in self.jobs:
+            j.next_s = math.ceil(t_s / j.period_s - 1e-9) * j.period_s
+
+    def until(self, t_s: float) -> None:
+        """Run every slot up to ``t_s``, in time order (the replays: slots are never skipped)."""
+        while True:
+            due = [j for j in self.jobs if j.next_s <= t_s + 1e-9]
+            if not due:
+                return
+            j = min(due, key=lambda x: x.next_s)
+            self._call(j, j.next_s)
+            j.next_s += j.period_s
+
+    def _call(self, j: _Job, t_s: float) -> None:
+        try:
+            j.fn(t_s)
+        except Exception:
+            self.counts["task_errors"] += 1
+            if not j.failed:
+                j.failed = True
+                log.exception("periodic job %s failed (counted in task_errors from now on)", j.name)
+
+    async def run(self, clock: Clock) -> None:
+        """The live loop: each job at its slots on ``clock``; a slot missed by more than a period is skipped
+        (counted in ``slots_skipped``), the next one is the next multiple after now."""
+        if any(math.isnan(j.next_s) for j in self.jobs):
+            self.start(clock.now_s())
+        while self.jobs:
+            j = min(self.jobs, key=lambda x: x.next_s)
+            await clock.sleep_until(j.next_s)
+            now = clock.now_s()
+            self.max_late_s = max(self.max_late_s, now - j.next_s)
+            self._call(j, now)
+            j.next_s += j.period_s
+            if now > j.next_s:
+                skipped = math.floor((now - j.next_s) / j.period_s) + 1
+                self.counts["slots_skipped"] += skipped
+                j.next_s += skipped * j.period_s
