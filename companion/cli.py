@@ -36,6 +36,7 @@ BENCHES: dict[str, str] = {
     "targets": "bench_targets",
     "sim": "bench_sim",
     "ingest": "bench_ingest",
+    "soak": "bench_soak",
 }
 
 
