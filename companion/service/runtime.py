@@ -230,7 +230,7 @@ def make_report(svc: Service) -> dict[str, Any]:
         "acks": {f"{c}:{r}": n for (c, r), n in svc.acks.results.items()},
         "tasking": dict(svc.tasking.counts) if svc.tasking is not None else {},
         "events": svc.announcer.events,
-        "service": dict(svc.counts),
+        "service": dict(svc.counts + svc.schedule.counts + svc.host.counts),
         **svc.component.counters(),
     }
     if svc.sim is not None:
@@ -269,6 +269,7 @@ def make_report(svc: Service) -> dict[str, Any]:
         counters=counters,
         files=files,
     )
+    report["health"] = svc.health.as_dict()
     if svc.opt.report:
         out = Path(svc.opt.report)
         if svc.opt.plots and svc.stopped_by_signal:  # a signal asks for a stop within a second

@@ -53,6 +53,9 @@ from companion.service.drivers import make_driver
 from companion.service.drivers.base import DriverContext, RelayDriver
 from companion.service.fleet import Fix, Fleet, FleetEvent, FleetVehicle
 from companion.service.gcs import Announcer, severity_name
+from companion.service.health import Health
+from companion.service.host import FlightHost, Schedule
+from companion.service.identity import Claims
 from companion.service.ingest import Ingest, IngestHooks
 from companion.service.links import Links
 from companion.service.mission import Mission, NetworkState
@@ -68,6 +71,9 @@ TIMEBASE_MIN_WALL_S = 30.0
 #: second is a few ms of wall time, shorter than an ordinary scheduling hiccup, so a vehicle would flap
 #: stale / back and the timebase would re-synchronise on every stall.
 TIMEOUT_MIN_WALL_S = 0.25
+NO_FLEET_HINT_WALL_S = 10.0  # wall s without any vehicle before the service says where it listens
+REBOOT_CONFIRM_MIN_WALL_S = 0.3
+IDENTITY_EVENT_EVERY_S = 10.0  # wall seconds between announcements of conflicts for one vehicle
 
 
 class _Stop(Exception):
@@ -90,7 +96,11 @@ class Service:
         self.relay_sysid = relay.sysid if relay is not None else None
         sysid = p.service.system_id or self.relay_sysid or 1
         self.own = (sysid, p.service.component_id)
-        self.router = Router(now=self.clock.now_s, on_conflict="keep")
+        # a route moves only on evidence (companion.service.identity), never because its holder went quiet
+        self.router = Router(
+            now=self.clock.now_s, on_conflict="keep", move_on_silence=False, pinned=options.pin_routes
+        )
+        self.router.protected = {v.sysid for v in p.vehicles}
         self.signing = make_signing(options.signing_key_file)  # InputError for a bad key file
         codec = self.signing.sending_codec(*self.own) if self.signing is not None else MavCodec(*self.own)
         self.tlog = TlogWriter(options.tlog, overwrite=options.force) if options.tlog else None
@@ -106,6 +116,8 @@ class Service:
                 window_s=window,
                 reboot_backstep_s=s.reboot_backstep_s,
                 resync_s=max(5.0, TIMEOUT_MIN_WALL_S * options.speedup),
+                # a reboot is confirmed over a span no wall jitter covers (0.3 s of wall time at least)
+                confirm_s=max(1.0, REBOOT_CONFIRM_MIN_WALL_S * options.speedup),
             ),
         )
         self.acks = CommandTracker(self.links.send, options.speedup)
@@ -132,13 +144,26 @@ class Service:
             hooks=hooks,
             own=self.own,
             tlog=self.tlog,
+            claims=Claims(silent_s=self.fleet.stale_after_s, pinned=options.pin_routes),
         )
+        self._identity_said: dict[int, float] = {}  # sysid -> wall time of its last conflict announcement
         if self.signing is not None:  # every link's receiving codecs check signatures (one stream table)
             self.ingest.codecs = PeerCodecs(*self.own, **self.signing.receive_options())
+            self.ingest.signed_evidence = True  # a verified signature may move a vehicle's route
         self.component = ServiceComponent(self, self.signing)  # PING, commands, parameters (issue 11)
         self.ingest.admit, self.ingest.component = self.component.admit, self.component.receive
         self.recorder = Recorder()
         self.driver: RelayDriver = make_driver(options.relay_driver or p.relay_driver.kind)
+        self.host = FlightHost(
+            self.mission, self.recorder, self.driver if self.relay_sysid is not None else None,
+            self.announcer.event, record_period_s=s.record_period_s, stale_after_s=self.fleet.stale_after_s,
+            on_plan=self._publish_plan,
+        )  # fmt: skip
+        self.schedule = self._schedule()
+        self.health = Health(options.speedup, self._say, shed=self._shed)
+        self._hinted_silence = False
+        self._guided_since: tuple[float, int] | None = None
+        self._wall0 = time.monotonic()
         self.counts: Counter[str] = Counter()
         self.sim: Any = None  # companion.service.simproc.SimProcess with --sim
         self.tasking: Any = None  # companion.service.tasking.TrackerTasking with ilp.enabled
@@ -147,7 +172,6 @@ class Service:
         self.web: Any = None  # companion.web.live.LiveWeb with --web
         self.executors: list[Any] = []  # worker pools (the ILP) shut down after the run
         self.truth_path: str | None = options.truth
-        self.truth_offset_s: float | None = None  # sim clock - service clock (in-process sim only)
         self._stop = asyncio.Event()
         self.sim_started = asyncio.Event()  # set at the first vehicle discovered
         self.first_vehicle_s = 0.0
@@ -161,6 +185,15 @@ class Service:
         self.stopped_by_signal = False  # SIGINT/SIGTERM: the report is written without its plots
 
     # --- small helpers ----------------------------------------------------------------------------------
+    @property
+    def truth_offset_s(self) -> float | None:
+        """Sim clock - service clock (the in-process sim only): where the recorder's truth time comes from."""
+        return self.host.truth_offset_s
+
+    @truth_offset_s.setter
+    def truth_offset_s(self, value: float | None) -> None:
+        self.host.truth_offset_s = value
+
     def boot_ms(self) -> int:
         return int(max(0.0, self.clock.now_s()) * 1000.0)
 
@@ -171,6 +204,37 @@ class Service:
     def spawn(self, coro: Coroutine[Any, Any, None], name: str) -> None:
         assert self._tg is not None, "spawn() is only valid while the service runs"
         self._tg.create_task(coro, name=name)
+
+    def _say(self, text: str, level: str) -> None:
+        sev = mav.MAV_SEVERITY_WARNING if level == "warning" else mav.MAV_SEVERITY_NOTICE
+        self.announcer.event(text, sev)
+
+    def _shed(self, on: bool) -> None:
+        self.counts["load_shed_on" if on else "load_shed_off"] += 1
+        self.engine.shed_load(on)
+
+    def _watch_health(self, now: float) -> None:
+        """Lag, missed slots, re-inits (health.py); vehicle clock rates; a fleet that never spoke."""
+        m = self.mission.counts
+        late = self.schedule.take_late()
+        d = self.driver.stats() if self.relay_sysid is not None else None
+        rate = None  # guidance Hz over the tick, while the relay stayed engaged
+        if d is not None and d.state == "engaged" and self._guided_since is not None:
+            t0, n0 = self._guided_since
+            rate = (d.setpoints_sent - n0) / (now - t0) if now - t0 >= 1.0 else None
+        self._guided_since = (now, d.setpoints_sent) if d is not None and d.state == "engaged" else None
+        self.health.update(now, late, m["plan_slots_missed"], m["estimator_reinitialised"], rate)
+        wall = time.monotonic()
+        boots = {v.sysid: b for v in self.fleet if (b := v.timebase.last_boot_s) is not None}
+        self.health.clock_rate(wall, boots)
+        if not self._hinted_silence and len(self.fleet) == 0 and wall - self._wall0 > NO_FLEET_HINT_WALL_S:
+            self._hinted_silence = True
+            where = ", ".join(ep.spec.url for ep in self.links.of_kind("fleet")) or "no fleet endpoint"
+            self.announcer.event(
+                f"No vehicle heard after {NO_FLEET_HINT_WALL_S:g} s of wall time on {where}: is the fleet "
+                "(or `companion sim PROFILE --connect udpout:HOST:PORT`) running and sending here?",
+                mav.MAV_SEVERITY_WARNING,
+            )
 
     def _publish_event(self, text: str, severity: int) -> None:
         self.bus.publish(
@@ -206,36 +270,43 @@ class Service:
     def _on_event(self, ev: FleetEvent) -> None:
         v = ev.vehicle
         label = f"{v.role.capitalize()} {v.sysid}"
-        if ev.kind == "discovered":
-            if not self.sim_started.is_set():
+        if ev.kind in ("unexpected", "conflict", "route_moved") or not v.expected:
+            self._on_identity_event(ev, label)
+        else:
+            if ev.kind == "discovered" and not self.sim_started.is_set():
                 self.first_vehicle_s = ev.t_s
                 self.sim_started.set()
-            self.announcer.event(f"{label} discovered: {v.family} {v.vehicle_class}", mav.MAV_SEVERITY_INFO)
-        elif ev.kind == "stale":
-            self.announcer.event(
-                f"{label} stale: silent {self.fleet.stale_after_s:g}s, estimate coasts",
-                mav.MAV_SEVERITY_WARNING,
-            )
-        elif ev.kind == "back":
-            self.announcer.event(f"{label} back", mav.MAV_SEVERITY_INFO)
-        elif ev.kind == "reboot":
-            self.mission.reset_vehicle(v.sysid)
-            self.announcer.event(f"{label} rebooted: estimate re-initialised", mav.MAV_SEVERITY_WARNING)
+            self.host.on_fleet_event(ev)
         self.bus.publish(f"vehicle/{v.sysid}/state", vehicle_state_payload(v), retain=True)
 
-    def _on_fix(self, v: FleetVehicle, fix: Fix, t_in: float) -> None:
-        if v.role == "tracker":
-            res = self.mission.observe_tracker(v.sysid, fix)
-            if res.reason == "reinitialised":
+    def _on_identity_event(self, ev: FleetEvent, label: str) -> None:
+        """Unexpected ids, conflicts, route moves (announced, rate-limited per vehicle on wall time)."""
+        v = ev.vehicle
+        self.counts[f"identity_{ev.kind}"] += 1
+        if ev.kind == "route_moved":
+            self.mission.reset_vehicle(v.sysid)  # a new source: its estimate starts afresh
+            self.announcer.event(f"{label} route moved to {ev.detail}", mav.MAV_SEVERITY_WARNING)
+        elif ev.kind in ("unexpected", "conflict"):
+            wall, key = time.monotonic(), v.sysid if ev.kind == "conflict" else -1
+            if wall - self._identity_said.get(key, -1e9) < IDENTITY_EVENT_EVERY_S:
+                return
+            self._identity_said[key] = wall
+            if ev.kind == "unexpected":
+                ids = ",".join(str(i) for i in sorted(self.fleet.unexpected_ids))
                 self.announcer.event(
-                    f"Tracker {v.sysid}: estimate re-initialised (jump)", mav.MAV_SEVERITY_NOTICE
+                    f"Unexpected system ids (not planned with): {ids}", mav.MAV_SEVERITY_WARNING
                 )
-        elif v.role == "target":
-            self.mission.observe_target(v.sysid, fix)
-        elif v.sysid == self.relay_sysid:
-            now = self.clock.now_s()
-            self._plan(now)
-            self.driver.on_relay_fix(now, t_in)
+            else:
+                self.announcer.event(
+                    f"{label}: identity conflict, {ev.detail} ignored", mav.MAV_SEVERITY_CRITICAL
+                )
+        else:
+            return  # stale / back / reboot of an unexpected vehicle: not the operator's concern
+        if v.expected:
+            self.bus.publish(f"vehicle/{v.sysid}/state", vehicle_state_payload(v), retain=True)
+
+    def _on_fix(self, v: FleetVehicle, fix: Fix, t_in: float) -> None:
+        self.host.on_fix(v, fix, self.clock.now_s(), t_in)
 
     def _on_operator(self, target: int, msg: MAVLinkMessage) -> None:
         self.counts["operator_commands"] += 1
@@ -258,38 +329,23 @@ class Service:
         )
 
     # --- planning ---------------------------------------------------------------------------------------
-    def _plan(self, now: float) -> None:
-        path = self.mission.plan_if_due(now)
-        if path is None:
-            return
-        plan = self.mission.last_plan
-        assert plan is not None
-        self.recorder.plan(plan.latency_s)
-        self.driver.update_plan(path, now)
+    def _publish_plan(self) -> None:
         if self.bus.wants("relay/plan"):
             payload = self.mission.plan_payload()
             if payload is not None:
                 self.bus.publish("relay/plan", payload)
 
-    # --- periodic tasks ---------------------------------------------------------------------------------
-    async def _every(self, period_s: float, fn: Any) -> None:
-        """Call ``fn(now)`` on a fixed grid of service time (missed slots skipped). A failing call is logged
-        (once per function) and counted in ``task_errors``: one bad tick must not stop the flight loop."""
-        t = self.clock.now_s()
-        logged = False
-        while True:
-            try:
-                fn(self.clock.now_s())
-            except Exception:
-                self.counts["task_errors"] += 1
-                if not logged:
-                    logged = True
-                    log.exception("periodic task %s failed (counted in task_errors from now on)", fn)
-            t += period_s
-            now = self.clock.now_s()
-            if now > t + period_s:
-                t = now
-            await self.clock.sleep_until(t)
+    # --- periodic tasks (one Schedule, companion.service.host) ------------------------------------------
+    def _schedule(self) -> Schedule:
+        s = self.profile.service
+        sched = Schedule()
+        sched.every(s.heartbeat_period_s, lambda _t: self.announcer.heartbeat(), "heartbeat")
+        sched.every(s.status_period_s, self._status, "status")
+        sched.every(s.status_period_s, self._watch_health, "health")
+        sched.every(s.stale_check_period_s, self._supervise, "supervisor")
+        sched.every(self.mission.step_s, self.host.plan, "planning")
+        sched.every(s.record_period_s, self.host.record, "recorder")
+        return sched
 
     def _status(self, now: float) -> None:
         net = self.mission.network(now)
@@ -325,21 +381,6 @@ class Service:
                 tot.last_error,
             )
             self._codec_seen = seen
-
-    def _record(self, now: float) -> None:
-        est = self.mission.estimates(now)
-        relay = self.mission.relay_state(now)
-        net = self.mission.network(now)
-        t_truth = now + self.truth_offset_s if self.truth_offset_s is not None else None
-        self.recorder.sample(
-            now,
-            (relay.x_m, relay.y_m) if relay is not None else None,
-            {s: (e[0], e[1]) for s, e in est.items()},
-            net.connected,
-            net.probability,
-            self.profile.service.record_period_s,
-            t_truth,
-        )
 
     def status_payload(self, state: str) -> dict[str, Any]:
         d = self.driver.stats()
@@ -416,7 +457,7 @@ class Service:
 
         await self._open_all()
         sigs = self._install_signals()
-        wall0 = time.monotonic()
+        wall0 = self._wall0 = time.monotonic()
         self.bus.publish("service/status", self.status_payload("starting"), retain=True)
         try:
             await runtime.before_run(self)
@@ -427,15 +468,7 @@ class Service:
             try:
                 async with asyncio.TaskGroup() as tg:
                     self._tg = tg
-                    s = self.profile.service
-                    tg.create_task(
-                        self._every(s.heartbeat_period_s, lambda _t: self.announcer.heartbeat()),
-                        name="heartbeat",
-                    )
-                    tg.create_task(self._every(s.status_period_s, self._status), name="status")
-                    tg.create_task(self._every(s.stale_check_period_s, self._supervise), name="supervisor")
-                    tg.create_task(self._every(self.mission.step_s, self._plan), name="planning")
-                    tg.create_task(self._every(s.record_period_s, self._record), name="recorder")
+                    tg.create_task(self.schedule.run(self.clock), name="schedule")
                     if self.relay_sysid is not None:
                         ctx = self._driver_context()
                         self.component.attach_driver(ctx)
