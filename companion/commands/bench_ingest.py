@@ -10,7 +10,8 @@ loss with a low share means it was starved, not saturated), loss, plans made, an
 GLOBAL_POSITION_INT entering the service to the setpoint it triggers leaving it (p50 / p99, wall time,
 includes a plan when one is due). ``ingest_msg_s`` is the best received rate with < 1 % loss.
 ``--repeat N`` runs every step N times (a fresh service each time) and reports the medians (each run is
-kept in the JSON); ``--tlog FILE`` also logs every message in and out, as ``companion run --tlog`` does.
+kept in the JSON); ``--tlog FILE`` also logs every message in and out, as ``companion run --tlog`` does;
+``--web HOST:PORT`` serves the operator's page meanwhile (to measure the service with a browser attached).
 
 Memory: ``--memory-duration S`` of vehicle time of the CI profile with its sim vehicles (``--sim``, a child
 process) at ``--memory-speedup``, the service's RSS sampled every wall second; the slope (MB per hour of
@@ -44,6 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--window", type=float, default=8.0, help="wall seconds per step")
     p.add_argument("--repeat", type=int, default=1, help="runs per step; medians are reported (default 1)")
     p.add_argument("--tlog", metavar="FILE", help="log every message to this tlog while measuring")
+    p.add_argument("--web", metavar="HOST:PORT", help="serve the operator's page while measuring")
     p.add_argument("--position-hz", type=float, default=5.0, help="GLOBAL_POSITION_INT rate per vehicle")
     p.add_argument("--algorithm", default="hybrid", help="planner running meanwhile (default hybrid)")
     p.add_argument("--memory-duration", type=float, default=24 * 3600.0, help="vehicle seconds (0 = skip)")
@@ -68,7 +70,13 @@ def _profile(n: int, algorithm: str) -> Any:
 
 
 async def _step(
-    n: int, speedup: float, window_s: float, position_hz: float, algorithm: str, tlog: str | None = None
+    n: int,
+    speedup: float,
+    window_s: float,
+    position_hz: float,
+    algorithm: str,
+    tlog: str | None = None,
+    web: str | None = None,
 ) -> dict[str, Any]:
     from companion.bench.loadgen import per_vehicle_rate_hz, start_sender
     from companion.commands.options import RunOptions
@@ -82,6 +90,7 @@ async def _step(
             speedup=speedup,
             console=False,
             tlog=tlog,
+            web=web,
         )
     )
     run = asyncio.create_task(svc.run())
@@ -210,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
         runs = []
         for _ in range(args.repeat):
             st = asyncio.run(
-                _step(args.vehicles, k, args.window, args.position_hz, args.algorithm, args.tlog)
+                _step(args.vehicles, k, args.window, args.position_hz, args.algorithm, args.tlog, args.web)
             )
             runs.append(st)
             p99 = st["setpoint_latency_p99_ms"]
