@@ -129,3 +129,18 @@ def test_labels() -> None:
     assert parse_label("nearest_point_F2") == ("nearest_point", 2)
     with pytest.raises(ValueError):
         parse_label("hybrid:x")
+
+
+def test_markdown_tables_carry_the_intervals() -> None:
+    from companion.bench.relay_report import markdown
+
+    runs = _runs(12)
+    aggs = add_intervals(aggregate(runs), runs, n_boot=500)
+    rows = compare(runs, ("lookahead", None), ("hybrid", 4), n_boot=500)
+    md = markdown(aggs, rows).splitlines()
+    look = next(ln for ln in md if ln.startswith("| lookahead |"))
+    agg = next(a for a in aggs if a["algorithm"] == "lookahead")
+    lo, hi = agg["ratio_ci95"]
+    assert f"{100 * agg['ratio']:.2f} [{100 * lo:.2f}, {100 * hi:.2f}]" in look
+    cmp_line = next(ln for ln in md if ln.startswith("| lookahead - hybrid F4 | multi |"))
+    assert f"{100 * rows[0]['diff']:+.2f}" in cmp_line and "/0 |" in cmp_line

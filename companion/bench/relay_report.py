@@ -110,6 +110,48 @@ def comparison_table(rows: Sequence[dict[str, Any]]) -> Table:
     return t
 
 
+def markdown(aggregates: Sequence[dict[str, Any]], comparisons: Sequence[dict[str, Any]]) -> str:
+    """The ratio tables (pooled %, [95 % CI]) and the paired comparisons as Markdown, for the README."""
+    lines: list[str] = []
+    for mode in _modes(aggregates):
+        sel = [a for a in aggregates if a["mode"] == mode]
+        ranges = _ranges(sel, mode)
+        n = max(a["scenarios"] for a in sel)
+        lines += [f"| {mode}-hop, {n} scenarios | " + " | ".join(_km(r) for r in ranges) + " |",
+                  "| --- |" + " ---: |" * len(ranges)]
+        for a, h in _labels(sel, mode):
+            cells = []
+            for rng in ranges:
+                agg = next((x for x in sel if x["algorithm"] == a and x["horizon_steps"] == h
+                            and x["range_km"] == rng), None)
+                ci = agg.get("ratio_ci95") if agg else None
+                cells.append("" if agg is None or agg["ratio"] is None else
+                             f"{100 * agg['ratio']:.2f} [{100 * ci[0]:.2f}, {100 * ci[1]:.2f}]" if ci else
+                             f"{100 * agg['ratio']:.2f}")
+            lines.append(f"| {label(a, h)} | " + " | ".join(cells) + " |")
+        lines.append("")
+    if comparisons:
+        lines += ["| A - B (points) | mode | " + " | ".join(_km(r) for r in
+                                                      sorted({c["range_km"] for c in comparisons})) + " |"]
+        rngs = sorted({c["range_km"] for c in comparisons})
+        lines.append("| --- | --- |" + " ---: |" * len(rngs))
+        pairs = dict.fromkeys((label(c["a"]["algorithm"], c["a"]["horizon_steps"]),
+                               label(c["b"]["algorithm"], c["b"]["horizon_steps"]), c["mode"])
+                              for c in comparisons)
+        for a, b, mode in pairs:
+            cells = []
+            for rng in rngs:
+                c = next((c for c in comparisons if c["mode"] == mode and c["range_km"] == rng
+                          and label(c["a"]["algorithm"], c["a"]["horizon_steps"]) == a
+                          and label(c["b"]["algorithm"], c["b"]["horizon_steps"]) == b), None)
+                ci = c["diff_ci95"] if c else None
+                cells.append("" if c is None or c["diff"] is None or ci is None else
+                             f"{100 * c['diff']:+.2f} [{100 * ci[0]:+.2f}, {100 * ci[1]:+.2f}] "
+                             f"{c['wins_a']}/{c['ties']}/{c['wins_b']}")
+            lines.append(f"| {a} - {b} | {mode} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def _pct(x: float | None) -> str:
     return "" if x is None else f"{100 * x:.2f}"
 

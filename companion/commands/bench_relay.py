@@ -64,6 +64,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="bootstrap resamples over scenarios for the 95 %% intervals (default 2000)")
     parser.add_argument("--ci-seed", metavar="SEED", type=int, default=0,
                         help="seed of the bootstrap resamples (default 0)")
+    parser.add_argument("--markdown", metavar="FILE.md", default=None,
+                        help="also write the ratio tables (with intervals) and comparisons as Markdown")
     parser.add_argument("--from-json", metavar="FILE", action="append", default=None,
                         help="do not run: report (tables, intervals, comparisons) the runs of these JSON "
                              "results of earlier bench relay runs, merged (repeatable)")
@@ -247,6 +249,13 @@ def run(args: argparse.Namespace) -> int:
                               "level": 0.95, "resamples": args.bootstrap, "seed": args.ci_seed},
                 "plots": plots})
     _write(out, doc)
+    if args.markdown:
+        from companion.bench.relay_report import markdown
+
+        try:
+            Path(args.markdown).write_text(markdown(aggregates, comparisons))
+        except OSError as exc:
+            raise ParameterError("--markdown", f"cannot write {args.markdown}: {exc.strerror}") from exc
     console.print(f"wrote {out}" + (f" and {len(plots)} plots in {args.plots}" if plots else ""))
     return 0
 
