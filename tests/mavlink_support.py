@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import asyncio
 from collections.abc import Callable
 from typing import Any
 
+from conftest import until
 from hypothesis import strategies as st
 
 from companion.mavlink.dialect import MAVLinkMessage
@@ -52,9 +52,4 @@ def fields_of(cls: type[MAVLinkMessage], *, zeros: bool = False) -> st.SearchStr
 
 async def wait_for(cond: Callable[[], bool], timeout_s: float = 2.0) -> None:
     """Poll ``cond`` every 5 ms of loop time until true; AssertionError after ``timeout_s``."""
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout_s
-    while not cond():
-        if loop.time() > end:
-            raise AssertionError("condition not met in time")
-        await asyncio.sleep(0.005)
+    await until(cond, timeout_s)

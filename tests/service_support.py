@@ -4,21 +4,15 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import socket
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any
+
+from conftest import free_udp_port, wait_for
 
 from companion.commands.options import RunOptions, add_profile_flags, add_run_flags, options_from_args
 from companion.mavlink.codec import MavCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def options(profile: str, *flags: str) -> RunOptions:
@@ -117,16 +111,9 @@ class FakeVehicle:
         self.peer.received.clear()
 
 
-async def wait_for(pred: Any, timeout_s: float = 10.0, step_s: float = 0.02) -> bool:
-    """Poll ``pred()`` until true or ``timeout_s`` (wall)."""
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout_s
-    while loop.time() < end:
-        if pred():
-            return True
-        await asyncio.sleep(step_s)
-    return bool(pred())
-
-
 def names(msgs: Iterable[MAVLinkMessage]) -> set[str]:
     return {m.get_type() for m in msgs}
+
+
+#: the shared helpers (free ports, polling) live in conftest.py and are re-exported here
+__all__ = ["FakeVehicle", "UdpPeer", "free_udp_port", "names", "open_peer", "options", "wait_for"]

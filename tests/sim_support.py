@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import math
-import socket
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from conftest import free_udp_port
 
 from companion.core.frames import GeoPoint, LocalFrame
 from companion.mavlink.codec import MavCodec
@@ -17,14 +18,6 @@ from sim_vehicles.personalities import get_personality
 
 PROFILES = Path(__file__).parent / "profiles"
 FRAME = LocalFrame(GeoPoint(39.9, 32.8, 900.0))
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = int(s.getsockname()[1])
-    s.close()
-    return port
 
 
 def make_autopilot(
@@ -146,3 +139,9 @@ def geo(x_m: float, y_m: float, up_m: float) -> tuple[int, int, float]:
     """ENU -> (lat_e7, lon_e7, geodetic alt m) in the test frame."""
     lat, lon, alt = FRAME.to_geodetic(x_m, y_m, up_m)
     return round(float(lat) * 1e7), round(float(lon) * 1e7), float(alt)
+
+
+#: the shared helpers (free ports, polling) live in conftest.py and are re-exported here
+__all__ = [
+    "FRAME", "PROFILES", "Gcs", "ack_result", "free_udp_port", "geo", "make_autopilot", "of_type", "texts",
+]  # fmt: skip

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pulp
 import pytest
+from conftest import assert_usage_error
 
 from companion.cli import main
 
@@ -50,9 +51,7 @@ def test_the_real_cli_process_exits_2_without_a_traceback(tmp_path: Path) -> Non
          "--out", str(tmp_path)],
         capture_output=True, text=True, timeout=120, check=False,
     )  # fmt: skip
-    assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines() == [proc.stderr.strip()] and "--r-cov-km" in proc.stderr
-    assert "Traceback" not in proc.stderr
+    assert_usage_error(proc.returncode, proc.stderr, "--r-cov-km")
 
 
 def test_a_posed_instance_writes_the_documented_json(tmp_path: Path) -> None:

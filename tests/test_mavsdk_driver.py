@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from conftest import until
 
 from companion.clock import ScaledClock
 from companion.core.frames import GeoPoint, LocalFrame
@@ -133,17 +134,10 @@ def straight_path(t_s: float, xy: tuple[float, float], goal: tuple[float, float]
     return PlannedPath.from_plan(t_s, xy, times, pts, up_m)
 
 
-async def _until(cond: Any, timeout_s: float) -> None:
-    async def _poll() -> None:
-        while not cond():  # noqa: ASYNC110 - polls plain state of the sim and the driver
-            await asyncio.sleep(0.02)
-    await asyncio.wait_for(_poll(), timeout_s)
-
-
 async def fly_towards(h: Harness, driver: MavsdkDriver, goal: tuple[float, float], speed_mps: float,
                       duration_s: float) -> tuple[float, float]:
     """Re-plan every 2 s of vehicle time from the relay's fix; returns (start distance, end distance)."""
-    await _until(lambda: getattr(h.ctx.fleet.get(RELAY), "fix", None) is not None, 20)
+    await until(lambda: getattr(h.ctx.fleet.get(RELAY), "fix", None) is not None, 20)
     d0 = math.dist(h.relay_xy(), goal)
     t_end = h.ctx.clock.now_s() + duration_s
     while h.ctx.clock.now_s() < t_end:
@@ -192,7 +186,7 @@ async def test_no_plan_no_guidance() -> None:
     driver = MavsdkDriver()
     async with service("multirotor", driver) as h:
         await driver.start(h.ctx)
-        await _until(lambda: driver.stats().state == "need_plan", 20)
+        await until(lambda: driver.stats().state == "need_plan", 20)
         await h.ctx.clock.sleep(4.0)
         assert driver.stats().setpoints_sent == 0 and h.relay_ap.mode.name == "HOLD"
 
@@ -204,24 +198,25 @@ async def test_operator_mode_change_pauses_guidance() -> None:
     async with service("multirotor", driver) as h:
         await driver.start(h.ctx)
         flying = asyncio.create_task(fly_towards(h, driver, (2000.0, 0.0), 10.0, duration_s=60.0))
-        await _until(lambda: driver.stats().state == "engaged", 20)
+        await until(lambda: driver.stats().state == "engaged", 20)
         p = h.relay_ap.p
 
         def set_mode(name: str) -> None:  # what a GCS sends (the ingest calls operator_command for it)
             p1, p2, p3 = p.set_mode_params(p.mode(h.relay_ap.kind, name))
-            msg = mav.MAVLink_command_long_message(RELAY, 1, mav.MAV_CMD_DO_SET_MODE, 0, p1, p2, p3, 0, 0, 0, 0)
+            msg = mav.MAVLink_command_long_message(RELAY, 1, mav.MAV_CMD_DO_SET_MODE, 0, p1, p2, p3,
+                                                   0, 0, 0, 0)  # fmt: skip
             h.links.send(msg, RELAY)
             driver.operator_command(msg)
 
         set_mode("HOLD")
-        await _until(lambda: h.relay_ap.mode.name == "HOLD", 10)
+        await until(lambda: h.relay_ap.mode.name == "HOLD", 10)
         await h.ctx.clock.sleep(1.0)
         sent = driver.stats().setpoints_sent
         await h.ctx.clock.sleep(8.0)  # longer than the grace: the operator changed the mode, so stay paused
         assert driver.stats().setpoints_sent == sent and driver.stats().state == "paused"
         assert h.relay_ap.mode.name == "HOLD" and driver.stats().mode_requests == 1
         set_mode("OFFBOARD")  # the operator hands back: the companion primes the stream PX4 needs, resumes
-        await _until(lambda: driver.stats().state == "engaged", 10)
+        await until(lambda: driver.stats().state == "engaged", 10)
         await h.ctx.clock.sleep(2.0)
         assert driver.stats().setpoints_sent > sent and h.relay_ap.mode.name == "OFFBOARD"
         assert any("operator" in e for e in h.events)

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import assert_usage_error
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -75,6 +76,4 @@ def test_bench_ingest_reports_throughput_latency_and_saves_json(tmp_path: Path) 
 )
 def test_run_errors_are_one_line_and_exit_2(argv: tuple[str, ...], needle: str) -> None:
     r = _companion(*argv, "--no-console", timeout=60)
-    assert r.returncode == 2, (r.stdout, r.stderr)
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in r.stderr, r.stderr
+    assert_usage_error(r.returncode, r.stderr, needle)

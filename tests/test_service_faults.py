@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from conftest import assert_usage_error
 from service_support import FakeVehicle, UdpPeer, free_udp_port, open_peer, wait_for
 
 from companion.commands.options import RunOptions
@@ -267,9 +268,7 @@ def test_an_endpoint_that_cannot_be_opened_is_one_line_and_exit_2() -> None:
         text=True,
         timeout=60,
     )
-    assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "udpin:192.0.2.1:14540" in lines[0] and "cannot bind" in lines[0], r.stderr
+    assert_usage_error(r.returncode, r.stderr, "udpin:192.0.2.1:14540", "cannot bind")
     bad = subprocess.run(
         [sys.executable, "-m", "companion", "run", "ci", "--mavlink", "carrier-pigeon:1"],
         check=False,
@@ -277,7 +276,7 @@ def test_an_endpoint_that_cannot_be_opened_is_one_line_and_exit_2() -> None:
         text=True,
         timeout=60,
     )
-    assert bad.returncode == 2 and "unknown endpoint type" in bad.stderr and "Traceback" not in bad.stderr
+    assert_usage_error(bad.returncode, bad.stderr, "unknown endpoint type")
 
 
 async def test_a_broker_that_is_down_does_not_stop_the_service() -> None:

@@ -122,7 +122,7 @@ async def measure_ingest(
         # the window opens a warm-up after the first datagram, however long the senders took to spawn (a busy
         # machine takes seconds), so it never measures an idle socket
         deadline = loop.time() + SPAWN_WAIT_S
-        while ep.stats.rx_datagrams == 0 and loop.time() < deadline:
+        while ep.stats.rx_datagrams == 0 and loop.time() < deadline:  # noqa: ASYNC110 - polls a counter
             await asyncio.sleep(0.01)
         await asyncio.sleep(warmup_s)
         n0, c0, t0 = count, time.process_time(), loop.time()
