@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from conftest import free_udp_port
 
 from companion.clock import ManualClock
 from companion.service.health import Health, HealthConfig
@@ -52,7 +58,7 @@ def test_missed_slots_alone_start_an_episode() -> None:
 def test_a_vehicle_clock_at_another_speedup_is_said_once() -> None:
     h, said, _ = monitor(speedup=1.0)
     h.clock_rate(0.0, {2: 100.0, 3: 50.0})
-    h.clock_rate(5.0, {2: 550.0, 3: 500.0})  # under the 10 s window: no verdict yet
+    h.clock_rate(4.0, {2: 460.0, 3: 410.0})  # under the 5 s window: no verdict yet
     assert not said
     h.clock_rate(10.0, {2: 1000.0, 3: 950.0})  # x90
     h.clock_rate(20.0, {2: 1900.0, 3: 1850.0})
@@ -113,3 +119,27 @@ def test_guidance_under_2_hz_is_falling_behind() -> None:
     assert not said
     h.update(2.0, 0.0, 0, 0, guidance_hz=1.6)
     assert h.behind and "guidance 1.6 Hz" in said[0][1] and h.as_dict()["min_guidance_hz"] == 1.6
+
+
+def test_two_terminals_at_different_speedups_are_reported(tmp_path: Path) -> None:
+    """The README's two-terminal set-up done wrong: the sim at x50, service told x5: said."""
+    port = free_udp_port()
+    run = subprocess.Popen(
+        [sys.executable, "-m", "companion", "run", "ci", "--mavlink", f"udpin:127.0.0.1:{port}",
+         "--speedup", "5", "--duration", "150", "--no-console", "--report", str(tmp_path / "r.json")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "companion", "sim", "ci", "--connect", f"udpout:127.0.0.1:{port}",
+         "--speedup", "50", "--duration", "1200"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        _, err = run.communicate(timeout=240)
+    finally:
+        sim.terminate()
+        sim.wait(timeout=30)
+    assert run.returncode == 0, err[-2000:]
+    assert "clocks run x" in err and "the service was told x5" in err and "--speedup" in err, err[-3000:]
+    rate = json.loads((tmp_path / "r.json").read_text())["health"]["clock_rate_mismatch"]
+    assert 30.0 < rate < 70.0  # x50 nominal; a loaded machine slows the sim, never to the service's x5

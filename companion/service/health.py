@@ -36,7 +36,7 @@ class HealthConfig:
     min_guidance_hz: float = 2.0
     clear_ticks: int = 5
     clear_wall_s: float = 5.0  # ... and calm for this much wall time: a flapping loop is one episode
-    clock_window_wall_s: float = 10.0
+    clock_window_wall_s: float = 5.0
     clock_tolerance: float = 0.25  # a vehicle clock rate within +-25 % of the told speed-up is fine
 
 
