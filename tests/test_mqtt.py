@@ -9,6 +9,7 @@ import os
 import signal
 import sys
 import textwrap
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -30,6 +31,13 @@ from companion.service.mqtt import (
 )
 
 Message = tuple[str, Any, bool]
+
+
+def _local(payload: dict[str, Any]) -> dict[str, Any]:
+    """The payload without the wall clock the publisher adds to every one (checked once, below)."""
+    wall = payload.pop("wall_unix_s")
+    assert isinstance(wall, float) and abs(wall - time.time()) < 3600.0
+    return payload
 
 
 class Watcher:
@@ -156,10 +164,10 @@ async def test_topics_and_payloads_arrive(mosquitto: Broker) -> None:
         bus.publish("ilp/assignment", ASSIGN)
         bus.publish("service/event", {"t_s": 1.0, "severity": "INFO", "text": "relay in OFFBOARD"})
         est = await w.wait_for(lambda m: m[0] == "t1/vehicle/2/estimate")
-        assert est[1] == {**ESTIMATE, "sigma_m": None} and est[2] is False
-        assert (await w.wait_for(lambda m: m[0] == "t1/network"))[1] == NETWORK
-        assert (await w.wait_for(lambda m: m[0] == "t1/relay/plan"))[1] == PLAN
-        assert (await w.wait_for(lambda m: m[0] == "t1/ilp/assignment"))[1] == ASSIGN
+        assert _local(est[1]) == {**ESTIMATE, "sigma_m": None} and est[2] is False
+        assert _local((await w.wait_for(lambda m: m[0] == "t1/network"))[1]) == NETWORK
+        assert _local((await w.wait_for(lambda m: m[0] == "t1/relay/plan"))[1]) == PLAN
+        assert _local((await w.wait_for(lambda m: m[0] == "t1/ilp/assignment"))[1]) == ASSIGN
         ev = await w.wait_for(lambda m: m[0] == "t1/service/event")
         assert ev[1]["text"] == "relay in OFFBOARD"
         await w.wait_for(lambda m: m[0] == "t1/service/status" and m[1].get("speedup") == 20.0)
@@ -180,7 +188,7 @@ async def test_status_is_retained_for_late_subscribers(mosquitto: Broker) -> Non
     await _until(lambda: pub.stats.published >= 2)
     async with Watcher(mosquitto, "companion/ret/#") as late:  # subscribes after the publish
         st = await late.wait_for(lambda m: m[0] == "companion/ret/service/status")
-        assert st[2] is True and st[1] == {"state": "online", "profile": "ret", "t_s": 3.0}
+        assert st[2] is True and _local(st[1]) == {"state": "online", "profile": "ret", "t_s": 3.0}
         vs = await late.wait_for(lambda m: m[0] == "companion/ret/vehicle/4/state")
         assert vs[2] is True and vs[1]["mode"] == "OFFBOARD"
     pub.stop()
@@ -226,7 +234,7 @@ async def test_last_will_when_the_process_dies(mosquitto: Broker) -> None:
                 proc.kill()
                 await proc.wait()
         will = await w.wait_for(lambda m: m[1]["state"] == "offline")
-        assert will[1] == {"state": "offline", "profile": "will", "reason": "connection lost"}
+        assert _local(will[1]) == {"state": "offline", "profile": "will", "reason": "connection lost"}
     async with Watcher(mosquitto, "companion/will/service/status") as late:  # and it is retained
         st = await late.wait_for(lambda m: True)
         assert st[2] is True and st[1]["reason"] == "connection lost"
@@ -359,3 +367,30 @@ async def test_live_service_publishes_the_documented_schema(mosquitto: Broker, t
     assert len(est) >= 10 and all(isinstance(p["x_m"], float) for p in est)
     states = [p["state"] for t, p, _ in w.messages if t == "e2e/service/status"]
     assert "online" in states and states[-1] == "offline"
+    _check_schemas(w.messages, "e2e/", seen)
+    # the relay's retained state is its mode while the service runs, and says so when the service is gone
+    relay = [p for t, p, _ in w.messages if t == "e2e/vehicle/1/state"]
+    assert relay[-1]["service_online"] is False and relay[-1]["stale"] is True
+    assert all(p["service_online"] for p in relay[:-1]) and relay[-1]["mode"] == "GUIDED"
+    async with Watcher(mosquitto, "e2e/vehicle/+/state") as late:  # what a subscriber sees afterwards
+        got = await late.wait_for(lambda m: m[0] == "e2e/vehicle/1/state")
+    assert got[2] is True and got[1]["service_online"] is False
+
+
+def _check_schemas(messages: list[Message], prefix: str, patterns: set[str]) -> None:
+    """Every payload valid against its topic's shipped JSON Schema; wall time beside service time."""
+    import jsonschema
+
+    from companion.schemas import TOPIC_SCHEMAS, schema_for
+
+    assert set(TOPIC_SCHEMAS) >= patterns
+    checked = 0
+    for topic, payload, _retain in messages:
+        schema = schema_for(topic.removeprefix(prefix))
+        assert schema is not None, topic
+        errors = list(jsonschema.Draft202012Validator(schema).iter_errors(payload))
+        assert not errors, (topic, payload, [e.message for e in errors])
+        checked += 1
+    walls = [p["wall_unix_s"] for _, p, _ in messages]
+    assert checked == len(messages) > 100 and max(walls) - min(walls) < 600.0
+    assert abs(max(walls) - time.time()) < 600.0

@@ -6,8 +6,11 @@
 
 URL: ``mqtt://HOST[:PORT][/PREFIX]`` (port 1883 by default). Every Bus topic ``T`` is published as
 ``PREFIX/T``; the default prefix is ``companion/<profile>``. Payloads are JSON objects (SI units, ``t_s`` =
-service vehicle time, non-finite floats as ``null``); the fields each topic always has
-(:data:`TOPIC_FIELDS`, checked against a live run in the tests)::
+service vehicle time, non-finite floats as ``null``); every payload also carries ``wall_unix_s`` (the wall
+clock, UNIX seconds, when it was handed to the publisher; in the last will: when the connection was made)
+and ``t_s`` (added where the topic has none). The fields each topic always has (:data:`TOPIC_FIELDS`) and
+a JSON Schema per topic (``companion/schemas/*.json``, :func:`companion.schemas.schema_for`) are checked
+against a live run through a real broker in the tests::
 
     <prefix>/service/status           retained, QoS 1: state ("starting", "online", "stopping", "offline"),
                                       profile, t_s, speedup, plans, driver_state, setpoints_sent,
@@ -17,7 +20,9 @@ service vehicle time, non-finite floats as ``null``); the fields each topic alwa
     <prefix>/service/event            t_s, severity (MAV_SEVERITY name), text [, sysid of the sender]
     <prefix>/vehicle/<sysid>/estimate t_s, sysid, role, x_m, y_m, vx_mps, vy_mps, lat_deg, lon_deg, alt_m,
                                       stale, estimated (False: the raw last fix, not a Kalman estimate)
-    <prefix>/vehicle/<sysid>/state    retained: sysid, role, autopilot, mav_type, mode, armed, stale, boots
+    <prefix>/vehicle/<sysid>/state    retained, refreshed on every mode / armed / stale / boot change:
+                                      sysid, role, autopilot, mav_type, mode, armed, stale, boots,
+                                      service_online (false, with stale true, once the service stopped)
     <prefix>/network                  t_s, mode, range_m, probability, connected, nodes [sysid],
                                       edges [[a, b]] (hard-range links between the estimates and the relay)
     <prefix>/relay/plan               t_s, algorithm, speed_mps, yaw_rad, probability, latency_ms,
@@ -56,6 +61,7 @@ import re
 import time
 import uuid
 from collections import OrderedDict, deque
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 from urllib.parse import urlsplit
@@ -78,7 +84,7 @@ TOPIC_FIELDS: dict[str, frozenset[str]] = {
     "vehicle/+/estimate": frozenset({"t_s", "sysid", "role", "x_m", "y_m", "vx_mps", "vy_mps", "lat_deg",
                                      "lon_deg", "alt_m", "stale", "estimated"}),
     "vehicle/+/state": frozenset({"sysid", "role", "autopilot", "mav_type", "mode", "armed", "stale",
-                                  "boots"}),
+                                  "boots", "service_online"}),
     "network": frozenset({"t_s", "mode", "range_m", "probability", "connected", "nodes", "edges"}),
     "relay/plan": frozenset({"t_s", "algorithm", "speed_mps", "yaw_rad", "probability", "latency_ms", "path",
                              "path_m"}),
@@ -164,6 +170,7 @@ class MqttStats:
     connects: int = 0  # successful connections (first one included)
     connect_failures: int = 0  # failed connection attempts (refused, timeout, negative CONNACK)
     disconnects: int = 0  # connections lost after being established (incl. publish timeouts)
+    after_stop: int = 0  # Bus messages published after stop() (not sent: the last word was said)
     connected: bool = False
     last_error: str = ""
 
@@ -254,8 +261,12 @@ class MqttPublisher:
         publish_timeout_s: float = 5.0,
         stop_timeout_s: float = 1.0,
         backoff: Backoff | None = None,
+        service_time: Callable[[], float] | None = None,
+        wall_time: Callable[[], float] = time.time,
     ) -> None:
         self.url = parse_mqtt_url(url) if isinstance(url, str) else url
+        self._service_time = service_time
+        self._wall_time = wall_time
         self.profile = profile
         self.prefix = prefix or self.url.prefix or default_prefix(profile)
         self.client_id = client_id or f"companion-{os.getpid()}-{uuid.uuid4().hex[:8]}"
@@ -278,11 +289,23 @@ class MqttPublisher:
         """The MQTT topic of a Bus topic: ``PREFIX/bus_topic``."""
         return f"{self.prefix}/{bus_topic}"
 
+    def stamp(self, payload: Payload) -> Payload:
+        """``payload`` with ``wall_unix_s`` (wall clock, UNIX s) and ``t_s`` (service time) when it has none
+        (an empty payload, which clears a retained topic, stays empty)."""
+        if not payload:
+            return payload
+        out = dict(payload)
+        out.setdefault("wall_unix_s", self._wall_time())
+        if self._service_time is not None and "t_s" not in out:
+            out["t_s"] = self._service_time()
+        return out
+
     def _offline(self, reason: str) -> Payload:
-        return {"state": "offline", "profile": self.profile, "reason": reason, "wall_unix_s": time.time()}
+        return self.stamp({"state": "offline", "profile": self.profile, "reason": reason})
 
     def _will(self) -> aiomqtt.Will:
-        payload = {"state": "offline", "profile": self.profile, "reason": "connection lost"}
+        # the broker sends it later: its wall_unix_s is when this connection was made, not when it was lost
+        payload = self.stamp({"state": "offline", "profile": self.profile, "reason": "connection lost"})
         return aiomqtt.Will(self.topic(STATUS_TOPIC), encode_payload(payload), qos=1, retain=True)
 
     # --- control --------------------------------------------------------------------------------------
@@ -292,6 +315,8 @@ class MqttPublisher:
         :meth:`run` returns within about ``stop_timeout_s`` of wall time even if the broker is stuck.
         """
         self._reason = reason
+        while (item := self._sub.get_nowait()) is not None:  # what the service published up to now goes out
+            self._take(*item)
         self._stopping.set()
         self._wake.set()
 
@@ -323,17 +348,24 @@ class MqttPublisher:
     async def _pump(self) -> None:
         """Bus -> outbox, as fast as the Bus delivers (this is what keeps the Bus queue from dropping)."""
         async for topic, payload in self._sub:
-            self.stats.received += 1
-            self.stats.bus_dropped = self._sub.dropped
-            retain = self._bus.retained(topic) is payload
-            if retain:
-                self._retained[topic] = payload
-            elif not payload and topic in self._retained:  # an empty retained publish clears the topic
-                del self._retained[topic]
-                retain = True
-            self._outbox.put(topic, payload, retain)
-            self._wake.set()
+            self._take(topic, payload)
         self.stop("bus closed")  # the service closed its bus: flush and go offline
+
+    def _take(self, topic: str, payload: Payload) -> None:
+        if self._stopping.is_set():  # e.g. a vehicle heard again while the links close: stale by now
+            self.stats.after_stop += 1
+            return
+        self.stats.received += 1
+        self.stats.bus_dropped = self._sub.dropped
+        retain = self._bus.retained(topic) is payload
+        payload = self.stamp(payload)
+        if retain:
+            self._retained[topic] = payload
+        elif not payload and topic in self._retained:  # an empty retained publish clears the topic
+            del self._retained[topic]
+            retain = True
+        self._outbox.put(topic, payload, retain)
+        self._wake.set()
 
     # --- connection -----------------------------------------------------------------------------------
     async def _connection_loop(self) -> None:

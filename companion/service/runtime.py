@@ -79,7 +79,7 @@ async def before_run(svc: Service) -> None:
             from companion.service.mqtt import MqttPublisher  # type: ignore[import-not-found,unused-ignore]
         except ImportError as exc:
             raise EndpointError(f"{svc.opt.mqtt}: the MQTT publisher is not available: {exc}") from exc
-        svc.mqtt = MqttPublisher(svc.bus, svc.opt.mqtt, profile=p.name)
+        svc.mqtt = MqttPublisher(svc.bus, svc.opt.mqtt, profile=p.name, service_time=svc.clock.now_s)
     if svc.opt.web:
         from companion.web.live import make_web
 
@@ -174,6 +174,8 @@ MQTT_STOP_WALL_S = 0.5
 async def before_stop(svc: Service) -> None:
     """Inside the group, just before it is cancelled: let MQTT publish its "offline" status."""
     svc.bus.publish("service/status", svc.status_payload("stopping"), retain=True)
+    for topic, payload in svc.vehicle_states.offline(svc.fleet):  # retained states no longer current
+        svc.bus.publish(topic, payload, retain=True)
     sim = svc.sim
     if sim is not None and sim.proc is not None and sim.proc.returncode is None:
         with contextlib.suppress(ProcessLookupError):  # its shutdown overlaps ours (SimProcess.stop waits)

@@ -60,7 +60,12 @@ from companion.service.ingest import Ingest, IngestHooks
 from companion.service.links import Links
 from companion.service.mission import Mission, NetworkState
 from companion.service.report import Recorder
-from companion.service.telemetry import estimate_payloads, network_payload, vehicle_state_payload
+from companion.service.telemetry import (
+    VehicleStates,
+    estimate_payloads,
+    network_payload,
+    vehicle_state_payload,
+)
 from companion.service.timebase import VehicleTimebase
 from companion.settings import driver_settings, engine_config, radio_range_m
 
@@ -152,6 +157,7 @@ class Service:
             self.ingest.signed_evidence = True  # a verified signature may move a vehicle's route
         self.component = ServiceComponent(self, self.signing)  # PING, commands, parameters (issue 11)
         self.ingest.admit, self.ingest.component = self.component.admit, self.component.receive
+        self.vehicle_states = VehicleStates()  # retained vehicle/<id>/state kept true (mode, armed, stale)
         self.recorder = Recorder()
         self.driver: RelayDriver = make_driver(options.relay_driver or p.relay_driver.kind)
         self.host = FlightHost(
@@ -364,6 +370,8 @@ class Service:
             for topic, payload in estimate_payloads(self.mission, self.fleet, self.frame, now):
                 self.bus.publish(topic, payload)
         self.bus.publish("service/status", self.status_payload("online"), retain=True)
+        for topic, payload in self.vehicle_states.changed(self.fleet):
+            self.bus.publish(topic, payload, retain=True)
 
     def _supervise(self, now: float) -> None:
         self.component.tick()

@@ -12,8 +12,9 @@ from companion.service.fleet import Fleet, FleetVehicle
 from companion.service.mission import Mission, NetworkState
 
 
-def vehicle_state_payload(v: FleetVehicle) -> dict[str, Any]:
-    """The retained ``vehicle/<sysid>/state`` payload."""
+def vehicle_state_payload(v: FleetVehicle, *, service_online: bool = True) -> dict[str, Any]:
+    """The retained ``vehicle/<sysid>/state`` payload. ``service_online`` False: the companion stopped,
+    so nothing here is current any more (the last retained state says so, with ``stale`` true)."""
     return {
         "sysid": v.sysid,
         "role": v.role,
@@ -21,9 +22,35 @@ def vehicle_state_payload(v: FleetVehicle) -> dict[str, Any]:
         "mav_type": v.vehicle_class,
         "mode": v.mode_name(),
         "armed": v.armed,
-        "stale": v.stale,
+        "stale": v.stale or not service_online,
         "boots": v.boots,
+        "service_online": service_online,
     }
+
+
+class VehicleStates:
+    """Keeps the retained ``vehicle/<sysid>/state`` true: :meth:`changed` gives the payloads that differ
+    from the last published one (a mode, armed, stale or boot change; the status tick calls it), and
+    :meth:`offline` the final ones when the service stops."""
+
+    def __init__(self) -> None:
+        self._last: dict[int, dict[str, Any]] = {}
+
+    def note(self, payload: dict[str, Any]) -> None:
+        """A state published elsewhere (a fleet event): not published again until it changes."""
+        self._last[int(payload["sysid"])] = payload
+
+    def changed(self, fleet: Fleet) -> list[tuple[str, dict[str, Any]]]:
+        out = []
+        for v in fleet:
+            p = vehicle_state_payload(v)
+            if self._last.get(v.sysid) != p:
+                self._last[v.sysid] = p
+                out.append((f"vehicle/{v.sysid}/state", p))
+        return out
+
+    def offline(self, fleet: Fleet) -> list[tuple[str, dict[str, Any]]]:
+        return [(f"vehicle/{v.sysid}/state", vehicle_state_payload(v, service_online=False)) for v in fleet]
 
 
 def network_payload(net: NetworkState, mission: Mission) -> dict[str, Any]:
