@@ -74,6 +74,7 @@ def scripted_fleet(bus: Bus, t_s: float, *, partitioned: bool = False) -> None:
     far = 9000.0 if partitioned else 1500.0
     pos = {1: (0.0, 0.0), 2: (-1200.0, 400.0), 3: (far, 200.0), 101: (-1000.0, 600.0)}
     roles = {1: "relay", 2: "tracker", 3: "tracker", 101: "target"}
+    estimates: list[dict[str, Any]] = []
     for sysid, role in roles.items():
         bus.publish(
             f"vehicle/{sysid}/state",
@@ -90,23 +91,11 @@ def scripted_fleet(bus: Bus, t_s: float, *, partitioned: bool = False) -> None:
             retain=True,
         )
         x, y = pos[sysid]
-        bus.publish(
-            f"vehicle/{sysid}/estimate",
-            {
-                "t_s": t_s,
-                "sysid": sysid,
-                "role": role,
-                "x_m": x,
-                "y_m": y,
-                "vx_mps": 5.0,
-                "vy_mps": 0.0,
-                "lat_deg": 0.0,
-                "lon_deg": 0.0,
-                "alt_m": 50.0,
-                "stale": False,
-                "estimated": role == "tracker",
-            },
-        )
+        estimates.append({
+            "t_s": t_s, "sysid": sysid, "role": role, "x_m": x, "y_m": y, "vx_mps": 5.0, "vy_mps": 0.0,
+            "lat_deg": 0.0, "lon_deg": 0.0, "alt_m": 50.0, "stale": False, "estimated": role == "tracker",
+        })  # fmt: skip
+    bus.publish("web/estimates", {"t_s": t_s, "estimates": estimates})  # as companion.web.extras does
     p3 = 0.0 if partitioned else 0.97
     bus.publish(
         "network",

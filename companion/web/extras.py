@@ -15,6 +15,10 @@
                             ``ages_s`` {sysid: s since the last message}, ``rejected`` {counter: n},
                             ``driver`` {state, guidance, setpoints_sent}, ``bus`` {published, dropped},
                             ``warnings`` [text] (overload: plan slots missed, task errors, loop lag, drops)
+``web/estimates``           ``t_s``, ``estimates`` [the ``vehicle/<sysid>/estimate`` payloads]: the same
+                            estimates at this publisher's rate. The page subscribes to these instead of
+                            ``vehicle/+/estimate``, which the service builds at every status tick only while
+                            someone subscribes (1.7 ms a tick for 20 vehicles: 14 % of a core at x80)
 ``truth/score``             ``t_s`` (service time of the truth step), ``connected`` (true positions, true
                             relay), ``ideal`` (some relay position connects them), ``connected_s``,
                             ``ideal_s``, ``ratio`` = connected_s / ideal_s so far (bench rules)
@@ -40,6 +44,7 @@ import numpy as np
 from companion.core.ideal import ideal_series
 from companion.core.link import relay_link_vector, tracker_link_matrix
 from companion.core.planner.scoring import connected_series
+from companion.service.telemetry import estimate_payloads
 
 Payload = dict[str, Any]
 MIN_LINK_P = 0.01
@@ -280,7 +285,7 @@ class ExtrasPublisher:
         bus: Any,
         now_s: Callable[[], float],
         *,
-        period_wall_s: float = 0.5,
+        period_wall_s: float = 0.33,
         truth: Callable[[], tuple[str, float] | None] | None = None,
         scorer: TruthScorer | None = None,
     ) -> None:
@@ -312,6 +317,9 @@ class ExtrasPublisher:
             if target is not None and hasattr(target, "x_m"):  # what the driver last commanded (fixed-wing:
                 links["guidance_m"] = [round(target.x_m, 1), round(target.y_m, 1)]  # the carrot ahead)
             bus.publish("network/links", links)
+        if bus.wants("web/estimates"):  # the page's own rate, not the status tick's (80 Hz at x80)
+            rows = estimate_payloads(self.src.mission, self.src.fleet, self.src.frame, now)
+            bus.publish("web/estimates", {"t_s": now, "estimates": [p for _, p in rows]})
         if bus.wants("service/health"):
             bus.publish("service/health", self.health.payload(self.src, now, loop_lag_ms))
         batch = self._truth_steps()

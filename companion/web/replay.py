@@ -3,9 +3,9 @@
 The offline replay has no event loop and no clock: it runs its fixed-step loop as fast as the CPU allows.
 :class:`PacedReplay` drives the same loop one tick at a time (``ProfileReplay.steps()``) on the wall clock,
 ``speed`` vehicle seconds per wall second, and publishes on a :class:`~companion.service.bus.Bus` what the
-live service publishes (``service/status``, ``vehicle/<id>/state`` and ``/estimate``, ``network``,
-``relay/plan``, ``service/event``) plus the page's topics (``network/links``, ``service/health`` and, the
-replay knowing the truth, ``truth/score``), every ``status_period_s`` of replay time (at most 10 times a
+live service publishes (``service/status``, ``vehicle/<id>/state``, ``network``, ``relay/plan``,
+``service/event``) plus the page's topics (``web/estimates``, ``network/links``, ``service/health`` and,
+the replay knowing the truth, ``truth/score``), every ``status_period_s`` of replay time (at most 10 times a
 wall second). The page's server runs beside it on the same loop; the loop yields at least every
 ``YIELD_WALL_S``, so a fast replay never starves the page.
 
@@ -96,8 +96,8 @@ class PacedReplay:
         for v in r.fleet:
             if v.discovered:
                 bus.publish(f"vehicle/{v.sysid}/state", vehicle_state_payload(v), retain=True)
-        for topic, payload in estimate_payloads(r.mission, r.fleet, r.frame, t_s):
-            bus.publish(topic, payload)
+        rows = estimate_payloads(r.mission, r.fleet, r.frame, t_s)
+        bus.publish("web/estimates", {"t_s": t_s, "estimates": [p for _, p in rows]})
         bus.publish("network", network_payload(net, r.mission))
         plans = int(r.mission.counts.get("plans", 0))
         if plans != self._plans_seen:

@@ -34,9 +34,11 @@ from companion.web.state import LiveState
 
 log = logging.getLogger("companion.web")
 LOOPBACK = ("127.0.0.1", "::1")
-#: what the page subscribes to: everything but ``relay/plan`` (the extras' ``network/links`` carries the
-#: path in ENU; ``relay/plan``'s geodetic conversion would cost the flight loop ~2 ms a plan)
-TOPICS = ("service/#", "vehicle/#", "network/#", "ilp/#", "truth/#")
+#: what the page subscribes to: not ``relay/plan`` (the extras' ``network/links`` carries the path in ENU;
+#: ``relay/plan``'s geodetic conversion would cost the flight loop ~2 ms a plan) nor
+#: ``vehicle/+/estimate`` (built at every status tick while wanted; ``web/estimates`` brings them at the
+#: page's rate): see :mod:`companion.web.extras`
+TOPICS = ("service/#", "vehicle/+/state", "network/#", "ilp/#", "truth/#", "web/#")
 STOP_WALL_S = 1
 
 

@@ -123,6 +123,9 @@ class LiveState:
                 )
         elif topic == "service/event":
             self.events.append(payload)
+        elif topic == "web/estimates":
+            for est in payload.get("estimates") or []:
+                self._vehicle(f"vehicle/{est.get('sysid')}/estimate", est)
         elif topic.startswith("vehicle/"):
             if not self._vehicle(topic, payload):
                 self.ignored += 1
