@@ -182,3 +182,28 @@ def test_chunks() -> None:
     assert chunk_size(100, 1, 64) == 25
     out, record = map_chunks(abs, [-3, 2, -1], Execution(workers=1))
     assert out == [3, 2, 1] and record["scheduler"] == "in-process" and record["tasks"] == 3
+
+
+def test_a_sweep_writes_its_finished_runs_as_it_goes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    import companion.commands.bench_relay as br
+
+    writes: list[dict[str, Any]] = []
+    real = br._write
+
+    def spy(out: Path, doc: dict[str, Any]) -> None:
+        writes.append(json.loads(json.dumps(doc)))
+        real(out, doc)
+
+    monkeypatch.setattr(br, "CHECKPOINT_S", 0.0)
+    monkeypatch.setattr(br, "_write", spy)
+    full = _relay(tmp_path, "full", "--workers", "1")
+    partial = [w for w in writes if w.get("complete") is False]
+    assert partial and 0 < len(partial[0]["runs"]) < len(full["runs"]) and full["complete"] is True
+    stopped = tmp_path / "stopped.json"  # what a sweep killed after its first checkpoint leaves
+    stopped.write_text(json.dumps(partial[0]))
+    assert main(["bench", "relay", "--from-json", str(stopped), "--no-plots", "--json",
+                 str(tmp_path / "re.json")]) == 0
+    capsys.readouterr()
+    again = json.loads((tmp_path / "re.json").read_text())
+    assert again["runs"] == partial[0]["runs"] and again["sources"][0]["complete"] is False

@@ -178,7 +178,8 @@ def _load(paths: list[str]) -> tuple[dict[str, Any], list[dict[str, Any]], list[
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise ParameterError("--from-json", f"{p}: not a bench relay JSON ({exc})") from None
         settings = settings or doc.get("settings", {})
-        records.append({"file": p, "execution": doc.get("execution"), "timing": doc.get("timing")})
+        records.append({"file": p, "complete": doc.get("complete", True), "execution": doc.get("execution"),
+                        "timing": doc.get("timing")})
         for r in file_runs:
             key = (r["scenario"], r["range_km"], r["mode"], r["algorithm"], r["horizon_steps"])
             old = runs.setdefault(key, r)
@@ -261,6 +262,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 MAX_MINUTES_ROWS = 30
+#: Seconds between the partial JSONs a running sweep writes (``complete: false``).
+CHECKPOINT_S = 60.0
 
 
 def _write(out: Path, doc: dict[str, Any]) -> None:
@@ -288,6 +291,18 @@ def _execute(args: argparse.Namespace, console: Any, settings: BenchSettings, sc
     where = execution.scheduler or f"{execution.workers} local worker(s)"
     console.print(f"bench relay: {len(scenarios)} scenario(s) x {len(ranges)} range(s) x modes {modes}: "
                   f"{n_runs} runs on {where}")
+    saved: dict[str, Any] = {
+        "scenarios": scenarios, "ranges_km": ranges, "modes": modes, "algorithms": algorithms,
+        "horizons": horizons, "lookahead_horizon": settings.lookahead_horizon,
+        "lookahead_s": settings.lookahead.lookahead_s, "update_period_s": settings.update_period_s,
+        "speeds_mps": list(settings.control_set.speeds_mps),
+        "heading_changes_deg": [math.degrees(a) for a in settings.control_set.yaw_changes_rad],
+        "step_s": settings.control_set.step_s, "tracks": settings.tracks_path,
+        "duration_s": settings.duration_s,
+        "relay_start": "centroid of the trackers' true positions at t0, yaw 0 (east), middle speed",
+    }
+    finished: list[dict[str, Any]] = []
+    last = [time.monotonic()]
     t0 = time.perf_counter()
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console, transient=False) as progress:
@@ -296,6 +311,10 @@ def _execute(args: argparse.Namespace, console: Any, settings: BenchSettings, sc
         def done(task: Task, runs: list[dict[str, Any]]) -> None:
             progress.update(bar, advance=len(runs),
                             description=f"scenario {task.scenario} {task.mode} {task.range_km:g} km")
+            finished.extend(runs)
+            if time.monotonic() - last[0] >= CHECKPOINT_S:  # a sweep stopped midway keeps its finished runs
+                last[0] = time.monotonic()
+                _write(Path(args.json), {"settings": saved, "complete": False, "runs": finished})
 
         runs, record = run_tasks(tasks, execution, done)
     wall = time.perf_counter() - t0
@@ -307,20 +326,7 @@ def _execute(args: argparse.Namespace, console: Any, settings: BenchSettings, sc
         for h in sorted({r["horizon_steps"] for r in runs if r["algorithm"] == alg}):
             sel = [r["cpu_s"] for r in runs if r["algorithm"] == alg and r["horizon_steps"] == h]
             timing[f"cpu_s_mean_{alg}_F{h}"] = sum(sel) / len(sel)
-    doc: dict[str, Any] = {
-        "settings": {
-            "scenarios": scenarios, "ranges_km": ranges, "modes": modes, "algorithms": algorithms,
-            "horizons": horizons, "lookahead_horizon": settings.lookahead_horizon,
-            "lookahead_s": settings.lookahead.lookahead_s, "update_period_s": settings.update_period_s,
-            "speeds_mps": list(settings.control_set.speeds_mps),
-            "heading_changes_deg": [math.degrees(a) for a in settings.control_set.yaw_changes_rad],
-            "step_s": settings.control_set.step_s, "tracks": settings.tracks_path,
-            "duration_s": settings.duration_s,
-            "relay_start": "centroid of the trackers' true positions at t0, yaw 0 (east), middle speed",
-        },
-        "execution": record,
-        "timing": timing,
-    }
+    doc: dict[str, Any] = {"settings": saved, "execution": record, "timing": timing, "complete": True}
     return runs, doc
 
 
