@@ -9,39 +9,34 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from service_support import UdpPeer, free_udp_port, options, wait_for
+from gcs_support import ThreadGcs
+from service_support import free_udp_port, options, wait_for
 
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
+from companion.mavlink.signing import key_from_text
 from companion.service.service import Service
 
 pytestmark = pytest.mark.timeout(180)
 COMP = (1, 191)  # the ci profile's relay system id, the onboard-computer component
 
 
-def _from_companion(peer: UdpPeer, name: str) -> list[MAVLinkMessage]:
+def _from_companion(peer: ThreadGcs, name: str) -> list[MAVLinkMessage]:
     return [
         m for m in peer.received if m.get_type() == name and (m.get_srcSystem(), m.get_srcComponent()) == COMP
     ]
 
 
-def _connected(peer: UdpPeer, after: int) -> list[float]:
+def _connected(peer: ThreadGcs, after: int) -> list[float]:
     vals = [m for m in peer.received[after:] if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "connected"]
     return [float(m.value) for m in vals]
 
 
-class _Gcs(UdpPeer):
-    """A GCS socket that decodes datagram by datagram (a damaged one cannot swallow the next)."""
-
-    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        self.last_from = addr
-        self.received.extend(self.rx.decode_datagram(data))
-
-
-async def _start(*flags: str) -> tuple[Service, asyncio.Task[dict[str, Any]], UdpPeer, tuple[str, int]]:
+async def _start(
+    *flags: str, key: bytes | None = None
+) -> tuple[Service, asyncio.Task[dict[str, Any]], ThreadGcs, tuple[str, int]]:
     gcs_port = free_udp_port()
-    loop = asyncio.get_running_loop()
-    _, gcs = await loop.create_datagram_endpoint(lambda: _Gcs(255, 190), local_addr=("127.0.0.1", gcs_port))
+    gcs = ThreadGcs(255, key, port=gcs_port)
     opts = options(
         "ci", "--sim", "--speedup", "25", "--duration", "5000", "--no-console",
         "--gcs", f"udpout:127.0.0.1:{gcs_port}", *flags,
@@ -53,14 +48,14 @@ async def _start(*flags: str) -> tuple[Service, asyncio.Task[dict[str, Any]], Ud
     return svc, task, gcs, gcs.last_from
 
 
-async def _stop(svc: Service, task: asyncio.Task[dict[str, Any]], gcs: UdpPeer) -> dict[str, Any]:
+async def _stop(svc: Service, task: asyncio.Task[dict[str, Any]], gcs: ThreadGcs) -> dict[str, Any]:
     svc.stop()
     report = await asyncio.wait_for(task, 60.0)
     gcs.close()
     return report
 
 
-async def _param_set(gcs: UdpPeer, to: tuple[str, int], name: bytes, value: float) -> MAVLinkMessage:
+async def _param_set(gcs: ThreadGcs, to: tuple[str, int], name: bytes, value: float) -> MAVLinkMessage:
     """PARAM_SET until the PARAM_VALUE echo arrives (a GCS retries: UDP may lose either datagram)."""
     n = len(gcs.received)
 
@@ -74,8 +69,15 @@ async def _param_set(gcs: UdpPeer, to: tuple[str, int], name: bytes, value: floa
     raise AssertionError(f"no PARAM_VALUE echo for {name!r}")
 
 
-async def test_a_ground_station_sees_tunes_and_commands_the_companion(tmp_path: Path) -> None:
-    svc, task, gcs, to = await _start("--report", str(tmp_path / "r.json"))
+@pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
+async def test_a_ground_station_sees_tunes_and_commands_the_companion(tmp_path: Path, signed: bool) -> None:
+    flags = ["--report", str(tmp_path / "r.json")]
+    key = None
+    if signed:
+        (tmp_path / "key").write_text("a-shared-passphrase\n")
+        flags += ["--signing-key-file", str(tmp_path / "key")]
+        key = key_from_text("a-shared-passphrase")
+    svc, task, gcs, to = await _start(*flags, key=key)
     try:
         # PING, broadcast
         gcs.send(mav.MAVLink_ping_message(111, 5, 0, 0), to)
@@ -126,6 +128,9 @@ async def test_a_ground_station_sees_tunes_and_commands_the_companion(tmp_path: 
         assert await wait_for(lambda: 1.0 in _connected(gcs, mark), 60.0)
     finally:
         report = await _stop(svc, task, gcs)
+    if signed:  # every frame the companion sent was signed with the key and verified by the GCS
+        assert all(m.get_signed() for m in gcs.received if m.get_srcComponent() == COMP[1])
+        assert gcs.rx.signing_counts()["bad"] == 0 and gcs.rx.signing_counts()["good"] > 100
     comp = report["counters"]["component"]
     assert (
         comp["ping"] >= 1

@@ -6,15 +6,13 @@ neither the companion nor a vehicle (counted); the tlog holds no signed frame.""
 from __future__ import annotations
 
 import asyncio
-import socket
-import threading
 from pathlib import Path
 from typing import Any
 
 import pytest
+from gcs_support import ThreadGcs
 from service_support import options, wait_for
 
-from companion.mavlink.codec import MavCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.signing import key_from_text
@@ -26,53 +24,11 @@ COMP, RELAY = (1, 191), (1, 1)
 PASSPHRASE = "correct horse battery staple"
 
 
-class _Peer:
-    """A ground station on its own thread and blocking socket (it reads whatever the service's loop is
-    doing); signs with ``key`` if given; hears everything, signed or not (``rx`` verifies signatures)."""
-
-    def __init__(self, sysid: int, key: bytes | None) -> None:
-        if key is None:
-            self.codec, self.rx = MavCodec(sysid, 190), MavCodec(sysid, 0)
-        else:
-            self.codec = MavCodec(sysid, 190, signing_key=key)
-            self.rx = MavCodec(sysid, 0, signing_key=key, allow_unsigned=lambda _mid: True)
-        self.received: list[MAVLinkMessage] = []
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.2)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data = self.sock.recv(65536)
-            except (TimeoutError, OSError):
-                continue
-            self.received.extend(self.rx.decode_datagram(data))
-
-    def send(self, msg: MAVLinkMessage, to: tuple[str, int]) -> None:
-        self.sock.sendto(self.codec.encode(msg), to)
-
-    def of(self, name: str, src: tuple[int, int]) -> list[MAVLinkMessage]:
-        return [
-            m
-            for m in list(self.received)
-            if m.get_type() == name and (m.get_srcSystem(), m.get_srcComponent()) == src
-        ]
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5.0)
-        self.sock.close()
+async def _peer(sysid: int, key: bytes | None) -> ThreadGcs:
+    return ThreadGcs(sysid, key)
 
 
-async def _peer(sysid: int, key: bytes | None) -> _Peer:
-    return _Peer(sysid, key)
-
-
-async def _heartbeats(peers: list[_Peer], to: tuple[str, int]) -> None:
+async def _heartbeats(peers: list[ThreadGcs], to: tuple[str, int]) -> None:
     """A GCS sends HEARTBEAT at 1 Hz (udpin links forget peers silent for 10 s)."""
     hb = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)
     while True:
@@ -111,6 +67,13 @@ async def test_signed_gcs_is_answered_a_strangers_unsigned_commands_reach_nothin
         assert await wait_for(lambda: [m for m in gcs.of("PING", COMP) if m.seq == 78], 30.0)
         assert [m.target_system for m in gcs.of("PING", COMP)] == [255, 255]  # none for the stranger
         assert not stranger.of("PING", COMP)
+        # a signed frame replayed (the same bytes twice) is answered once; the replay is counted
+        frame = gcs.codec.encode(mav.MAVLink_ping_message(3, 90, 0, 0))
+        gcs.send_raw(frame, to)
+        gcs.send_raw(frame, to)
+        gcs.send(mav.MAVLink_ping_message(4, 91, 0, 0), to)
+        assert await wait_for(lambda: [m for m in gcs.of("PING", COMP) if m.seq == 91], 30.0)
+        assert [m.seq for m in gcs.of("PING", COMP)] == [77, 78, 90, 91]
         # the parameter protocol works over the signed link
         gcs.send(mav.MAVLink_param_request_list_message(*COMP), to)
         assert await wait_for(lambda: len({m.param_index for m in gcs.of("PARAM_VALUE", COMP)}) >= 7, 30.0)
@@ -150,7 +113,9 @@ async def test_signed_gcs_is_answered_a_strangers_unsigned_commands_reach_nothin
     assert gcs.rx.signing_counts()["bad"] == 0
     links = report["counters"]["signing"]["links"]
     gcs_link = next(v for k, v in links.items() if k.startswith("gcs"))
-    assert gcs_link["rejected"] >= 5  # the HEARTBEAT, PING and three commands of the stranger
+    assert gcs_link["rejected"] >= 6  # the stranger's HEARTBEATs, PING and three commands; the replay
+    assert gcs_link["bad"] >= 1  # the replayed frame: signed with the key, but a timestamp already seen
+    assert report["counters"]["driver"]["engagements"] >= 1  # the companion signs: the relay engaged
     assert gcs_link["good"] > 0 and report["counters"]["signing"]["key_id"] not in PASSPHRASE
     assert PASSPHRASE not in str(report) and key.hex() not in str(report)
     # the tlog: no signed frame, and it still holds the run
