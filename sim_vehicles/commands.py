@@ -13,15 +13,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.units import INT32_MAX
 from sim_vehicles.protocol import Out
-
-if TYPE_CHECKING:
-    from sim_vehicles.autopilot import Autopilot
+from sim_vehicles.state import AutopilotState
 
 ARM_FORCE_MAGIC = 21196.0
 _ACCEPTED = mav.MAV_RESULT_ACCEPTED
@@ -63,10 +60,10 @@ class Command:
 
 
 Result = tuple[int, list[Out]]
-Handler = Callable[["Autopilot", Command, float], Result]
+Handler = Callable[["AutopilotState", Command, float], Result]
 
 
-def handle_command(ap: Autopilot, msg: MAVLinkMessage, now_s: float) -> list[Out]:
+def handle_command(ap: AutopilotState, msg: MAVLinkMessage, now_s: float) -> list[Out]:
     cmd = Command.from_msg(msg, ap.p.name)
     ap.stats.commands += 1
     handler = HANDLERS.get(cmd.command)
@@ -81,7 +78,7 @@ def handle_command(ap: Autopilot, msg: MAVLinkMessage, now_s: float) -> list[Out
     return [Out(ack), *extra]
 
 
-def handle_set_mode_message(ap: Autopilot, msg: MAVLinkMessage, now_s: float) -> list[Out]:
+def handle_set_mode_message(ap: AutopilotState, msg: MAVLinkMessage, now_s: float) -> list[Out]:
     """SET_MODE (id 11): ArduPilot acks it with a COMMAND_ACK whose command is 11."""
     if ap.p.name == "px4":
         p2, p3 = float((msg.custom_mode >> 16) & 0xFF), float((msg.custom_mode >> 24) & 0xFF)
@@ -96,12 +93,12 @@ def handle_set_mode_message(ap: Autopilot, msg: MAVLinkMessage, now_s: float) ->
     return [Out(ack), *extra]
 
 
-def _refuse(ap: Autopilot, result: int, text: str, key: str, now_s: float) -> Result:
+def _refuse(ap: AutopilotState, result: int, text: str, key: str, now_s: float) -> Result:
     ap.stats.reject(key)
     return result, ap.say(text, key, now_s)
 
 
-def _set_mode(ap: Autopilot, base: float, p2: float, p3: float, now_s: float) -> Result:
+def _set_mode(ap: AutopilotState, base: float, p2: float, p3: float, now_s: float) -> Result:
     mode, result = ap.p.mode_from_command(ap.kind, base, p2, p3)
     if mode is None:
         return _refuse(ap, result, f"Mode change failed: no mode {p2:g}/{p3:g}", "unknown mode", now_s)
@@ -111,11 +108,11 @@ def _set_mode(ap: Autopilot, base: float, p2: float, p3: float, now_s: float) ->
     return _ACCEPTED, []
 
 
-def _do_set_mode(ap: Autopilot, c: Command, now_s: float) -> Result:
+def _do_set_mode(ap: AutopilotState, c: Command, now_s: float) -> Result:
     return _set_mode(ap, c.params[0], c.params[1], c.params[2], now_s)
 
 
-def _arm_disarm(ap: Autopilot, c: Command, now_s: float) -> Result:
+def _arm_disarm(ap: AutopilotState, c: Command, now_s: float) -> Result:
     p1, p2 = c.params[0], c.params[1]
     forced = math.isfinite(p2) and round(p2) == ARM_FORCE_MAGIC
     if p1 == 1.0:
@@ -132,7 +129,7 @@ def _arm_disarm(ap: Autopilot, c: Command, now_s: float) -> Result:
     return _ACCEPTED, []
 
 
-def _takeoff(ap: Autopilot, c: Command, now_s: float) -> Result:
+def _takeoff(ap: AutopilotState, c: Command, now_s: float) -> Result:
     if ap.kind == "ground":
         return _UNSUPPORTED, []
     if not ap.armed:
@@ -160,7 +157,7 @@ def _takeoff(ap: Autopilot, c: Command, now_s: float) -> Result:
     return _ACCEPTED, []
 
 
-def _reposition(ap: Autopilot, c: Command, now_s: float) -> Result:
+def _reposition(ap: AutopilotState, c: Command, now_s: float) -> Result:
     from sim_vehicles.guidance import wire_to_enu
 
     flags = c.params[1]
@@ -205,7 +202,7 @@ def _reposition(ap: Autopilot, c: Command, now_s: float) -> Result:
     return _ACCEPTED, []
 
 
-def _change_speed(ap: Autopilot, c: Command, now_s: float) -> Result:
+def _change_speed(ap: AutopilotState, c: Command, now_s: float) -> Result:
     speed = c.params[1]
     if not math.isfinite(speed):
         return _refuse(ap, _DENIED, "Change speed: speed is not a number", "bad speed", now_s)
@@ -214,12 +211,12 @@ def _change_speed(ap: Autopilot, c: Command, now_s: float) -> Result:
     return _ACCEPTED, []
 
 
-def _rtl(ap: Autopilot, c: Command, now_s: float) -> Result:
+def _rtl(ap: AutopilotState, c: Command, now_s: float) -> Result:
     result, reason = ap.set_mode(ap.p.mode_for(ap.kind, "rtl"), now_s)
     return (_ACCEPTED, []) if result == _ACCEPTED else _refuse(ap, result, reason, "mode refused", now_s)
 
 
-def _land(ap: Autopilot, c: Command, now_s: float) -> Result:
+def _land(ap: AutopilotState, c: Command, now_s: float) -> Result:
     if ap.kind != "multirotor":
         return _UNSUPPORTED, []
     result, reason = ap.set_mode(ap.p.mode_for(ap.kind, "land"), now_s)
@@ -230,7 +227,7 @@ def _msg_id(value: float) -> int | None:
     return int(value) if math.isfinite(value) and 0 <= value < 2**24 and value == int(value) else None
 
 
-def _request_message(ap: Autopilot, c: Command, now_s: float) -> Result:
+def _request_message(ap: AutopilotState, c: Command, now_s: float) -> Result:
     mid = _msg_id(c.params[0])
     if mid is None:
         return _refuse(ap, _DENIED, "Request message: bad message id", "bad message id", now_s)
@@ -242,26 +239,26 @@ def _request_message(ap: Autopilot, c: Command, now_s: float) -> Result:
     return _ACCEPTED, [Out(msg)]
 
 
-def _get_home(ap: Autopilot, c: Command, now_s: float) -> Result:
+def _get_home(ap: AutopilotState, c: Command, now_s: float) -> Result:
     """MAV_CMD_GET_HOME_POSITION (deprecated, still sent by MAVProxy's wp module)."""
     home = ap.telemetry(mav.MAVLINK_MSG_ID_HOME_POSITION, now_s)
     return _ACCEPTED, [Out(home)] if home is not None else []
 
 
-def _capabilities(ap: Autopilot, c: Command, now_s: float) -> Result:
+def _capabilities(ap: AutopilotState, c: Command, now_s: float) -> Result:
     if c.params[0] != 1.0:
         return _ACCEPTED, []
     return _ACCEPTED, [Out(ap.autopilot_version())]
 
 
-def _set_interval(ap: Autopilot, c: Command, now_s: float) -> Result:
+def _set_interval(ap: AutopilotState, c: Command, now_s: float) -> Result:
     mid = _msg_id(c.params[0])
     if mid is None or not ap.streams.set_interval_us(mid, c.params[1]):
         return _refuse(ap, _DENIED, f"No stream for message {c.params[0]:g}", "bad message interval", now_s)
     return _ACCEPTED, []
 
 
-def _get_interval_of(ap: Autopilot, mid: int | None, now_s: float) -> Result:
+def _get_interval_of(ap: AutopilotState, mid: int | None, now_s: float) -> Result:
     if mid is None or not ap.streams.known(mid):
         return _refuse(ap, _DENIED, "No stream for that message", "bad message interval", now_s)
     interval = ap.streams.interval(mid)
@@ -269,7 +266,7 @@ def _get_interval_of(ap: Autopilot, mid: int | None, now_s: float) -> Result:
     return _ACCEPTED, [Out(mav.MAVLink_message_interval_message(mid, us))]
 
 
-def _get_interval(ap: Autopilot, c: Command, now_s: float) -> Result:
+def _get_interval(ap: AutopilotState, c: Command, now_s: float) -> Result:
     return _get_interval_of(ap, _msg_id(c.params[0]), now_s)
 
 

@@ -26,15 +26,12 @@ COM_OF_LOSS_T (1 s) without one triggers the failsafe (HOLD unless COM_OBL_RC_AC
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.units import lat_lon_from_e7
 from sim_vehicles.protocol import STATUSTEXT_INFO_INTERVAL_S, Out, Setpoint
-
-if TYPE_CHECKING:
-    from sim_vehicles.autopilot import Autopilot
+from sim_vehicles.state import AutopilotState
 
 OFFBOARD_ENTRY_MAX_AGE_S = 0.5
 MAX_ABS_ALT_M = 100_000.0
@@ -60,7 +57,9 @@ def _check_lat_lon(lat: float, lon: float) -> None:
         raise ValueError(f"latitude/longitude out of range ({lat:g}, {lon:g})")
 
 
-def wire_to_enu(ap: Autopilot, frame: int, lat: float, lon: float, alt: float) -> tuple[float, float, float]:
+def wire_to_enu(
+    ap: AutopilotState, frame: int, lat: float, lon: float, alt: float
+) -> tuple[float, float, float]:
     """Geodetic target in MAVLink ``frame`` -> ENU (x, y, up) metres; ValueError if unusable.
 
     AMSL frames: exactly ``LocalFrame.to_enu``. Relative / terrain frames: the point at (lat, lon) whose
@@ -85,7 +84,7 @@ def wire_to_enu(ap: Autopilot, frame: int, lat: float, lon: float, alt: float) -
     return float(e), float(n), float(alt)
 
 
-def wire_alt_to_up(ap: Autopilot, frame: int, alt: float) -> float:
+def wire_alt_to_up(ap: AutopilotState, frame: int, alt: float) -> float:
     """A target altitude alone -> ENU up at the vehicle's last reported position."""
     if not (math.isfinite(alt) and abs(alt) <= MAX_ABS_ALT_M):
         raise ValueError(f"altitude {alt!r} not usable")
@@ -100,7 +99,7 @@ def wire_alt_to_up(ap: Autopilot, frame: int, alt: float) -> float:
 # --- SET_POSITION_TARGET_GLOBAL_INT ---------------------------------------------------------------------
 
 
-def parse_setpoint(ap: Autopilot, msg: MAVLinkMessage, now_s: float) -> Setpoint | str:
+def parse_setpoint(ap: AutopilotState, msg: MAVLinkMessage, now_s: float) -> Setpoint | str:
     """A validated :class:`Setpoint`, or the reason it is rejected."""
     frame, mask = int(msg.coordinate_frame), int(msg.type_mask)
     if frame not in ap.p.setpoint_frames:
@@ -140,13 +139,13 @@ def parse_setpoint(ap: Autopilot, msg: MAVLinkMessage, now_s: float) -> Setpoint
     return Setpoint(now_s, x, y, up, vx, vy, frame, mask, lat, lon, float(msg.alt))
 
 
-def offboard_signal_ok(ap: Autopilot, now_s: float) -> bool:
+def offboard_signal_ok(ap: AutopilotState, now_s: float) -> bool:
     sp = ap.last_setpoint
     limit = min(OFFBOARD_ENTRY_MAX_AGE_S, ap.settings.offboard_loss_s)
     return sp is not None and now_s - sp.t_s <= limit
 
 
-def apply_setpoint(ap: Autopilot, sp: Setpoint, now_s: float) -> None:
+def apply_setpoint(ap: AutopilotState, sp: Setpoint, now_s: float) -> None:
     """Fly ``sp`` the way this personality / vehicle kind does (see the module table)."""
     v = ap.vehicle
     has_xy, has_v = sp.x_m is not None, sp.vx_mps is not None
@@ -168,7 +167,7 @@ def apply_setpoint(ap: Autopilot, sp: Setpoint, now_s: float) -> None:
         ap.target = sp
 
 
-def handle_setpoint(ap: Autopilot, msg: MAVLinkMessage, now_s: float) -> list[Out]:
+def handle_setpoint(ap: AutopilotState, msg: MAVLinkMessage, now_s: float) -> list[Out]:
     sp = parse_setpoint(ap, msg, now_s)
     if isinstance(sp, str):
         ap.stats.setpoints_rejected += 1
@@ -233,7 +232,7 @@ def _mission_ack(msg: MAVLinkMessage, result: int) -> Out:
     )
 
 
-def handle_mission_item(ap: Autopilot, msg: MAVLinkMessage, now_s: float) -> list[Out]:
+def handle_mission_item(ap: AutopilotState, msg: MAVLinkMessage, now_s: float) -> list[Out]:
     """ArduPilot guided waypoint (current = 2) / altitude change (current = 3), acked by MISSION_ACK."""
 
     def refuse(result: int, text: str, key: str) -> list[Out]:
@@ -293,7 +292,7 @@ def handle_mission_item(ap: Autopilot, msg: MAVLinkMessage, now_s: float) -> lis
     return [_mission_ack(msg, mav.MAV_MISSION_ACCEPTED)]
 
 
-def handle_mission_protocol(ap: Autopilot, msg: MAVLinkMessage, now_s: float) -> list[Out]:
+def handle_mission_protocol(ap: AutopilotState, msg: MAVLinkMessage, now_s: float) -> list[Out]:
     """The sim has no stored mission: list = 0 items, clear = ok, uploads refused."""
     mid = msg.get_msgId()
     h = msg.get_header()
