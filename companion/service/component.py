@@ -180,6 +180,8 @@ class ServiceComponent:
     def counters(self) -> dict[str, Any]:
         """For the report: the handler's counts and, with signing, the signing counters per link."""
         out: dict[str, Any] = {"component": dict(self.handler.counts), "params": dict(self.table.values)}
+        if self.svc.tlog is not None:
+            out["tlog"] = dataclasses.asdict(self.svc.tlog.stats)
         if self.signing is not None:
             out["signing"] = {"key_id": self.signing.key_id, "links": signing_by_link(self.svc)}
         return out
