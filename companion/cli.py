@@ -37,6 +37,7 @@ BENCHES: dict[str, str] = {
     "sim": "bench_sim",
     "ingest": "bench_ingest",
     "soak": "bench_soak",
+    "reliability": "bench_reliability",
 }
 
 

@@ -3,9 +3,10 @@
 ``LossyEndpoint(inner, drop=0.1, corrupt=0.05, seed=3)`` behaves like ``inner`` on a bad radio. Faults
 apply to received data (before the sink) when ``rx`` and to sent data (before ``inner.send``) when ``tx``;
 each datagram / chunk draws, in order: drop, corrupt (one random bit flipped), duplicate (delivered
-twice), reorder (held back until the next one has passed, or ``reorder_delay_s`` wall seconds). A
-datagram the "network" drops still makes ``send`` return True: the sender cannot know. Same seed, same
-traffic -> same faults (per direction, one ``random.Random`` each).
+twice), reorder (held back until the next one has passed, or ``reorder_delay_s`` wall seconds), and with
+``jitter_s`` > 0 a delay drawn uniformly in [0, ``jitter_s``] wall seconds (each copy its own: delays
+reorder the stream too). A datagram the "network" drops still makes ``send`` return True: the sender
+cannot know. Same seed, same traffic -> same faults (per direction, one ``random.Random`` each).
 """
 
 from __future__ import annotations
@@ -30,16 +31,20 @@ class FaultStats:
     corrupted: int = 0
     duplicated: int = 0
     reordered: int = 0
+    delayed: int = 0
 
 
 class _Faults:
     """The fault process of one direction."""
 
-    def __init__(self, p: dict[str, float], seed: int, stats: FaultStats, reorder_delay_s: float) -> None:
+    def __init__(
+        self, p: dict[str, float], seed: int, stats: FaultStats, reorder_delay_s: float, jitter_s: float = 0.0
+    ) -> None:
         self._p = p
         self._rng = random.Random(seed)
         self._stats = stats
         self._delay_s = reorder_delay_s
+        self._jitter_s = jitter_s
         self._held: tuple[bytes, Emit] | None = None
         self._timer: asyncio.TimerHandle | None = None
 
@@ -63,9 +68,19 @@ class _Faults:
             self._timer = asyncio.get_running_loop().call_later(self._delay_s, self.release)
             return
         for _ in range(copies):
-            st.passed += 1
-            emit(data)
+            if self._jitter_s > 0:
+                st.delayed += 1
+                asyncio.get_running_loop().call_later(
+                    rng.uniform(0.0, self._jitter_s), self._emit, data, emit
+                )
+            else:
+                st.passed += 1
+                emit(data)
         self.release()
+
+    def _emit(self, data: bytes, emit: Emit) -> None:
+        self._stats.passed += 1
+        emit(data)
 
     def release(self) -> None:
         """Deliver the held-back datagram (after the one that overtook it)."""
@@ -93,15 +108,18 @@ class LossyEndpoint:
         rx: bool = True,
         tx: bool = True,
         reorder_delay_s: float = 0.05,
+        jitter_s: float = 0.0,
     ) -> None:
         p = {"drop": drop, "duplicate": duplicate, "corrupt": corrupt, "reorder": reorder}
+        if not (0.0 <= jitter_s < 60.0):
+            raise ParameterError("jitter_s", f"must be in [0, 60) wall seconds, got {jitter_s!r}")
         for name, value in p.items():
             if not 0.0 <= value <= 1.0:
                 raise ParameterError(name, f"must be a probability in [0, 1], got {value!r}")
         self.inner = inner
         self.faults = FaultStats()
-        self._rx = _Faults(p, seed, self.faults, reorder_delay_s) if rx else None
-        self._tx = _Faults(p, seed + 1, self.faults, reorder_delay_s) if tx else None
+        self._rx = _Faults(p, seed, self.faults, reorder_delay_s, jitter_s) if rx else None
+        self._tx = _Faults(p, seed + 1, self.faults, reorder_delay_s, jitter_s) if tx else None
 
     @property
     def spec(self) -> EndpointSpec:
@@ -110,6 +128,12 @@ class LossyEndpoint:
     @property
     def stats(self) -> EndpointStats:
         return self.inner.stats
+
+    @property
+    def local_address(self) -> Address | None:
+        """The inner endpoint's bound address (a udpin's real port), for whoever connects to it."""
+        addr: Address | None = getattr(self.inner, "local_address", None)
+        return addr
 
     async def start(self, sink: Sink) -> None:
         rx = self._rx

@@ -27,6 +27,9 @@ What is rejected, each with a counter in :attr:`Ingest.counts` (and a rate-limit
 ``reboot``               ``time_boot_ms`` reset, confirmed (see :mod:`~companion.service.timebase`): the
                          vehicle is re-initialised
 ``nonfinite``            NaN / inf in a float field used (VFR_HUD speeds, ...)
+``shed_datagrams``       datagrams that are not exactly one frame from an address no fleet vehicle
+                         speaks from, dropped unparsed once 20 ms of wall time per 50 ms went to garbage,
+                         or over 16 KiB (``shed_bytes``)
 =======================  =========================================================================
 """
 
@@ -67,6 +70,20 @@ _VFR = mav.MAVLINK_MSG_ID_VFR_HUD
 _STAMPED = {mav.MAVLINK_MSG_ID_SYSTEM_TIME}
 _DATAGRAM_KINDS = frozenset({"udpin", "udpout", "memory"})
 _LOG_EVERY_S = 5.0  # wall seconds between log lines of one kind
+# wall time for datagrams that are not exactly one frame (garbage, several frames): 20 ms per 50 ms at most
+_SLOW_WINDOW_S = 0.05
+_SLOW_BUDGET_S = 0.02
+_MAX_DATAGRAM_BYTES = 16_384  # MAVLink over UDP fits an MTU; a bigger datagram is not parsed
+
+
+def _one_frame(data: bytes) -> bool:
+    """Is ``data`` exactly one MAVLink frame by its header (v2 unsigned / signed, v1)? (no CRC check)"""
+    n = len(data)
+    if n < 8:
+        return False
+    if data[0] == 0xFD:
+        return n == data[1] + (25 if data[2] & 0x01 else 12)
+    return data[0] == 0xFE and n == data[1] + 8
 
 
 @dataclass
@@ -113,6 +130,11 @@ class Ingest:
         self.tlog = tlog
         self._wall = wall_time
         self.codecs = PeerCodecs(own[0], own[1])
+        self._slow_t0 = 0.0  # the budget window of datagrams that need the stream parser (perf_counter s)
+        self._slow_spent_s = 0.0
+        # where each expected vehicle speaks from (its holder's address): never shed
+        self._trusted: dict[int, tuple[int, Address]] = {}
+        self._trusted_sources: set[tuple[int, Address]] = set()
         self.claims = claims if claims is not None else Claims(silent_s=fleet.stale_after_s)
         # a verified signature moves an identity only when the codecs check signatures (a signing key)
         self.signed_evidence = False
@@ -158,8 +180,16 @@ class Ingest:
         t_in = time.perf_counter()
         codec = self.codecs.codec((id(endpoint), peer))
         datagram = endpoint.spec.kind in _DATAGRAM_KINDS
-        # a frame never spans datagrams: a truncated one must not swallow the next datagram
-        msgs = codec.decode_datagram(data) if datagram else codec.decode(data)
+        if datagram and not _one_frame(data):  # the byte-stream parser (several frames, or garbage)
+            trusted = (id(endpoint), peer) in self._trusted_sources
+            if not trusted and not self._slow_budget(t_in, len(data)):
+                return
+            bad = codec.stats.bad_data
+            msgs = codec.decode_datagram(data)
+            if not trusted and (not msgs or codec.stats.bad_data != bad):  # garbage: charged to the budget
+                self._slow_spent_s += time.perf_counter() - t_in
+        else:  # a frame never spans datagrams: a truncated one must not swallow the next datagram
+            msgs = codec.decode_datagram(data) if datagram else codec.decode(data)
         if not msgs:
             return
         counts = self.counts
@@ -198,6 +228,20 @@ class Ingest:
                 )
             else:
                 self._from_observer(msg, endpoint, peer, kind, now, t_in)
+
+    def _slow_budget(self, t_in: float, size: int) -> bool:
+        """May a datagram that is not exactly one frame, from an address no fleet vehicle speaks from, be
+        parsed now? Parsing garbage gets at most ``_SLOW_BUDGET_S`` of wall time per ``_SLOW_WINDOW_S`` (a
+        burst cannot starve planning and guidance; the vehicles' own multi-frame datagrams are never
+        charged nor shed), none over ``_MAX_DATAGRAM_BYTES``; the rest is shed (counted, logged per 5 s)."""
+        if t_in - self._slow_t0 >= _SLOW_WINDOW_S:
+            self._slow_t0, self._slow_spent_s = t_in, 0.0
+        if size <= _MAX_DATAGRAM_BYTES and self._slow_spent_s < _SLOW_BUDGET_S:
+            return True
+        self.counts["shed_datagrams"] += 1
+        self.counts["shed_bytes"] += size
+        self._warn("shed_datagrams", "receive budget spent: dropped a %d-byte datagram (not one frame)", size)
+        return False
 
     @staticmethod
     def _where(endpoint: Endpoint, peer: Address) -> str:
@@ -247,6 +291,13 @@ class Ingest:
             else:
                 self.counts["other_component"] += 1
             return
+        if (
+            v is not None
+            and v.expected
+            and endpoint is not None
+            and self._trusted.get(sysid) != (source := (id(endpoint), peer))
+        ):
+            self._trust(sysid, source)
         if mid == _HB:
             self._heartbeat(msg, sysid, now, compid)
             return
@@ -261,6 +312,13 @@ class Ingest:
         handler = self._handlers.get(mid)
         if handler is not None:
             handler(v, msg, now, t_in)
+
+    def _trust(self, sysid: int, source: tuple[int, Address]) -> None:
+        old = self._trusted.get(sysid)
+        self._trusted[sysid] = source
+        self._trusted_sources = set(self._trusted.values())
+        if old is not None and old != source:
+            self.counts["trusted_source_moved"] += 1
 
     def _stamped(self, v: FleetVehicle, msg: MAVLinkMessage, now: float, _t_in: float) -> None:
         self._stamp(v, msg.time_boot_ms, now)

@@ -155,8 +155,11 @@ class VehicleTimebase:
     def _candidate(self, boot_s: float, now_s: float) -> Event:
         off = now_s - boot_s
         c = self._cand
-        if c is None or boot_s <= c.last_boot_s or abs(off - c.min_offset_s) > self.resync_s:
+        if c is None or abs(off - c.min_offset_s) > self.resync_s:
             self._cand = _Candidate(now_s, boot_s, off)
+            return "pending"
+        if boot_s <= c.last_boot_s:  # the new epoch's own stamps, reordered: not counted, not a reset
+            c.min_offset_s = min(c.min_offset_s, off)
             return "pending"
         c.n += 1
         c.last_boot_s = boot_s

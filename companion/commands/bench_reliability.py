@@ -1,0 +1,180 @@
+"""``companion bench reliability``: the service against what anyone on 127.0.0.1 sends, and on a bad network.
+
+Parts (``--only`` picks some; all by default), each the live service in this process with the profile's sim
+vehicles over real UDP on 127.0.0.1 (see :mod:`companion.bench.reliability` and
+:mod:`companion.bench.attacks`):
+
+* ``baseline``: ``--runs`` clean runs of ``--profile`` at ``--speedup`` (the ratio's noise);
+* ``attacks``: one run per attack - the component-2 relay spoof, the tracker takeover after a 12 s fade,
+  the pre-boot relay claim, the 200-id HEARTBEAT flood - with the ratio, what was counted, and how far
+  north the guidance targets in the tlog reached (every fake position is 150 km north of the origin);
+* ``jitter``: ``--runs`` runs through the jitter proxy (10 % loss, 0-200 ms wall jitter, 10 % reordered,
+  5 % duplicated, both directions) at ``--jitter-speedup``: ratio, reboots, estimator re-initialisations;
+* ``ids``: ``--ids`` frames of distinct undefined message ids through the receive path: RSS growth;
+* ``burst``: ``--burst-mb`` MB of random datagrams at x1 during a run: the longest event-loop stall and
+  the longest gap in the guidance stream (tlog stamps) around the burst.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+
+from companion.errors import ParameterError
+
+HELP = "reliability: attacks over loopback, the jitter proxy, undefined-id floods, garbage bursts"
+PARTS = ("baseline", "attacks", "jitter", "ids", "burst")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--only", action="append", choices=PARTS, help="run only these parts (repeatable)")
+    p.add_argument("--profile", default="ci", help="profile flown with its sim vehicles (default ci)")
+    p.add_argument("--speedup", type=float, default=25.0, help="speed-up of the baseline and attack runs")
+    p.add_argument("--jitter-speedup", type=float, default=25.0, help="speed-up of the jitter runs")
+    p.add_argument("--runs", type=int, default=3, help="baseline and jitter runs (default 3)")
+    p.add_argument("--ids", type=int, default=1_000_000, help="undefined-id frames (default 1 M)")
+    p.add_argument("--burst-mb", type=float, default=10.0, help="garbage burst size (MB)")
+    p.add_argument("--json", default="out/bench_reliability.json", help="where to save the results")
+
+
+def _tlog(tmp: str, name: str) -> str:
+    return str(Path(tmp) / f"{name}.tlog")
+
+
+async def _baseline(args: argparse.Namespace, tmp: str, con: Console) -> list[dict[str, Any]]:
+    from companion.bench.reliability import run_live
+
+    out = []
+    for k in range(args.runs):
+        r = await run_live(args.profile, args.speedup, tlog=_tlog(tmp, f"base{k}"))
+        con.print(
+            f"baseline {k}: ratio {r['ratio']}, reboots {r['reboots']}, "
+            f"guidance max north {r.get('guidance_max_north_km')} km"
+        )
+        out.append(r)
+    return out
+
+
+async def _attacks(args: argparse.Namespace, tmp: str, con: Console) -> dict[str, Any]:
+    from companion.bench.attacks import ATTACKS, tracker_fade
+    from companion.bench.reliability import run_live
+    from companion.profiles import load_profile
+
+    tracker = load_profile(args.profile).by_role("tracker")[0].sysid
+    out = {}
+    for name, (attack, wrap) in ATTACKS.items():
+        r = await run_live(
+            args.profile,
+            args.speedup,
+            tlog=_tlog(tmp, name),
+            attack=attack,
+            wrap=tracker_fade(tracker) if wrap == "fade" else None,
+        )
+        con.print(
+            f"{name}: ratio {r['ratio']}, conflicts {r['identity_conflict']}, moved {r['route_moved']}, "
+            f"members {r['fleet_members']}, unexpected {r['unexpected_ids']}, sent {r.get('attack_sent')}, "
+            f"answered {r.get('attack_received')}, guidance max north {r.get('guidance_max_north_km')} km, "
+            f"beyond 100 km {r.get('guidance_beyond_100km')}"
+        )
+        out[name] = r
+    return out
+
+
+async def _jitter(args: argparse.Namespace, tmp: str, con: Console) -> list[dict[str, Any]]:
+    import dataclasses
+
+    from companion.bench.reliability import jitter_wrap, run_live
+
+    out = []
+    for k in range(args.runs):
+        r = await run_live(args.profile, args.jitter_speedup, wrap=jitter_wrap(seed=k))
+        r["faults"] = dataclasses.asdict(r["faults"]) if "faults" in r else None
+        con.print(
+            f"jitter {k}: ratio {r['ratio']}, reboots {r['reboots']}, pending {r['reboot_pending']}, "
+            f"late/backwards {r['time_backwards']}, re-inits {r['estimator_reinitialised']}, "
+            f"positions {r['positions']}, faults {r['faults']}"
+        )
+        out.append(r)
+    return out
+
+
+async def _burst(args: argparse.Namespace, tmp: str, con: Console) -> dict[str, Any]:
+    from companion.bench.reliability import burst_attack, guidance_gaps, run_live
+
+    at = 20.0
+    tlog = _tlog(tmp, "burst")
+    r = await run_live(
+        args.profile, 1.0, tlog=tlog, attack=burst_attack(args.burst_mb, at), duration_s=at + 15.0
+    )
+    t_b = r.get("burst_wall_unix_s")
+    if t_b is not None:
+        own = load_own(args.profile)
+        r.update(guidance_gaps(tlog, own, t_b - 3.0, t_b + 8.0))
+        r["before"] = guidance_gaps(tlog, own, t_b - 15.0, t_b - 1.0)
+    con.print(
+        f"burst {args.burst_mb:g} MB at x1: loop max stall {r.get('loop_max_lag_burst_s', 0):.3f} s "
+        f"(before {r.get('loop_max_lag_before_s', 0):.3f}), guidance gap max {r.get('gap_max_s', 0):.3f} s "
+        f"(median {r.get('gap_median_s', 0):.3f}, before max {r.get('before', {}).get('gap_max_s', 0):.3f}), "
+        f"shed {r['shed_datagrams']}, ratio {r['ratio']}"
+    )
+    return r
+
+
+def load_own(profile: str) -> tuple[int, int]:
+    from companion.profiles import load_profile
+
+    p = load_profile(profile)
+    relay = p.relay
+    return (p.service.system_id or (relay.sysid if relay is not None else 1), p.service.component_id)
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+
+    logging.getLogger("companion").setLevel(logging.ERROR)
+    if args.runs < 1 or args.ids < 1 or not args.burst_mb > 0:
+        raise ParameterError("--runs/--ids/--burst-mb", "must be >= 1 (MB > 0)")
+    parts = args.only or list(PARTS)
+    con = Console()
+    res: dict[str, Any] = {"profile": args.profile, "speedup": args.speedup}
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="bench_reliability_") as tmp:
+        if "baseline" in parts:
+            res["baseline"] = asyncio.run(_baseline(args, tmp, con))
+            ratios = [r["ratio"] for r in res["baseline"] if r["ratio"] is not None]
+            if ratios:
+                res["baseline_ratio"] = {
+                    "min": min(ratios),
+                    "median": statistics.median(ratios),
+                    "max": max(ratios),
+                }
+        if "attacks" in parts:
+            res["attacks"] = asyncio.run(_attacks(args, tmp, con))
+        if "jitter" in parts:
+            res["jitter"] = asyncio.run(_jitter(args, tmp, con))
+        if "ids" in parts:
+            from companion.bench.reliability import undefined_ids
+
+            r = undefined_ids(args.ids, args.profile)
+            con.print(
+                f"{r['frames']:,} distinct undefined ids: RSS {r['rss_growth_mb']:+.2f} MB "
+                f"(control, one id: {r['control_one_id']['rss_growth_mb']:+.2f} MB) in "
+                f"{r['distinct_ids']['wall_s']:.1f} s"
+            )
+            res["ids"] = r
+        if "burst" in parts:
+            res["burst"] = asyncio.run(_burst(args, tmp, con))
+    res["wall_s"] = time.perf_counter() - t0
+    path = Path(args.json)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(res, indent=2, default=str) + "\n", encoding="utf-8")
+    con.print(f"saved {path}")
+    return 0
