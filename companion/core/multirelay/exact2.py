@@ -68,9 +68,16 @@ def _toward(c: FloatArray, t: FloatArray, r: float) -> FloatArray:
 
 def convex_distance(p: FloatArray, q: FloatArray, r: float) -> float:
     """Distance between D(p) and D(q) (both must be non-empty); 0 when they meet (module docstring)."""
+    return closest_pair(p, q, r)[0]
+
+
+def closest_pair(p: FloatArray, q: FloatArray, r: float) -> tuple[float, FloatArray, FloatArray]:
+    """(distance, x in D(p), y in D(q)) for the closest points of the two sets (inf and nan points when no
+    candidate pair is valid, i.e. a set is empty); x = y when the sets meet."""
     both = np.concatenate([p, q])
-    if smallest_enclosing_circle(both)[1] <= r:
-        return 0.0
+    centre, radius = smallest_enclosing_circle(both)
+    if radius <= r:
+        return 0.0, centre, centre
     vp, vq = _vertices(p, r), _vertices(q, r)
     pairs: list[tuple[FloatArray, FloatArray]] = []
     # arc - arc on the line of centres
@@ -99,17 +106,23 @@ def convex_distance(p: FloatArray, q: FloatArray, r: float) -> float:
     if vp.size and vq.size:
         pairs.append((np.repeat(vp, vq.shape[0], axis=0), np.tile(vq, (vp.shape[0], 1))))
     best = np.inf
+    bx = by = np.full(2, np.nan)
     for x, y in pairs:
-        ok = _inside(x, p, r) & _inside(y, q, r)
-        if np.any(ok):
-            best = min(best, float(np.hypot(*(x[ok] - y[ok]).T).min()))
-    return best
+        ok = np.flatnonzero(_inside(x, p, r) & _inside(y, q, r))
+        if ok.size:
+            d = np.hypot(*(x[ok] - y[ok]).T)
+            i = int(np.argmin(d))
+            if d[i] < best:
+                best, bx, by = float(d[i]), x[ok[i]], y[ok[i]]
+    return best, bx, by
 
 
-def _one_relay(p: FloatArray, groups: list[list[int]], r: float) -> bool:
-    """One point within r of a member of every group (some selection's SEC <= r)."""
+def _one_relay(p: FloatArray, groups: list[list[int]], r: float) -> FloatArray | None:
+    """A point within r of a member of every group (the best selection's SEC centre), or None."""
     sel = np.array(list(itertools.product(*groups)), dtype=np.intp).reshape(-1, len(groups))
-    return bool(np.any(sec_batch(p[sel])[1] <= r * (1.0 + _TOL)))
+    centres, radii = sec_batch(p[sel])
+    i = int(np.argmin(radii))
+    return centres[i] if radii[i] <= r * (1.0 + _TOL) else None
 
 
 def _sec_ok(p: FloatArray, r: float) -> bool:
@@ -118,36 +131,54 @@ def _sec_ok(p: FloatArray, r: float) -> bool:
 
 def two_relays_feasible(points: FloatArray, range_m: float, mode: str) -> bool:
     """Exactly whether two relays can connect trackers ``points`` (N, 2) at ``range_m`` (module docstring)."""
+    return two_relays_placement(points, range_m, mode) is not None
+
+
+def _pair(x: FloatArray, y: FloatArray) -> FloatArray:
+    return np.array([x, y], dtype=np.float64)
+
+
+def two_relays_placement(points: FloatArray, range_m: float, mode: str) -> FloatArray | None:
+    """Two relay positions (2, 2) that connect trackers ``points`` (N, 2) at ``range_m``, or None when no
+    placement does (exact, module docstring). The witness comes from the case that proved feasibility."""
     p = np.asarray(points, dtype=np.float64)
     r = float(range_m)
     n = p.shape[0]
-    if n <= 2:
-        return True
+    if n == 0:
+        return np.zeros((2, 2))
     if mode == "single":
-        if _sec_ok(p, r):
-            return True
-        if smallest_enclosing_circle(p)[1] > 1.5 * r * (1.0 + _TOL):
-            return False  # every tracker is within 1.5 R of the relays' midpoint
+        centre, radius = smallest_enclosing_circle(p)
+        if radius <= r * (1.0 + _TOL):
+            return _pair(centre, centre)
+        if radius > 1.5 * r * (1.0 + _TOL):
+            return None  # every tracker is within 1.5 R of the relays' midpoint
         for mask in range(1, 1 << (n - 1)):  # tracker n-1 always in B: each split once
             a = [i for i in range(n) if mask >> i & 1]
             b = [i for i in range(n) if not mask >> i & 1]
-            if _sec_ok(p[a], r) and _sec_ok(p[b], r) and convex_distance(p[a], p[b], r) <= r * (1 + _TOL):
-                return True
-        return False
+            if _sec_ok(p[a], r) and _sec_ok(p[b], r):
+                dist, x, y = closest_pair(p[a], p[b], r)
+                if dist <= r * (1 + _TOL):
+                    return _pair(x, y)
+        return None
     d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
     labels = component_labels(d <= r)
     comps = [np.flatnonzero(labels == lab).tolist() for lab in np.unique(labels)]
     m = len(comps)
-    if m == 1 or _one_relay(p, comps, r):
-        return True
+    if m == 1:
+        return _pair(p[0], p[0])
+    one = _one_relay(p, comps, r)
+    if one is not None:
+        return _pair(one, one)
     for mask in range(1, (1 << m) - 1):
         ca = [comps[i] for i in range(m) if mask >> i & 1]
         cb = [comps[i] for i in range(m) if not mask >> i & 1]
         # (ii) a shared component C in A: y reaches B + {C}
-        if _one_relay(p, ca, r):
+        xa = _one_relay(p, ca, r)
+        if xa is not None:
             for c in ca:
-                if _one_relay(p, [*cb, c], r):
-                    return True
+                yb = _one_relay(p, [*cb, c], r)
+                if yb is not None:
+                    return _pair(xa, yb)
         if not mask & 1:
             continue  # (i) is symmetric in A, B: component 0 in A
         for sa in itertools.product(*ca):
@@ -156,6 +187,8 @@ def two_relays_feasible(points: FloatArray, range_m: float, mode: str) -> bool:
                 continue
             for sb in itertools.product(*cb):
                 pb = p[list(sb)]
-                if _sec_ok(pb, r) and convex_distance(pa, pb, r) <= r * (1.0 + _TOL):
-                    return True
-    return False
+                if _sec_ok(pb, r):
+                    dist, x, y = closest_pair(pa, pb, r)
+                    if dist <= r * (1.0 + _TOL):
+                        return _pair(x, y)
+    return None

@@ -15,8 +15,10 @@ mission: they carry state between cycles (targets, clusters, the single-relay pl
   the least range (:func:`~companion.core.multirelay.placement.search_placement` at lead 0, warm-started
   local searches along the leads). Backward, from the last lead (anchored on the relays' positions now)
   to lead 0: each lead's target is the configuration on the segment from that lead's best placement to
-  the next lead's target that is nearest the latter while still needing at most ``R - u_j`` (the
-  uncertainty margin of the lookahead, growing with lead time; :func:`pull_toward`). So the relays are
+  the next lead's target that is nearest the latter while still needing at most ``R - u_j - m R`` (u_j
+  the lookahead's uncertainty, growing with lead time; m the ``target_margin``; :func:`pull_toward`).
+  With two relays, a lead whose searched placement misses ``R - u_j`` takes the exact test's witness
+  when there is one (:func:`~companion.core.multirelay.exact2.two_relays_placement`). So the relays are
   pre-positioned where later leads need them, as long as every lead keeps its margin, and do not chase
   the least-range placement when the network does not need it. Roles: each lead's placement points are
   assigned to the relays by the permutation with the least total squared distance to the next target
@@ -45,6 +47,7 @@ from typing import Protocol
 import numpy as np
 
 from companion.core.multirelay import MAX_RELAYS
+from companion.core.multirelay.exact2 import two_relays_placement
 from companion.core.multirelay.network import FloatArray
 from companion.core.multirelay.placement import evaluate, kmeans_centres, local_steps, placement_steps
 from companion.core.multirelay.probability import (
@@ -64,14 +67,20 @@ from companion.errors import ParameterError
 @dataclass(frozen=True)
 class MultiPlannerConfig:
     """A k-relay planner's settings: the single-relay :class:`PlannerConfig` (range, mode, horizon,
-    control set, lookahead settings) shared by every relay, and the number of relays."""
+    control set, lookahead settings) shared by every relay, the number of relays, and the joint
+    planner's ``target_margin``: the fraction of R its targets keep in hand beyond the lookahead's
+    uncertainty (0.25, chosen among 0, 0.1, 0.25 and 0.5 on one development scenario; the published
+    runs use other seeds)."""
 
     planner: PlannerConfig
     relays: int
+    target_margin: float = 0.25
 
     def __post_init__(self) -> None:
         if not (isinstance(self.relays, int) and 1 <= self.relays <= MAX_RELAYS):
             raise ParameterError("relays", f"need 1..{MAX_RELAYS} relays, got {self.relays!r}")
+        if not (math.isfinite(self.target_margin) and 0.0 <= self.target_margin < 1.0):
+            raise ParameterError("target_margin", f"must be in [0, 1), got {self.target_margin!r}")
 
 
 class MultiPlanner(Protocol):
@@ -164,25 +173,40 @@ class JointPlanner:
         k = self.config.relays
         n_steps = max(1, math.ceil(s.lookahead_s / s.coarse_step_s - 1e-9))
         warm = () if self.targets is None else (self.targets.at(view.t_s),)
-        x, _ = yield from placement_steps(view.at(0.0), pc.mode, k, warm)
-        best = [x]
+        x, v = yield from placement_steps(view.at(0.0), pc.mode, k, warm)
+        best = [self._exact_two(view.at(0.0), x, v, self._goal(0.0), pc.mode)]
         speed = float(np.max(np.hypot(view.vel_mps[:, 0], view.vel_mps[:, 1]))) if view.n else 0.0
         for j in range(1, n_steps + 1):  # forward: the least-range placement at every lead
             yield
-            y, _ = yield from local_steps(
-                view.at(j * s.coarse_step_s), best[-1], pc.mode, speed * s.coarse_step_s + 100.0, 150.0, 24
-            )
-            best.append(y)
+            lead = j * s.coarse_step_s
+            pts = view.at(lead)
+            y, w = yield from local_steps(pts, best[-1], pc.mode, speed * s.coarse_step_s + 100.0, 150.0, 24)
+            best.append(self._exact_two(pts, y, w, self._goal(lead), pc.mode))
         yield
         anchor = relays_xy
         out: list[FloatArray] = []
         for j in range(n_steps, -1, -1):  # backward: as close to what later leads need as lead j allows
             lead = j * s.coarse_step_s
-            goal = pc.range_m - (s.margin0_m + s.margin_rate_mps * lead)
+            goal = self._goal(lead) - self.config.target_margin * pc.range_m
             xj = best[j][list(best_assignment(best[j], anchor))]
             anchor = pull_toward(view.at(lead), xj, anchor, goal, pc.mode)
             out.append(anchor)
         return Targets(view.t_s, s.coarse_step_s, np.array(out[::-1]))
+
+    def _goal(self, lead_s: float) -> float:
+        """The range a lead's target may need: R less the lookahead's uncertainty at that lead."""
+        s = self.config.planner.lookahead
+        return self.config.planner.range_m - (s.margin0_m + s.margin_rate_mps * lead_s)
+
+    def _exact_two(
+        self, pts: FloatArray, x: FloatArray, need_m: float, goal_m: float, mode: str
+    ) -> FloatArray:
+        """For two relays, when the search's placement misses ``goal_m``: the exact test's witness if some
+        placement meets it (:func:`~companion.core.multirelay.exact2.two_relays_placement`)."""
+        if self.config.relays != 2 or need_m <= goal_m or goal_m <= 0:
+            return x
+        witness = two_relays_placement(pts, goal_m, mode)
+        return x if witness is None else witness
 
     def _advance(self) -> None:
         job = self._job
