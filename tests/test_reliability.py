@@ -164,3 +164,15 @@ async def test_the_jitter_proxy_delays_reorders_duplicates_and_drops() -> None:
     assert lossy.faults.dropped > 20
     await lossy.close()
     await b.close()
+
+
+def test_codec_error_reasons_are_a_bounded_table() -> None:
+    from companion.mavlink.codec import MAX_REASONS, CodecStats
+
+    st, total = CodecStats(), CodecStats()
+    for k in range(10_000):
+        st.count(f"invalid MAVLink message length. Got {k} expected 9")
+    for _ in range(3):
+        total.add(st)
+    assert len(st.by_reason) <= MAX_REASONS + 1 and len(total.by_reason) <= MAX_REASONS + 1
+    assert sum(st.by_reason.values()) == 10_000 and st.by_reason["other"] == 10_000 - MAX_REASONS

@@ -33,6 +33,7 @@ from companion.mavlink.fastframe import decode_frame
 _SIGNING_EPOCH_S = 1420070400
 _NEW_STREAM_SLACK = 6000 * 1000  # a new stream may start at most 60 s behind our clock (as pymavlink)
 _SIGNATURE_TIMESTAMP = struct.Struct("<IH")
+MAX_REASONS = 64  # distinct reasons kept per codec; the rest counted as "other"
 _RESCAN_REASONS = ("invalid MAVLink CRC", "invalid incompat_flags", "invalid MAVLink message length")
 
 
@@ -49,6 +50,8 @@ class CodecStats:
     by_reason: dict[str, int] = field(default_factory=dict)
 
     def count(self, reason: str) -> None:
+        if reason not in self.by_reason and len(self.by_reason) >= MAX_REASONS:
+            reason = "other"  # reasons quote what a peer sent (lengths, ids): a bounded table
         self.by_reason[reason] = self.by_reason.get(reason, 0) + 1
         self.last_error = reason
 
@@ -60,7 +63,8 @@ class CodecStats:
         self.bad_signature += other.bad_signature
         self.unknown_id += other.unknown_id
         for reason, n in other.by_reason.items():
-            self.by_reason[reason] = self.by_reason.get(reason, 0) + n
+            key = reason if reason in self.by_reason or len(self.by_reason) < MAX_REASONS else "other"
+            self.by_reason[key] = self.by_reason.get(key, 0) + n
         if other.last_error:
             self.last_error = other.last_error
 
