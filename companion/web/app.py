@@ -93,7 +93,7 @@ class PageApp:
         *,
         operator: OperatorHook | None = None,
         token: str | None = None,
-        push_hz: float = 4.0,
+        push_hz: float = 3.0,
         wall_s: Callable[[], float] | None = None,
     ) -> None:
         self.state = state

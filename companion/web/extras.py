@@ -285,7 +285,7 @@ class ExtrasPublisher:
         bus: Any,
         now_s: Callable[[], float],
         *,
-        period_wall_s: float = 0.33,
+        period_wall_s: float = 0.5,
         truth: Callable[[], tuple[str, float] | None] | None = None,
         scorer: TruthScorer | None = None,
     ) -> None:

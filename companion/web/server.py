@@ -76,7 +76,7 @@ class WebServer:
         *,
         operator: OperatorHook | None = None,
         info: dict[str, Any] | None = None,
-        push_hz: float = 4.0,
+        push_hz: float = 3.0,
         bus_queue: int = 8192,
         token: str | None = None,
         on_feed: Callable[[str], None] | None = None,
