@@ -192,16 +192,21 @@ def test_an_existing_tlog_is_never_overwritten_silently(tmp_path: Path) -> None:
 
 
 def test_stamps_never_step_back(tmp_path: Path) -> None:
+    """Within a flush the records go out in stamp order with their own stamps (a frame received in a
+    datagram with others is logged after what its processing sent); across a flush an older record gets
+    the last written stamp (counted)."""
     path = tmp_path / "f.tlog"
     codec = MavCodec(1, 1)
     stamps = [T0, T0 + 0.5, T0 + 0.469, T0 + 0.6, T0 + 0.1, T0 + 2.0]
-    with TlogWriter(path) as w:
-        for t in stamps:
-            w.write(codec.encode(sample_messages()[0]), t)
-    got = [t for t, _ in read_tlog(path)]
-    assert len(got) == len(stamps) and got == sorted(got)
-    assert got[2] == pytest.approx(T0 + 0.5) and got[3] == pytest.approx(T0 + 0.6)
-    assert w.stats.clock_held == 2
+    w = TlogWriter(path, flush_interval_s=60.0)
+    for t in stamps:
+        w.write(codec.encode(sample_messages()[0]), t)
+    w.flush()
+    w.write(codec.encode(sample_messages()[0]), T0 + 1.0)  # older than what is on disk
+    w.close()
+    got = [round(t - T0, 6) for t, _ in read_tlog(path)]
+    assert got == [0.0, 0.1, 0.469, 0.5, 0.6, 2.0, 2.0]
+    assert w.stats.clock_held == 1
 
 
 def test_setup_signing_is_never_logged_and_signatures_are_stripped(tmp_path: Path) -> None:

@@ -3,7 +3,8 @@
 Each record is an 8-byte big-endian timestamp (microseconds since the Unix epoch, wall time unless the
 caller passes its own) followed by one raw MAVLink frame, as it went over the wire except that signatures
 are stripped and SETUP_SIGNING is never written (the signing spec: logs must not hold what a key can be
-attacked from). Stamps never step back (a record stamped earlier than the previous one gets its stamp).
+attacked from). Stamps never step back: the pending records are written in stamp order, and a record
+older than one already written gets that one's stamp.
 An existing file is never overwritten silently: :class:`TlogWriter` refuses it unless ``overwrite=True``
 (``--force``) or ``append=True``.
 
@@ -104,8 +105,8 @@ class TlogWriter:
         self._max_buffer = max_buffer_bytes
         self._fsync = fsync
         self._now = now
-        self._buf = bytearray()
-        self._pending = 0  # records in _buf
+        self._records: list[tuple[int, bytes]] = []  # (stamp us, frame) not yet written
+        self._buf_bytes = 0
         self._lock = threading.Lock()
         self._timer: asyncio.TimerHandle | threading.Timer | None = None
         self._last_us = 0
@@ -124,15 +125,9 @@ class TlogWriter:
                 return
             if clean is not frame:
                 self.stats.signatures_stripped += 1
-            us = max(0, int(t * 1e6))
-            if us < self._last_us:  # stamps never step back (callers read the clock at different moments)
-                us = self._last_us
-                self.stats.clock_held += 1
-            self._last_us = us
-            self._buf += _STAMP.pack(us)
-            self._buf += clean
-            self._pending += 1
-            if len(self._buf) >= self._max_buffer:
+            self._records.append((max(0, int(t * 1e6)), clean))
+            self._buf_bytes += 8 + len(clean)
+            if self._buf_bytes >= self._max_buffer:
                 self._flush_locked()
             elif self._timer is None:
                 self._schedule()
@@ -152,6 +147,23 @@ class TlogWriter:
         else:
             self._timer = loop.call_later(self._interval_s, self.flush)
 
+    def _serialize(self) -> bytes:
+        """The pending records in stamp order (stable: equal stamps keep their order). Callers stamp with
+        the time each frame was received or sent, and a frame received with others in one datagram is
+        logged after what its processing sent: sorting keeps the true times and makes the file monotone.
+        Only a record older than one already on disk gets that one's stamp (``clock_held``)."""
+        self._records.sort(key=lambda r: r[0])
+        out = bytearray()
+        last = self._last_us
+        for stamp_us, frame in self._records:
+            if stamp_us < last:
+                self.stats.clock_held += 1
+            last = max(last, stamp_us)
+            out += _STAMP.pack(last)
+            out += frame
+        self._last_us = last
+        return bytes(out)
+
     def flush(self) -> None:
         """Write everything pending to the file now."""
         with self._lock:
@@ -161,11 +173,11 @@ class TlogWriter:
         timer, self._timer = self._timer, None
         if timer is not None:
             timer.cancel()
-        if not self._buf or self._file is None:
+        if not self._records or self._file is None:
             return
-        data, records = bytes(self._buf), self._pending
-        self._buf.clear()
-        self._pending = 0
+        data, records = self._serialize(), len(self._records)
+        self._records = []
+        self._buf_bytes = 0
         try:
             view = memoryview(data)
             while view:
