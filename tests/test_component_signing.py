@@ -101,6 +101,25 @@ async def test_signed_gcs_is_answered_a_strangers_unsigned_commands_reach_nothin
         assert last.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED  # still armed: the DISARM never arrived
         assert last.custom_mode == 12  # LOITER, the signed GCS's mode; not RTL (11)
         assert not [m for m in stranger.of("COMMAND_ACK", RELAY) if m.target_system == 250]  # none of its
+
+        # the operator took the relay (LOITER): RLY_GUIDE_EN reads 0; DO_PAUSE_CONTINUE is answered
+        def guide_en() -> list[float]:
+            return [float(m.param_value) for m in gcs.of("PARAM_VALUE", COMP) if m.param_id == "RLY_GUIDE_EN"]
+
+        async def read_guide_en() -> bool:
+            gcs.send(mav.MAVLink_param_request_read_message(*COMP, b"RLY_GUIDE_EN", -1), to)
+            await asyncio.sleep(0.2)
+            return bool(guide_en()) and guide_en()[-1] == 0.0
+
+        for _ in range(50):
+            if await read_guide_en():
+                break
+        assert guide_en()[-1] == 0.0
+        gcs.send(_cmd(COMP, mav.MAV_CMD_DO_PAUSE_CONTINUE, 1.0), to)
+        assert await wait_for(
+            lambda: [m for m in gcs.of("COMMAND_ACK", COMP) if m.command == mav.MAV_CMD_DO_PAUSE_CONTINUE],
+            30.0,
+        )
         beat.cancel()
     finally:
         svc.stop()

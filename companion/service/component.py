@@ -86,6 +86,7 @@ class ServiceComponent:
         """Answer ``msg`` if it is a request for the companion; True when answered."""
         if not self.handler.wants(msg):
             return False
+        self._sync_guidance()
         reply = self.handler.handle(msg)
         links = self.svc.links
         for out in reply.messages:
@@ -98,6 +99,13 @@ class ServiceComponent:
         return True
 
     # --- parameters -------------------------------------------------------------------------------------
+    def _sync_guidance(self) -> None:
+        """RLY_GUIDE_EN says what the engagement machine says (an operator may have paused the relay from
+        the web page or by changing its mode): 0 while paused, else 1."""
+        if self.svc.relay_sysid is not None:
+            paused = self.svc.driver.stats().state == "paused"
+            self.table.values["RLY_GUIDE_EN"] = 0.0 if paused else 1.0
+
     def _apply(self, name: str, value: float) -> str:
         svc = self.svc
         if name == "RLY_RANGE_M":
