@@ -41,6 +41,12 @@ R = TypeVar("R")
 
 #: ``tcp://host:port`` (also tls, ws, wss; IPv6 hosts in brackets).
 _ADDRESS = re.compile(r"^(tcp|tls|ws|wss)://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+):(\d{1,5})$")
+#: Dask settings of the local cluster's workers. Without the nanny's MALLOC_TRIM_THRESHOLD_ (which pins
+#: glibc's mmap threshold: every large numpy temporary is then mapped and unmapped) and the statistical
+#: profiler (a thread sampling the task's stack every 10 ms), a planning run costs the CPU time it costs in
+#: a plain process. Workers of a remote cluster take the same from DASK_* variables (see the README).
+LOCAL_CONFIG: dict[str, Any] = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+                                "distributed.worker.profile.enabled": False}
 #: How long to wait for a remote cluster to have at least one worker.
 WORKER_WAIT_S = 60.0
 IN_PROCESS = "in-process"
@@ -114,15 +120,17 @@ def run_chunk(fn: Callable[[T], R], items: Sequence[T]) -> tuple[list[R], dict[s
 
 @contextmanager
 def _client(ex: Execution) -> Iterator[tuple[Client, bool]]:
+    import dask
     from distributed import Client, LocalCluster
 
     if ex.scheduler is None:
+        with dask.config.set(LOCAL_CONFIG):
+            cluster = LocalCluster(  # type: ignore[no-untyped-call]
+                n_workers=ex.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                scheduler_port=0, dashboard_address=None, silence_logs=logging.ERROR, memory_limit=0,
+                # no dashboard; the scheduler's HTTP routes (health, metrics) on a free port, not 8787
+                scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
         # memory_limit=0: no pausing / spilling on a shared machine; the runs hold little memory
-        cluster = LocalCluster(  # type: ignore[no-untyped-call]
-            n_workers=ex.workers, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0,
-            dashboard_address=None, silence_logs=logging.ERROR, memory_limit=0,
-            # no dashboard; the scheduler's HTTP routes (health, metrics) on a free port, not 8787
-            scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
         with cluster, Client(cluster, set_as_default=False) as client:  # type: ignore[no-untyped-call]
             yield client, True
         return
