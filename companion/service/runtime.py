@@ -204,8 +204,8 @@ def make_report(svc: Service) -> dict[str, Any]:
         truth = load_truth(svc.truth_path)
         score = score_truth(
             truth,
-            p.radio.range_km * 1000.0,
-            p.radio.mode,
+            svc.mission.range_m,  # RLY_RANGE_M / RLY_MODE may have changed it: the values in force at the end
+            svc.mission.mode,
             trackers=[v.sysid for v in p.by_role("tracker")],
             relay=svc.relay_sysid,
         )
@@ -250,8 +250,8 @@ def make_report(svc: Service) -> dict[str, Any]:
     settings = {
         "algorithm": plan_cfg.algorithm,
         "horizon_steps": plan_cfg.horizon_steps,
-        "mode": p.radio.mode,
-        "range_km": p.radio.range_km,
+        "mode": svc.mission.mode,
+        "range_km": svc.mission.range_m / 1000.0,
         "speedup": svc.clock.speedup,
         "relay_driver": svc.driver.name,
         "guidance": d.guidance,
@@ -283,8 +283,8 @@ def make_report(svc: Service) -> dict[str, Any]:
                     truth,
                     out.with_suffix(""),
                     title=f"{p.name}: {plan_cfg.algorithm}, {p.radio.mode}-hop, {p.radio.range_km:g} km",
-                    range_m=p.radio.range_km * 1000.0,
-                    mode=p.radio.mode,
+                    range_m=svc.mission.range_m,
+                    mode=svc.mission.mode,
                     truth_offset_s=svc.truth_offset_s or 0.0,
                 )
             except (OSError, ValueError) as exc:  # a plot must never lose the report
