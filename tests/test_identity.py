@@ -212,3 +212,19 @@ def test_claims_are_bounded_and_reported_once() -> None:
     assert reports == 1000 and len(claims) == 8
     assert not claims.observe(v, ("peer", 999), 2.0).report
     assert claims.observe(v, ("peer", 5), 2.0, signed=True).move == "signed"
+
+
+async def test_a_second_component_that_claimed_the_relay_first_yields_to_the_autopilot(rig: Rig) -> None:
+    spoof = await rig.vehicle(1, compid=2)
+    await fly(rig, spoof, 100.0, 8, lat_e7=LAT0 + NORTH_60KM)  # before the relay boots, with positions
+    assert rig.svc.fleet.get(1) is not None and rig.svc.fleet.get(1).compid == 2  # type: ignore[union-attr]
+    real = await rig.vehicle(1)
+    await fly(rig, real, 50.0, 8)
+    ing = rig.svc.ingest
+    assert await wait_for(lambda: ing.counts["route_moved"] == 1)
+    assert rig.svc.fleet.get(1).compid == 1  # type: ignore[union-attr]
+    assert _routes(rig, 1) == [_addr(real.peer)]
+    await fly(rig, spoof, 100.0, 8, lat_e7=LAT0 + NORTH_60KM)
+    await fly(rig, real, 50.0, 4)
+    assert await wait_for(lambda: rig.fix(1) is not None and abs(rig.fix(1).y_m) < 1_000.0)
+    assert ing.counts["route_moved"] == 1  # the spoof cannot take it back

@@ -8,6 +8,9 @@ reported once (a ``conflict`` :class:`~companion.service.fleet.FleetEvent`), and
 only feed :class:`Claims`, which moves the identity to it on evidence that it is the same vehicle:
 
 * ``signed``: a frame whose MAVLink 2 signature the codec verified (only when a signing key is set);
+* ``autopilot``: an autopilot HEARTBEAT from component 1 (MAV_COMP_ID_AUTOPILOT1, where ArduPilot and
+  PX4 autopilots speak) for a vehicle held by another component: a second component that claimed the
+  vehicle first - even with positions - yields to the autopilot;
 * ``reboot`` / ``link``: the holder is silent (``silent_s`` of service time), and the claimant sent an
   autopilot HEARTBEAT and ``min_positions`` plausible positions that are continuous with each other and with
   the vehicle's last accepted fix, its ``time_boot_ms`` either reset (a reboot) or continuing the old stamps
@@ -43,7 +46,7 @@ class Verdict:
     """What one claimant message led to: ``report`` the conflict (first time), ``move`` (with why)."""
 
     report: bool
-    move: str | None = None  # "signed" | "reboot" | "link" | "unconfirmed"
+    move: str | None = None  # "signed" | "autopilot" | "reboot" | "link" | "unconfirmed"
 
 
 class Claims:
@@ -96,6 +99,7 @@ class Claims:
         *,
         signed: bool = False,
         heartbeat: bool = False,
+        autopilot: bool = False,
         position: tuple[float, float, float, float, float, float, float, float] | None = None,
         boot_ms: int | None = None,
     ) -> Verdict:
@@ -107,6 +111,9 @@ class Claims:
         if signed:
             self.forget(key)
             return Verdict(report, "signed")
+        if autopilot and heartbeat:
+            self.forget(key)
+            return Verdict(report, "autopilot")
         c = self._claim(key)
         c.heartbeat = c.heartbeat or heartbeat
         if boot_ms is None or position is None:

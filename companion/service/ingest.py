@@ -394,8 +394,16 @@ class Ingest:
         heartbeat = mid == _HB and is_vehicle_heartbeat(int(msg.type), int(msg.autopilot))
         signed = self.signed_evidence and bool(getattr(msg, "_signed", False))
         key = (v.sysid, compid, id(endpoint), peer)
+        autopilot = compid == mav.MAV_COMP_ID_AUTOPILOT1 != v.compid  # the autopilot's own component
         verdict = self.claims.observe(
-            v, key, now, signed=signed, heartbeat=heartbeat, position=position, boot_ms=boot_ms
+            v,
+            key,
+            now,
+            signed=signed,
+            heartbeat=heartbeat,
+            autopilot=autopilot,
+            position=position,
+            boot_ms=boot_ms,
         )
         if verdict.report:
             where = f"component {compid} at {self._where(endpoint, peer)}"
