@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.component.catalog import companion_params
 from companion.component.handler import Component
@@ -214,3 +216,51 @@ def test_param_table_rejects_bad_definitions_and_files() -> None:
         table.load({"X": 9})
     table.load({"X": 2})
     assert table.get("X") == 2.0
+
+
+_FLOATS = st.floats(allow_nan=True, allow_infinity=True, width=32)
+_U8 = st.integers(0, 255)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    kind=st.sampled_from(["long", "int", "set", "read", "ping", "timesync"]),
+    command=st.integers(0, 65535),
+    values=st.lists(_FLOATS, min_size=7, max_size=7),
+    name=st.binary(max_size=16),
+    ptype=_U8,
+    index=st.integers(-32768, 32767),
+    target=st.tuples(st.sampled_from([0, 1, 7]), st.sampled_from([0, 1, 191])),
+)
+def test_any_request_is_answered_or_counted_never_raises(
+    kind: str,
+    command: int,
+    values: list[float],
+    name: bytes,
+    ptype: int,
+    index: int,
+    target: tuple[int, int],
+) -> None:
+    c = _component()
+    ts, tc = target
+    if kind == "long":
+        msg = mav.MAVLink_command_long_message(ts, tc, command, 0, *values)
+    elif kind == "int":
+        msg = mav.MAVLink_command_int_message(ts, tc, 0, command, 0, 0, *values[:4], 0, 0, values[6])
+    elif kind == "set":
+        msg = mav.MAVLink_param_set_message(ts, tc, name, values[0], ptype)
+    elif kind == "read":
+        msg = mav.MAVLink_param_request_read_message(ts, tc, name, index)
+    elif kind == "ping":
+        msg = mav.MAVLink_ping_message(abs(index), abs(index), ts, tc)
+    else:
+        msg = mav.MAVLink_timesync_message(0, index)
+    wire = _wire(msg)
+    if not c.wants(wire):
+        return
+    reply = c.handle(wire)
+    assert reply.messages or reply.texts  # answered, or at least told
+    if kind in ("long", "int"):
+        assert reply.messages[0].get_type() == "COMMAND_ACK" and reply.messages[0].command == command
+    for m in reply.messages:  # everything it answers can be packed
+        MavCodec(*OWN).encode(m)
