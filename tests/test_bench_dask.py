@@ -207,3 +207,13 @@ def test_a_sweep_writes_its_finished_runs_as_it_goes(tmp_path: Path, monkeypatch
     capsys.readouterr()
     again = json.loads((tmp_path / "re.json").read_text())
     assert again["runs"] == partial[0]["runs"] and again["sources"][0]["complete"] is False
+    # a scenario with only some of its tasks done is left out of the report, and said so
+    ragged = [r for r in full["runs"] if r["scenario"] == 0]
+    ragged += [r for r in full["runs"] if r["scenario"] == 1][:1]
+    stopped.write_text(json.dumps({**partial[0], "runs": ragged}))
+    assert main(["bench", "relay", "--from-json", str(stopped), "--no-plots", "--json",
+                 str(tmp_path / "re.json")]) == 0
+    capsys.readouterr()
+    again = json.loads((tmp_path / "re.json").read_text())
+    assert {r["scenario"] for r in again["runs"]} == {0}
+    assert again["sources"][-1] == {"dropped_incomplete_scenarios": [1]}

@@ -185,7 +185,15 @@ def _load(paths: list[str]) -> tuple[dict[str, Any], list[dict[str, Any]], list[
             old = runs.setdefault(key, r)
             if old["connected_s"] != r["connected_s"]:
                 raise ParameterError("--from-json", f"{p}: run {key} differs from an earlier file's")
-    return settings, sorted(runs.values(), key=lambda r: (r["scenario"], r["mode"], r["range_km"])), records
+    # a partial file (a sweep stopped midway) may hold some of a scenario's tasks: keep whole scenarios
+    per: dict[int, int] = {}
+    for r in runs.values():
+        per[r["scenario"]] = per.get(r["scenario"], 0) + 1
+    full = max(per.values(), default=0)
+    dropped = sorted(s for s, n in per.items() if n < full)
+    kept = [r for r in runs.values() if r["scenario"] not in dropped]
+    records.append({"dropped_incomplete_scenarios": dropped})
+    return settings, sorted(kept, key=lambda r: (r["scenario"], r["mode"], r["range_km"])), records
 
 
 def run(args: argparse.Namespace) -> int:
