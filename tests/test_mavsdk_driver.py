@@ -245,6 +245,12 @@ def test_service_flies_a_px4_relay_through_mavsdk(tmp_path: Any) -> None:
     rep = json.loads(out.read_text())
     drv = rep["counters"]["driver"]
     assert rep["relay_driver"] == "mavsdk" and drv["acks"].get("start:SUCCESS") == 1
-    assert drv["engagements"] == 1 and drv["mode_failures"] == 0 and drv["acks"].get("stop:SUCCESS") == 1
+    assert drv["engagements"] == 1 and drv["mode_failures"] == 0
+    # at stop a relay still in OFFBOARD is left the MAVSDK way; one a failsafe took (PX4 offboard loss on a
+    # starved machine) is not the companion's any more: no mode request, MAVSDK's re-sends gated
+    if drv["pauses"] == 0:
+        assert drv["acks"].get("stop:SUCCESS") == 1
+    else:
+        assert not any(k.startswith("stop:") for k in drv["acks"]), drv
     assert rep["setpoints_sent"] > 90 * 4 and rep["counters"]["ingest"]["from_attach"] > 0
     assert rep["ratio"] == 1.0  # 90 s from a tight start: connected throughout

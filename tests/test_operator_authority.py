@@ -4,7 +4,7 @@ The operator takes the relay (LOITER, then RTL; PX4: HOLD, then RTL) for 150 s o
 hands it back (GUIDED / OFFBOARD). Checked in the companion's tlog, on the relay's own clock: after a 1 s
 grace the relay stays in the operator's mode and the companion sends it no mode request and no guidance;
 after the hand-back the companion guides it again within 3 s. Ground stations: a pymavlink script, and
-MAVProxy (its ``mode`` command) watched by a second, read-only GCS link.
+MAVProxy (its ``mode`` command typed on its console, a pipe here) watched by a second, read-only GCS link.
 """
 
 from __future__ import annotations
@@ -206,7 +206,7 @@ def test_operator_takes_the_relay_with_mavproxy(tmp_path: Path) -> None:
         f"udpin:127.0.0.1:{watch_port}", source_system=254, source_component=190
     )
     mp = subprocess.Popen(
-        [sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{mp_port}", "--non-interactive",
+        [sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{mp_port}",  # interactive: stdin
          f"--default-modules={MODULES}", "--target-system=1", "--state-basedir", str(tmp_path)],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
     )  # fmt: skip

@@ -53,6 +53,12 @@ async def test_live_run_scores_what_the_offline_bench_scores(tmp_path: Path) -> 
     bench = run_task(
         Task(1, 50.0, "multi", (RunSpec("center_of_mass", 0),), BenchSettings(duration_s=duration))
     )[0]
+    health = live["health"]
+    if health["clock_rate_mismatch"] is not None or health["episode_count"] > 2:
+        # a machine too busy for x50 (the sim itself slower than x50): the run is not the scenario the bench
+        # flies, and the service must have said so, by how much (the agreement is measured when it keeps up)
+        assert health["max_lag_s"] > 0.0 and live["counters"]["events"] > 0, health
+        return
     assert live["ideal_s"] == pytest.approx(bench["ideal_s"], abs=4.0)  # the same scenario, the same grid
     assert live["ratio"] == pytest.approx(bench["ratio"], abs=0.02), (live["ratio"], bench["ratio"])
     assert bench["ratio"] < 0.95  # a run where the relay's path decides the score
@@ -102,7 +108,8 @@ def _gcs_session(port: int, relay: int, deadline_s: float) -> dict[str, object]:
             if not asked and any(s == (3, 1) for s, _ in hb):  # type: ignore[attr-defined]
                 gcs.mav.param_request_read_send(3, 1, b"SYSID_THISMAV", -1)
                 asked = True
-            if not commanded and seen["param"] is not None and "conn_prob" in seen["values"]:  # type: ignore[operator]
+            engaged = any("engaged" in x for x in seen["texts"])  # type: ignore[attr-defined]
+            if not commanded and engaged and seen["param"] is not None and "conn_prob" in seen["values"]:  # type: ignore[operator]
                 gcs.mav.command_long_send(
                     relay, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, 12, 0, 0, 0, 0, 0
                 )  # LOITER

@@ -107,6 +107,9 @@ class MachineDriver:
     def __init__(self) -> None:
         self.machine = EngagementMachine()  # replaced, configured, by _setup at start
         self._stats = DriverStats()
+        self.path: PlannedPath | None = None  # a plan may arrive while the driver is still starting
+        self.kind: GuidanceKind | None = None
+        self.request: ModeRequest | None = None
 
     def _setup(self, settings: DriverSettings, frame: LocalFrame, fleet: Fleet, relay_sysid: int,
                event: Callable[[str, int], None], deliver: Deliver, fire: Deliver) -> None:  # fmt: skip
@@ -121,9 +124,6 @@ class MachineDriver:
                              retry_interval_s=settings.retry_interval_s),
             label=f"Relay {relay_sysid}",
         )  # fmt: skip
-        self.path: PlannedPath | None = None
-        self.kind: GuidanceKind | None = None
-        self.request: ModeRequest | None = None
         self._hb_seen_s: float | None = None
         self._stats = DriverStats()
 
@@ -178,7 +178,7 @@ class MachineDriver:
     def update_plan(self, path: PlannedPath, t_s: float) -> None:
         first = self.path is None
         self.path = path
-        if first:
+        if first and hasattr(self, "stream"):  # started: else sync() announces the plan at discovery
             self.apply(PlanReady(t_s))
 
     def operator_command_at(self, msg: MAVLinkMessage, now_s: float) -> None:
