@@ -151,14 +151,6 @@ async def _service_time(page: Any) -> float:
     return float(m.group(1))
 
 
-def _replay_can_be_paced() -> bool:
-    from companion.offline.profile import ProfileReplay
-
-    return hasattr(ProfileReplay, "steps")
-
-
-@pytest.mark.xfail(not _replay_can_be_paced(), reason="no ProfileReplay.steps() yet",
-                   strict=True)  # fmt: skip
 async def test_replay_plays_in_the_page_and_pauses(tmp_path: Path) -> None:
     report = tmp_path / "replay.json"
     args = ["replay", "ci", "--web", "127.0.0.1:0", "--web-speed", "60", "--duration", "3600",

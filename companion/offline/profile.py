@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -149,6 +150,12 @@ class ProfileReplay:
         """The fixed-step loop: at each tick the vehicles move, the jobs due before the fixes run (HEARTBEATs,
         stale checks, truth), every vehicle reports, the plan slot and the driver's timers, then the jobs
         after the fixes (tasking, the recorder) - on the host's :class:`Schedule` grids."""
+        for _ in self.steps():
+            pass
+
+    def steps(self) -> Iterator[float]:
+        """:meth:`run` one tick at a time: yields each tick's vehicle time once it is done (``companion replay
+        --web`` paces it on the wall clock). ``wall_s`` counts the time spent inside the ticks."""
         p = self.profile
         tick = 1.0 / p.sim.stream_hz
         before, after = Schedule(), Schedule()
@@ -162,21 +169,25 @@ class ProfileReplay:
         after.start(0.0)
         steps = math.floor(self.duration_s / tick + 1e-9)
         origin_alt = p.origin.alt_m
-        wall0 = time.perf_counter()
-        for k in range(steps + 1):
-            t = self.t_s = k * tick
-            for ap in self.aps:
-                ap.vehicle.advance_to(t)
-                self._replies(ap, [o.msg for o in ap.poll(t)])
-            before.until(t)
-            for ap in self.aps:
-                self._fix(ap, t, origin_alt)
-            if self.driver is not None:
-                self.host.plan(t)
-                self.driver.tick(t)
-            after.until(t)
-        self.counts.update(before.counts + after.counts)
-        self.wall_s = time.perf_counter() - wall0
+        self.wall_s = 0.0
+        try:
+            for k in range(steps + 1):
+                wall0 = time.perf_counter()
+                t = self.t_s = k * tick
+                for ap in self.aps:
+                    ap.vehicle.advance_to(t)
+                    self._replies(ap, [o.msg for o in ap.poll(t)])
+                before.until(t)
+                for ap in self.aps:
+                    self._fix(ap, t, origin_alt)
+                if self.driver is not None:
+                    self.host.plan(t)
+                    self.driver.tick(t)
+                after.until(t)
+                self.wall_s += time.perf_counter() - wall0
+                yield t
+        finally:  # also when a consumer stops early (the paced replay's Ctrl-C)
+            self.counts.update(before.counts + after.counts)
 
     def _stale(self, t: float) -> None:
         for ev in self.fleet.check_stale(t):
@@ -295,7 +306,9 @@ def finish(report: dict[str, Any], report_path: str | None, recorder: Recorder, 
             try:
                 title = f"{profile.name}: {profile.planner.algorithm}, {profile.radio.mode}-hop, " \
                         f"{profile.radio.range_km:g} km (replay)"  # fmt: skip
-                report["files"]["plots"] = save_plots(recorder, truth, out.with_suffix(""), title=title)
+                report["files"]["plots"] = save_plots(recorder, truth, out.with_suffix(""), title=title,
+                                                      range_m=profile.radio.range_km * 1000.0,
+                                                      mode=profile.radio.mode)  # fmt: skip
             except (OSError, ValueError) as exc:  # a plot must never lose the report
                 report["files"]["plots_error"] = str(exc)
         report["files"]["report"] = str(out)

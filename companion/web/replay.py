@@ -131,8 +131,10 @@ class PacedReplay:
         last_yield = wall0
         lag_ms: float | None = None
         self.bus.publish("service/status", self.status("starting", 0.0), retain=True)
-        for t in self.replay.steps():
+        ticks = self.replay.steps()
+        for t in ticks:
             if self.stopped:
+                ticks.close()  # the replay's counters are taken on close
                 break
             if t >= next_pub:
                 self.publish(t, lag_ms)
