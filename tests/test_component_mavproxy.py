@@ -1,6 +1,7 @@
 """MAVProxy (headless, stdin commands) on the companion's component: it fetches the whole parameter list
-of 1:191 and sets RLY_RANGE_M, which the running service takes; and the same over a signed link, with
-MAVProxy's ``signing key`` and the sim fleet signing with the same passphrase."""
+of 1:191 and sets RLY_RANGE_M, which the running service takes, and it commands the relay through the
+companion's forward; the same over a signed link, with MAVProxy's ``signing key`` and the sim fleet
+signing with the same passphrase."""
 
 from __future__ import annotations
 
@@ -64,6 +65,12 @@ async def _mavproxy_session(tmp_path: Path, signed: bool) -> None:
         await proc.stdin.drain()
         assert await wait_for(lambda: svc.component.handler.counts["param_refused"] >= 1, 60.0)
         assert svc.component.table.get("RLY_MODE") == 1.0
+        # ... and commands the fleet through the companion: the relay (1:1) to LOITER
+        proc.stdin.write(b"set target_component 1\nlong DO_SET_MODE 1 12\n")
+        await proc.stdin.drain()
+        relay = svc.fleet.get(1)
+        assert relay is not None
+        assert await wait_for(lambda: relay.mode_name() == "LOITER", 60.0), relay.mode_name()
     finally:
         svc.stop()
         report = await asyncio.wait_for(run, 60)
