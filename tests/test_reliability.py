@@ -139,6 +139,10 @@ def test_a_garbage_burst_is_shed_but_a_vehicles_multi_frame_datagrams_never_are(
         ing.receive(ep, _frames(2, 4), vehicle)
     assert ing.counts["shed_datagrams"] > 0
     assert ing.by_type["HEARTBEAT"] == 1 + 3_000 * 4  # every vehicle frame was parsed
+    before = ing.by_type["HEARTBEAT"]
+    ing.receive(ep, rng.randbytes(1400), stranger)
+    ing.receive(ep, _frames(9, 3), ("127.0.0.1", 7001))  # whole frames from a stranger: parsed
+    assert ing.by_type["HEARTBEAT"] == before + 3
     big = os.urandom(20_000)
     shed = ing.counts["shed_datagrams"]
     ing.receive(ep, big, stranger)

@@ -11,8 +11,8 @@ vehicles over real UDP on 127.0.0.1 (see :mod:`companion.bench.reliability` and
 * ``jitter``: ``--runs`` runs through the jitter proxy (10 % loss, 0-200 ms wall jitter, 10 % reordered,
   5 % duplicated, both directions) at ``--jitter-speedup``: ratio, reboots, estimator re-initialisations;
 * ``ids``: ``--ids`` frames of distinct undefined message ids through the receive path: RSS growth;
-* ``burst``: ``--burst-mb`` MB of random datagrams at x1 during a run: the longest event-loop stall and
-  the longest gap in the guidance stream (tlog stamps) around the burst.
+* ``burst``: ``--burst-mb`` MB of random datagrams at x1 during a run (``--runs`` runs, medians): the
+  longest event-loop stall and the longest gap in the guidance stream (tlog stamps) around the burst.
 """
 
 from __future__ import annotations
@@ -171,7 +171,16 @@ def run(args: argparse.Namespace) -> int:
             )
             res["ids"] = r
         if "burst" in parts:
-            res["burst"] = asyncio.run(_burst(args, tmp, con))
+            runs = [asyncio.run(_burst(args, tmp, con)) for _ in range(args.runs)]
+            res["burst_runs"] = runs
+            res["burst"] = {
+                key: statistics.median(r.get(key) or 0.0 for r in runs)
+                for key in ("loop_max_lag_burst_s", "loop_max_lag_before_s", "gap_max_s", "gap_median_s")
+            }
+            res["burst"]["gap_max_before_s"] = statistics.median(
+                r["before"].get("gap_max_s", 0.0) for r in runs
+            )
+            con.print(f"burst, medians of {len(runs)}: {res['burst']}")
     res["wall_s"] = time.perf_counter() - t0
     path = Path(args.json)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -27,9 +27,9 @@ What is rejected, each with a counter in :attr:`Ingest.counts` (and a rate-limit
 ``reboot``               ``time_boot_ms`` reset, confirmed (see :mod:`~companion.service.timebase`): the
                          vehicle is re-initialised
 ``nonfinite``            NaN / inf in a float field used (VFR_HUD speeds, ...)
-``shed_datagrams``       datagrams that are not exactly one frame from an address no fleet vehicle
-                         speaks from, dropped unparsed once 20 ms of wall time per 50 ms went to garbage,
-                         or over 16 KiB (``shed_bytes``)
+``shed_datagrams``       malformed datagrams (not whole frames back to back) from an address no fleet
+                         vehicle speaks from, dropped unparsed once 10 ms of wall time per 50 ms went to
+                         parsing such garbage, or over 16 KiB (``shed_bytes``)
 =======================  =========================================================================
 """
 
@@ -70,9 +70,9 @@ _VFR = mav.MAVLINK_MSG_ID_VFR_HUD
 _STAMPED = {mav.MAVLINK_MSG_ID_SYSTEM_TIME}
 _DATAGRAM_KINDS = frozenset({"udpin", "udpout", "memory"})
 _LOG_EVERY_S = 5.0  # wall seconds between log lines of one kind
-# wall time for datagrams that are not exactly one frame (garbage, several frames): 20 ms per 50 ms at most
+# wall time for parsing malformed datagrams from strangers (garbage): 10 ms per 50 ms at most
 _SLOW_WINDOW_S = 0.05
-_SLOW_BUDGET_S = 0.02
+_SLOW_BUDGET_S = 0.01
 _MAX_DATAGRAM_BYTES = 16_384  # MAVLink over UDP fits an MTU; a bigger datagram is not parsed
 
 
@@ -84,6 +84,20 @@ def _one_frame(data: bytes) -> bool:
     if data[0] == 0xFD:
         return n == data[1] + (25 if data[2] & 0x01 else 12)
     return data[0] == 0xFE and n == data[1] + 8
+
+
+def _frames(data: bytes) -> bool:
+    """Is ``data`` whole frames back to back by their headers (what a router packs into a datagram)?"""
+    i, n = 0, len(data)
+    while i + 3 <= n:
+        magic = data[i]
+        if magic == 0xFD:
+            i += data[i + 1] + (25 if data[i + 2] & 0x01 else 12)
+        elif magic == 0xFE:
+            i += data[i + 1] + 8
+        else:
+            return False
+    return i == n
 
 
 @dataclass
@@ -181,7 +195,7 @@ class Ingest:
         codec = self.codecs.codec((id(endpoint), peer))
         datagram = endpoint.spec.kind in _DATAGRAM_KINDS
         if datagram and not _one_frame(data):  # the byte-stream parser (several frames, or garbage)
-            trusted = (id(endpoint), peer) in self._trusted_sources
+            trusted = (id(endpoint), peer) in self._trusted_sources or _frames(data)
             if not trusted and not self._slow_budget(t_in, len(data)):
                 return
             bad = codec.stats.bad_data
@@ -230,10 +244,10 @@ class Ingest:
                 self._from_observer(msg, endpoint, peer, kind, now, t_in)
 
     def _slow_budget(self, t_in: float, size: int) -> bool:
-        """May a datagram that is not exactly one frame, from an address no fleet vehicle speaks from, be
-        parsed now? Parsing garbage gets at most ``_SLOW_BUDGET_S`` of wall time per ``_SLOW_WINDOW_S`` (a
-        burst cannot starve planning and guidance; the vehicles' own multi-frame datagrams are never
-        charged nor shed), none over ``_MAX_DATAGRAM_BYTES``; the rest is shed (counted, logged per 5 s)."""
+        """May a malformed datagram from an address no fleet vehicle speaks from be parsed now? Parsing
+        garbage gets at most ``_SLOW_BUDGET_S`` of wall time per ``_SLOW_WINDOW_S`` (a burst cannot starve
+        planning and guidance; whole-frame datagrams and the vehicles' own are never charged nor shed),
+        none over ``_MAX_DATAGRAM_BYTES``; the rest is shed (counted, logged per 5 s)."""
         if t_in - self._slow_t0 >= _SLOW_WINDOW_S:
             self._slow_t0, self._slow_spent_s = t_in, 0.0
         if size <= _MAX_DATAGRAM_BYTES and self._slow_spent_s < _SLOW_BUDGET_S:
