@@ -6,6 +6,7 @@ neither the companion nor a vehicle (counted); the tlog holds no signed frame.""
 from __future__ import annotations
 
 import asyncio
+import json
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +14,7 @@ import pytest
 from gcs_support import ThreadGcs
 from service_support import options, wait_for
 
+from companion.cli import main
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.signing import key_from_text
@@ -141,3 +143,10 @@ async def test_signed_gcs_is_answered_a_strangers_unsigned_commands_reach_nothin
     records = list(read_tlog(tlog))
     assert len(records) > 100 and not any(m.get_signed() for _, m in records)
     assert (keyfile.parent / "key.txt.timestamp").read_text().strip().isdigit()
+    # ... and `companion replay --tlog` replays it (no key needed: the log holds no signature)
+    out = tmp_path / "replay.json"
+    argv = ["replay", "ci", "--tlog", str(tlog), "--report", str(out), "--no-plots"]
+    assert await asyncio.to_thread(main, argv) == 0
+    replayed = json.loads(out.read_text())
+    assert replayed["messages_in"] > 0.9 * report["messages_in"]
+    assert replayed["tlog"]["speedup_source"] == "companion"
