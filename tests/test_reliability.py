@@ -180,3 +180,15 @@ def test_codec_error_reasons_are_a_bounded_table() -> None:
         total.add(st)
     assert len(st.by_reason) <= MAX_REASONS + 1 and len(total.by_reason) <= MAX_REASONS + 1
     assert sum(st.by_reason.values()) == 10_000 and st.by_reason["other"] == 10_000 - MAX_REASONS
+
+
+def test_a_second_component_of_a_bound_vehicle_is_not_broadcast_to() -> None:
+    a, _b = MemoryEndpoint.pair("a", "b")
+    r = Router()
+    r.observe(1, 1, a, "autopilot")
+    r.observe(1, 2, a, "spoof")
+    r.bind(1, 1)
+    peers = [p for _, p in r.route(0)]
+    assert "autopilot" in peers and "spoof" not in peers
+    r.observe(1, 2, a, "autopilot")  # a real second component beside the autopilot: its address is kept
+    assert "autopilot" in [p for _, p in r.route(0)]

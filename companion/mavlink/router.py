@@ -235,24 +235,25 @@ class Router:
                 out.append((endpoint, peer))
 
         if target_system == 0:
-            quiet = self.quiet
-            if quiet or self._claimants:  # addresses heard only as unexpected systems or claimants: silent
-                muted = {(id(e.endpoint), e.peer) for q in quiet for e in self._table.get(q, {}).values()}
-                muted |= self._claimants.keys()
-                muted -= {
-                    (id(e.endpoint), e.peer)
-                    for sysid, system in self._table.items()
-                    if sysid not in quiet
-                    for e in system.values()
-                }
-                seen |= muted
+            # not answered: addresses heard only as unexpected systems, claimants, or components of a
+            # vehicle other than its bound one (a spoofing second component)
+            keep: set[tuple[int, Address]] = set()
+            muted: set[tuple[int, Address]] = set(self._claimants)
+            for sysid, system in self._table.items():
+                bound = self._bound.get(sysid)
+                for comp, e in system.items():
+                    key = (id(e.endpoint), e.peer)
+                    if sysid in self.quiet or (bound is not None and comp != bound):
+                        muted.add(key)
+                    else:
+                        keep.add(key)
+            seen |= muted - keep
             for endpoint in self._endpoints.values():
                 for peer in endpoint.peers():
                     add(endpoint, peer)
-            for sysid, system in self._table.items():
-                if sysid not in quiet:
-                    for e in system.values():
-                        add(e.endpoint, e.peer)
+            for system in self._table.values():
+                for e in system.values():
+                    add(e.endpoint, e.peer)
         else:
             comps = self._table.get(target_system, {})
             bound = self._bound.get(target_system)
