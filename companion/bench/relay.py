@@ -234,6 +234,8 @@ def run_task(task: Task) -> list[dict[str, Any]]:
             "mode": task.mode,
             "algorithm": spec.algorithm,
             "horizon_steps": spec.horizon_steps,
+            "relays": 1,
+            "trackers": int(tracks.pos_m.shape[0]),
             "connected_s": connected_s,
             "ideal_s": ideal_s,
             "ratio": connected_s / ideal_s if ideal_s > 0 else None,
