@@ -41,8 +41,6 @@ from companion.core.frames import FastLocalFrame, GeoPoint, LocalFrame
 from companion.errors import EndpointError
 from companion.mavlink.base import Endpoint
 from companion.mavlink.codec import MavCodec, PeerCodecs
-from companion.mavlink.dialect import MAVLinkMessage
-from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.endpoints import create_endpoint
 from companion.mavlink.router import Router
 from companion.mavlink.tlog import TlogWriter
@@ -51,10 +49,11 @@ from companion.service.bus import Bus
 from companion.service.component import ServiceComponent, make_signing
 from companion.service.drivers import make_driver
 from companion.service.drivers.base import DriverContext, RelayDriver
-from companion.service.fleet import Fix, Fleet, FleetEvent, FleetVehicle
+from companion.service.fleet import Fleet
 from companion.service.gcs import Announcer, severity_name
 from companion.service.health import Health
-from companion.service.host import FlightHost, Schedule
+from companion.service.hooks import ServiceHooks
+from companion.service.host import FlightHost
 from companion.service.identity import Claims
 from companion.service.ingest import Ingest, IngestHooks
 from companion.service.links import Links
@@ -62,11 +61,9 @@ from companion.service.mission import Mission, NetworkState
 from companion.service.report import Recorder
 from companion.service.telemetry import (
     VehicleStates,
-    estimate_payloads,
-    network_payload,
-    vehicle_state_payload,
 )
 from companion.service.timebase import VehicleTimebase
+from companion.service.watch import ServiceWatch
 from companion.settings import driver_settings, engine_config, radio_range_m
 
 log = logging.getLogger("companion.service")
@@ -76,16 +73,14 @@ TIMEBASE_MIN_WALL_S = 30.0
 #: second is a few ms of wall time, shorter than an ordinary scheduling hiccup, so a vehicle would flap
 #: stale / back and the timebase would re-synchronise on every stall.
 TIMEOUT_MIN_WALL_S = 0.25
-NO_FLEET_HINT_WALL_S = 10.0  # wall s without any vehicle before the service says where it listens
 REBOOT_CONFIRM_MIN_WALL_S = 0.3
-IDENTITY_EVENT_EVERY_S = 10.0  # wall seconds between announcements of conflicts for one vehicle
 
 
 class _Stop(Exception):
     """Raised by the stopper task to end the TaskGroup."""
 
 
-class Service:
+class Service(ServiceHooks, ServiceWatch):
     """``await Service(options).run()`` -> the report dict. See the module docstring."""
 
     def __init__(self, options: RunOptions) -> None:
@@ -211,37 +206,6 @@ class Service:
         assert self._tg is not None, "spawn() is only valid while the service runs"
         self._tg.create_task(coro, name=name)
 
-    def _say(self, text: str, level: str) -> None:
-        sev = mav.MAV_SEVERITY_WARNING if level == "warning" else mav.MAV_SEVERITY_NOTICE
-        self.announcer.event(text, sev)
-
-    def _shed(self, on: bool) -> None:
-        self.counts["load_shed_on" if on else "load_shed_off"] += 1
-        self.engine.shed_load(on)
-
-    def _watch_health(self, now: float) -> None:
-        """Lag, missed slots, re-inits (health.py); vehicle clock rates; a fleet that never spoke."""
-        m = self.mission.counts
-        late = self.schedule.take_late()
-        d = self.driver.stats() if self.relay_sysid is not None else None
-        rate = None  # guidance Hz over the tick, while the relay stayed engaged
-        if d is not None and d.state == "engaged" and self._guided_since is not None:
-            t0, n0 = self._guided_since
-            rate = (d.setpoints_sent - n0) / (now - t0) if now - t0 >= 1.0 else None
-        self._guided_since = (now, d.setpoints_sent) if d is not None and d.state == "engaged" else None
-        self.health.update(now, late, m["plan_slots_missed"], m["estimator_reinitialised"], rate)
-        wall = time.monotonic()
-        boots = {v.sysid: b for v in self.fleet if (b := v.timebase.last_boot_s) is not None}
-        self.health.clock_rate(wall, boots)
-        if not self._hinted_silence and len(self.fleet) == 0 and wall - self._wall0 > NO_FLEET_HINT_WALL_S:
-            self._hinted_silence = True
-            where = ", ".join(ep.spec.url for ep in self.links.of_kind("fleet")) or "no fleet endpoint"
-            self.announcer.event(
-                f"No vehicle heard after {NO_FLEET_HINT_WALL_S:g} s of wall time on {where}: is the fleet "
-                "(or `companion sim PROFILE --connect udpout:HOST:PORT`) running and sending here?",
-                mav.MAV_SEVERITY_WARNING,
-            )
-
     def _publish_event(self, text: str, severity: int) -> None:
         self.bus.publish(
             "service/event", {"t_s": self.clock.now_s(), "severity": severity_name(severity), "text": text}
@@ -271,144 +235,6 @@ class Service:
         except EndpointError:
             await self.links.close()
             raise
-
-    # --- ingest hooks -----------------------------------------------------------------------------------
-    def _on_event(self, ev: FleetEvent) -> None:
-        v = ev.vehicle
-        label = f"{v.role.capitalize()} {v.sysid}"
-        if ev.kind in ("unexpected", "conflict", "route_moved") or not v.expected:
-            self._on_identity_event(ev, label)
-        else:
-            if ev.kind == "discovered" and not self.sim_started.is_set():
-                self.first_vehicle_s = ev.t_s
-                self.sim_started.set()
-            self.host.on_fleet_event(ev)
-        self.bus.publish(f"vehicle/{v.sysid}/state", vehicle_state_payload(v), retain=True)
-
-    def _on_identity_event(self, ev: FleetEvent, label: str) -> None:
-        """Unexpected ids, conflicts, route moves (announced, rate-limited per vehicle on wall time)."""
-        v = ev.vehicle
-        self.counts[f"identity_{ev.kind}"] += 1
-        if ev.kind == "route_moved":
-            self.mission.reset_vehicle(v.sysid)  # a new source: its estimate starts afresh
-            self.announcer.event(f"{label} route moved to {ev.detail}", mav.MAV_SEVERITY_WARNING)
-        elif ev.kind in ("unexpected", "conflict"):
-            wall, key = time.monotonic(), v.sysid if ev.kind == "conflict" else -1
-            if wall - self._identity_said.get(key, -1e9) < IDENTITY_EVENT_EVERY_S:
-                return
-            self._identity_said[key] = wall
-            if ev.kind == "unexpected":
-                ids = ",".join(str(i) for i in sorted(self.fleet.unexpected_ids))
-                self.announcer.event(
-                    f"Unexpected system ids (not planned with): {ids}", mav.MAV_SEVERITY_WARNING
-                )
-            else:
-                self.announcer.event(
-                    f"{label}: identity conflict, {ev.detail} ignored", mav.MAV_SEVERITY_CRITICAL
-                )
-        else:
-            return  # stale / back / reboot of an unexpected vehicle: not the operator's concern
-        if v.expected:
-            self.bus.publish(f"vehicle/{v.sysid}/state", vehicle_state_payload(v), retain=True)
-
-    def _on_fix(self, v: FleetVehicle, fix: Fix, t_in: float) -> None:
-        self.host.on_fix(v, fix, self.clock.now_s(), t_in)
-
-    def _on_operator(self, target: int, msg: MAVLinkMessage) -> None:
-        self.counts["operator_commands"] += 1
-        if self.relay_sysid is not None and target in (0, self.relay_sysid):
-            self.driver.operator_command(msg)
-
-    def operator_request(self, action: str, source: str) -> tuple[bool, str]:
-        """The operator hook: ``pause`` or ``resume`` the companion's guidance of the relay (from a MAVLink
-        command, the web page or an API); (accepted, what happened). See companion.core.engagement."""
-        self.counts[f"operator_{action}"] += 1
-        if self.relay_sysid is None:
-            return False, "no relay in this profile"
-        return self.driver.operator_request(action, source)
-
-    def _on_statustext(self, sysid: int, text: str, severity: int) -> None:
-        log.info("system %d says [%s] %s", sysid, severity_name(severity), text)
-        self.bus.publish(
-            "service/event",
-            {"t_s": self.clock.now_s(), "sysid": sysid, "severity": severity_name(severity), "text": text},
-        )
-
-    # --- planning ---------------------------------------------------------------------------------------
-    def _publish_plan(self) -> None:
-        if self.bus.wants("relay/plan"):
-            payload = self.mission.plan_payload()
-            if payload is not None:
-                self.bus.publish("relay/plan", payload)
-
-    # --- periodic tasks (one Schedule, companion.service.host) ------------------------------------------
-    def _schedule(self) -> Schedule:
-        s = self.profile.service
-        sched = Schedule()
-        sched.every(s.heartbeat_period_s, lambda _t: self.announcer.heartbeat(), "heartbeat")
-        sched.every(s.status_period_s, self._status, "status")
-        sched.every(s.status_period_s, self._watch_health, "health")
-        sched.every(s.stale_check_period_s, self._supervise, "supervisor")
-        sched.every(self.mission.step_s, self.host.plan, "planning")
-        sched.every(s.record_period_s, self.host.record, "recorder")
-        return sched
-
-    def _status(self, now: float) -> None:
-        net = self.mission.network(now)
-        plan = self.mission.last_plan
-        values = {"trackers": float(sum(1 for v in self.fleet.with_role("tracker") if not v.stale))}
-        if plan is not None:
-            values["conn_prob"] = plan.probability
-            values["plan_ms"] = plan.latency_s * 1e3
-        if net.connected is not None:
-            values["connected"] = 1.0 if net.connected else 0.0
-        self.announcer.values(values)
-        self._net = net
-        if self.bus.wants("network"):
-            self.bus.publish("network", network_payload(net, self.mission))
-        if self.bus.wants("vehicle/0/estimate"):
-            for topic, payload in estimate_payloads(self.mission, self.fleet, self.frame, now):
-                self.bus.publish(topic, payload)
-        self.bus.publish("service/status", self.status_payload("online"), retain=True)
-        for topic, payload in self.vehicle_states.changed(self.fleet):
-            self.bus.publish(topic, payload, retain=True)
-
-    def _supervise(self, now: float) -> None:
-        self.component.tick()
-        for ev in self.fleet.check_stale(now):
-            self._on_event(ev)
-        tot = self.ingest.codec_totals()
-        seen = (tot.bad_data, tot.unknown_id, tot.bad_signature)
-        if seen != self._codec_seen:
-            d = [a - b for a, b in zip(seen, self._codec_seen, strict=True)]
-            log.warning(
-                "MAVLink input: %d bad frames, %d unknown message ids, %d bad signatures dropped (last: %s)",
-                d[0],
-                d[1],
-                d[2],
-                tot.last_error,
-            )
-            self._codec_seen = seen
-
-    def status_payload(self, state: str) -> dict[str, Any]:
-        d = self.driver.stats()
-        tot = self.ingest.codec_totals()
-        net_plan = self.mission.last_plan
-        return {
-            "state": state,
-            "profile": self.profile.name,
-            "t_s": self.clock.now_s(),
-            "speedup": self.clock.speedup,
-            "plans": self.mission.counts["plans"],
-            "driver_state": d.state,
-            "setpoints_sent": d.setpoints_sent,
-            "messages_in": self.ingest.counts["messages_in"],
-            "messages_out": self.links.counts["messages_out"],
-            "bad_data": tot.bad_data + tot.unknown_id + tot.bad_signature,
-            "probability": net_plan.probability if net_plan is not None else None,
-            "connected": self._net.connected if self._net is not None else None,
-            "vehicles": len(self.fleet),
-        }
 
     # --- run --------------------------------------------------------------------------------------------
     def _driver_context(self) -> DriverContext:
