@@ -278,6 +278,19 @@ def burst_attack(mb: float, at_wall_s: float, datagram_bytes: int = 1400) -> Att
         burst_at = t0 + at_wall_s
         lags: list[tuple[float, float]] = []
         proc = None
+        # CPU time of the receive path per 50 ms of wall time: what the service itself spends (a stall
+        # the OS scheduler adds on a busy machine does not count)
+        ing = svc.ingest
+        buckets: dict[int, float] = {}
+        receive = ing.receive
+
+        def timed(endpoint: Any, data: bytes, peer: Any) -> None:
+            c = time.thread_time()
+            receive(endpoint, data, peer)
+            b = int((time.perf_counter() - t0) / 0.05)
+            buckets[b] = buckets.get(b, 0.0) + time.thread_time() - c
+
+        ing.receive = timed
         try:
             while True:
                 t = time.perf_counter()
@@ -295,6 +308,14 @@ def burst_attack(mb: float, at_wall_s: float, datagram_bytes: int = 1400) -> Att
                     before = [lag for tt, lag in lags if tt < at_wall_s]
                     stats["loop_max_lag_before_s"] = max(before, default=0.0)
         finally:
+            ing.receive = receive
+            first = int(at_wall_s / 0.05)
+            stats["receive_cpu_max_per_50ms_burst_s"] = max(
+                (v for b, v in buckets.items() if b >= first), default=0.0
+            )
+            stats["receive_cpu_max_per_50ms_before_s"] = max(
+                (v for b, v in buckets.items() if b < first), default=0.0
+            )
             if proc is not None and proc.returncode is None:
                 await asyncio.wait_for(proc.wait(), 30)
 
