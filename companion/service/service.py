@@ -181,6 +181,7 @@ class Service(ServiceHooks, ServiceWatch):
         self.wall_s = 0.0
         self._net: NetworkState | None = None  # the network as of the last status tick
         self.t_end_s = 0.0
+        self.stopping = False
         self.t0_s = 0.0  # service time when the run (and the sim) started; --duration counts from here
         self.started = False
         self.stopped_by_signal = False  # SIGINT/SIGTERM: the report is written without its plots
@@ -266,6 +267,8 @@ class Service(ServiceHooks, ServiceWatch):
         finally:
             for w in waits:
                 w.cancel()
+        self.stopping = True  # the flight is over: what the shutdown takes is neither flown nor "late"
+        self.t_end_s = self.clock.now_s()
         await runtime.before_stop(self)
         raise _Stop
 
@@ -313,7 +316,8 @@ class Service(ServiceHooks, ServiceWatch):
                 pass
         finally:
             self._tg = None
-            self.t_end_s = self.clock.now_s()
+            if not self.stopping:
+                self.t_end_s = self.clock.now_s()
             self.wall_s = time.monotonic() - wall0
             loop = asyncio.get_running_loop()
             for sig in sigs:

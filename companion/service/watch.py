@@ -56,6 +56,7 @@ class ServiceWatch:
     _hinted_silence: bool
     _wall0: float
     _net: NetworkState | None
+    stopping: bool
 
     def _on_event(self, ev: FleetEvent) -> None:
         raise NotImplementedError  # ServiceHooks
@@ -70,6 +71,8 @@ class ServiceWatch:
 
     def _watch_health(self, now: float) -> None:
         """Lag, missed slots, re-inits (health.py); vehicle clock rates; a fleet that never spoke."""
+        if self.stopping:
+            return
         m = self.mission.counts
         late = self.schedule.take_late()
         d = self.driver.stats() if self.relay_sysid is not None else None
