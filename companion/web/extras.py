@@ -288,8 +288,10 @@ class ExtrasPublisher:
         period_wall_s: float = 0.5,
         truth: Callable[[], tuple[str, float] | None] | None = None,
         scorer: TruthScorer | None = None,
+        watched: Callable[[], bool] | None = None,
     ) -> None:
         self.src, self.bus, self.now_s = src, bus, now_s
+        self.watched = watched or (lambda: True)  # False: nobody looks, skip the page's topics
         self.period_wall_s = period_wall_s
         self.health = HealthTracker()
         self._truth_source, self.scorer = truth, scorer
@@ -311,6 +313,10 @@ class ExtrasPublisher:
     def tick(self, loop_lag_ms: float | None) -> None:
         now = self.now_s()
         bus = self.bus
+        if not self.watched():  # only the running truth score, which must see every step
+            self._score(bus)
+            self.ticks += 1
+            return
         if bus.wants("network/links"):
             links = links_payload(self.src.mission, now)
             target = getattr(getattr(self.src, "driver", None), "last_target", None)
@@ -322,12 +328,15 @@ class ExtrasPublisher:
             bus.publish("web/estimates", {"t_s": now, "estimates": [p for _, p in rows]})
         if bus.wants("service/health"):
             bus.publish("service/health", self.health.payload(self.src, now, loop_lag_ms))
+        self._score(bus)
+        self.ticks += 1
+
+    def _score(self, bus: Any) -> None:
         batch = self._truth_steps()
         if batch and self.scorer is not None:
             for score in self.scorer.steps(batch):
                 score["t_s"] -= self._offset_s  # truth clock -> service clock
                 bus.publish("truth/score", score)
-        self.ticks += 1
 
     async def run(self) -> None:
         loop = asyncio.get_running_loop()

@@ -90,5 +90,6 @@ def make_web(svc: Any, address: str, *, fallback_port: bool = False) -> LiveWeb:
     extras = ExtrasPublisher(
         svc, svc.bus, svc.clock.now_s, truth=truth,
         scorer=TruthScorer(p.radio.range_km * 1000.0, p.radio.mode, trackers, svc.relay_sysid),
+        watched=lambda: web.page.clients > 0,  # the demo serves the page by default: free when unwatched
     )  # fmt: skip
     return LiveWeb(web, extras)
