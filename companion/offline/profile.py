@@ -269,7 +269,7 @@ class ProfileReplay:
         p = self.profile
         truth = self.truth()
         trackers = [v.sysid for v in p.by_role("tracker")]
-        score = score_truth(truth, p.radio.range_km * 1000.0, p.radio.mode, trackers=trackers,
+        score = score_truth(truth, radio_range_m(p), p.radio.mode, trackers=trackers,
                             relay=self.relay_sysid)  # fmt: skip
         d = self.driver.stats() if self.driver is not None else None
         counters = {
@@ -307,7 +307,7 @@ def finish(report: dict[str, Any], report_path: str | None, recorder: Recorder, 
                 title = f"{profile.name}: {profile.planner.algorithm}, {profile.radio.mode}-hop, " \
                         f"{profile.radio.range_km:g} km (replay)"  # fmt: skip
                 report["files"]["plots"] = save_plots(recorder, truth, out.with_suffix(""), title=title,
-                                                      range_m=profile.radio.range_km * 1000.0,
+                                                      range_m=radio_range_m(profile),
                                                       mode=profile.radio.mode)  # fmt: skip
             except (OSError, ValueError) as exc:  # a plot must never lose the report
                 report["files"]["plots_error"] = str(exc)

@@ -55,7 +55,7 @@ from companion.service.host import FlightHost, Schedule
 from companion.service.ingest import Ingest, IngestHooks
 from companion.service.links import Links
 from companion.service.report import Recorder, Truth, build_report, score_truth
-from companion.settings import driver_settings
+from companion.settings import driver_settings, radio_range_m
 
 _GPI = mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 _SYSTIME = mav.MAVLINK_MSG_ID_SYSTEM_TIME
@@ -282,7 +282,7 @@ class TlogReplay:
         p = self.profile
         truth = self.reported_positions()
         trackers = [v.sysid for v in p.by_role("tracker")]
-        score = score_truth(truth, p.radio.range_km * 1000.0, p.radio.mode, trackers=trackers,
+        score = score_truth(truth, radio_range_m(p), p.radio.mode, trackers=trackers,
                             relay=self.relay_sysid)  # fmt: skip
         d = self.driver.stats() if self.driver is not None else None
         rs = self.read_stats
