@@ -7,6 +7,7 @@ import asyncio
 import logging
 import time
 from collections import Counter
+from typing import Any
 
 from companion.clock import ScaledClock
 from companion.mavlink.dialect import MAVLinkMessage
@@ -38,6 +39,7 @@ class ServiceHooks:
     sim_started: asyncio.Event
     first_vehicle_s: float
     _identity_said: dict[int, float]
+    tasking: Any  # companion.service.tasking.TrackerTasking with ilp.enabled
 
     # --- ingest hooks -----------------------------------------------------------------------------------
     def _on_event(self, ev: FleetEvent) -> None:
@@ -85,11 +87,17 @@ class ServiceHooks:
         self.counts["operator_commands"] += 1
         if self.relay_sysid is not None and target in (0, self.relay_sysid):
             self.driver.operator_command(msg)
+        v = self.fleet.get(target)
+        if self.tasking is not None and v is not None and v.role == "tracker":
+            self.tasking.operator_command(target, msg)
 
     def operator_request(self, action: str, source: str) -> tuple[bool, str]:
-        """The operator hook: ``pause`` or ``resume`` the companion's guidance of the relay (from a MAVLink
-        command, the web page or an API); (accepted, what happened). See companion.core.engagement."""
+        """The operator hook: ``pause`` or ``resume`` the companion's guidance of the relay and its tasking
+        of the trackers (from a MAVLink command, the web page or an API); (accepted, what happened). See
+        companion.core.engagement."""
         self.counts[f"operator_{action}"] += 1
+        if self.tasking is not None and action in ("pause", "resume"):
+            self.tasking.operator_request(action, source)
         if self.relay_sysid is None:
             return False, "no relay in this profile"
         return self.driver.operator_request(action, source)

@@ -10,6 +10,10 @@ then each tracker is sent its waypoint:
 * ``DO_REPOSITION`` (COMMAND_INT, ``MAV_DO_REPOSITION_FLAGS_CHANGE_MODE``): ArduPilot switches to GUIDED,
   PX4 to HOLD at the point; or ``MISSION_ITEM_INT`` current = 2 (ArduPilot guided "goto") when the
   vehicle's ``guidance`` is ``mission_item``.
+* The operator always wins, trackers too: a tracker a ground station commands (a mode change, RTL, its own
+  reposition...; :func:`~companion.service.drivers.operator.operator_intent`), or one that leaves GUIDED
+  after the companion put it there, is *taken*: no waypoint goes to it (``waypoint_withheld``) until the
+  operator sets GUIDED again or resumes the companion. One notice when taken, one when handed back.
 * The ACK is checked; silence is retried ``tasking_retries`` times. A tracker that *denies* its waypoint
   (or never answers) gets a STATUSTEXT, a counter (``waypoint_denied`` / ``waypoint_no_ack``), and is sent
   its next waypoint at the next period; meanwhile the relay planner keeps whatever it does connected.
@@ -37,7 +41,9 @@ from companion.errors import CompanionError, ParameterError
 from companion.mavlink.dialect import mavlink as mav
 from companion.service.acks import CommandTracker, mission_result_name, result_name
 from companion.service.bus import Bus
+from companion.service.drivers.autopilots import guided_mode, mode_name
 from companion.service.drivers.guidance import GuidanceEncoder, Target
+from companion.service.drivers.operator import operator_intent
 from companion.service.fleet import Fleet
 
 log = logging.getLogger("companion.service")
@@ -122,6 +128,18 @@ def record_delivery(
     return False
 
 
+def _ardupilot_guided(cls: str) -> int:
+    req = guided_mode("ardupilot", cls)  # type: ignore[arg-type]
+    return req.custom_mode if req is not None else -1
+
+
+#: the HEARTBEAT custom_mode a tracker shows after a waypoint (DO_REPOSITION with CHANGE_MODE), by family
+TASKING_MODES: dict[str, Callable[[str], int]] = {
+    "ardupilot": _ardupilot_guided,  # GUIDED
+    "px4": lambda _cls: 4 << 16 | 3 << 24,  # AUTO.LOITER (HOLD)
+}
+
+
 @dataclass
 class TaskingSettings:
     period_s: float
@@ -161,6 +179,58 @@ class TrackerTasking:
         self.executor = executor
         self.counts: Counter[str] = Counter()
         self.last_waypoints: dict[int, tuple[float, float]] = {}
+        self.taken: dict[int, str] = {}  # sysid -> why the operator has it
+
+    # --- the operator's trackers -------------------------------------------------------------------------
+    def _take(self, sysid: int, why: str) -> None:
+        if sysid not in self.taken:
+            self.taken[sysid] = why
+            self.counts["trackers_taken"] += 1
+            self.event(f"Tracker {sysid} taken by the operator ({why}): no waypoints to it until GUIDED "
+                       "is set again or resume", mav.MAV_SEVERITY_WARNING)  # fmt: skip
+
+    def _hand_back(self, sysid: int, why: str) -> None:
+        if self.taken.pop(sysid, None) is not None:
+            self.counts["trackers_handed_back"] += 1
+            self.event(f"Tracker {sysid} handed back ({why}): tasking resumes", mav.MAV_SEVERITY_NOTICE)
+
+    def operator_command(self, sysid: int, msg: Any) -> None:
+        """A ground station's message to tracker ``sysid`` (seen on a GCS link)."""
+        v = self.fleet.get(sysid)
+        if v is None or not v.discovered:
+            return
+        intent = operator_intent(msg, v.family, v.vehicle_class)
+        if intent is None:
+            return
+        to_guided, what = intent
+        if to_guided:
+            self._hand_back(sysid, f"operator {what}")
+        else:
+            self._take(sysid, f"operator {what}")
+
+    def operator_request(self, action: str, source: str) -> None:
+        """The companion's pause / resume covers the trackers it tasks."""
+        for v in self.fleet.with_role("tracker"):
+            if action == "pause":
+                self._take(v.sysid, f"pause from {source}")
+            else:
+                self._hand_back(v.sysid, f"resume from {source}")
+
+    def _check_modes(self) -> None:
+        """A tasked tracker whose HEARTBEAT shows another mode than the one its waypoints put it in (GUIDED;
+        PX4: HOLD) left it by someone else's hand; a taken one shown back in it (only the operator puts it
+        there now) is handed back."""
+        for v in self.fleet.with_role("tracker"):
+            if not v.discovered or (mode := TASKING_MODES.get(v.family)) is None:
+                continue
+            want = mode(v.vehicle_class)
+            in_mode = v.custom_mode == want
+            name = mode_name(v.family, v.vehicle_class, want)
+            if v.sysid in self.taken:
+                if in_mode and self.taken[v.sysid].startswith("left"):
+                    self._hand_back(v.sysid, f"{name} set again")
+            elif v.sysid in self.last_waypoints and not in_mode:
+                self._take(v.sysid, f"left {name} for {v.mode_name()}")
 
     async def run(self) -> None:
         while True:
@@ -202,7 +272,10 @@ class TrackerTasking:
                 "waypoints_m": {str(s): [x, y] for s, (x, y) in zip(ids, wps.tolist(), strict=True)},
             },
         )
-        await asyncio.gather(*(self._send(s, float(x), float(y)) for s, (x, y) in zip(ids, wps, strict=True)))
+        self._check_modes()
+        free = [(s, float(x), float(y)) for s, (x, y) in zip(ids, wps, strict=True) if s not in self.taken]
+        self.counts["waypoint_withheld"] += len(ids) - len(free)
+        await asyncio.gather(*(self._send(s, x, y) for s, x, y in free))
 
     def _geo(self, x: float, y: float) -> list[float]:
         lat, lon, _ = self.frame.to_geodetic(x, y, 0.0)
