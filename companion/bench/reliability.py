@@ -257,8 +257,9 @@ def guidance_north(tlog: str, lat0_deg: float, own: tuple[int, int]) -> dict[str
 
 # --- a garbage burst and the guidance stream ---------------------------------------------------------------
 _BURST = """
-import os, socket, sys
+import os, socket, sys, time
 host, port, total, size = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+time.sleep(max(0.0, float(sys.argv[5]) - time.time()))
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 sent = 0
 while sent < total:
@@ -268,8 +269,9 @@ while sent < total:
 
 
 def burst_attack(mb: float, at_wall_s: float, datagram_bytes: int = 1400) -> Attack:
-    """At ``at_wall_s`` wall seconds, another process sends ``mb`` MB of random datagrams as fast as it can;
-    meanwhile a 5 ms ticker measures how late the event loop runs (its longest stall)."""
+    """At ``at_wall_s`` wall seconds, another process (started at once, so that no fork happens in the
+    measured window) sends ``mb`` MB of random datagrams as fast as it can; meanwhile a 5 ms ticker
+    measures how late the event loop runs (its longest stall)."""
 
     async def attack(svc: Any, addr: tuple[str, int], stats: dict[str, Any]) -> None:
         import sys
@@ -291,19 +293,19 @@ def burst_attack(mb: float, at_wall_s: float, datagram_bytes: int = 1400) -> Att
             buckets[b] = buckets.get(b, 0.0) + time.thread_time() - c
 
         ing.receive = timed
+        start_unix = time.time() + at_wall_s
+        stats["burst_wall_unix_s"] = start_unix
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-c", _BURST, addr[0], str(addr[1]), str(int(mb * 1e6)), str(datagram_bytes),
+            repr(start_unix),
+        )  # fmt: skip
         try:
             while True:
                 t = time.perf_counter()
-                if proc is None and t >= burst_at:
-                    stats["burst_wall_unix_s"] = time.time()
-                    proc = await asyncio.create_subprocess_exec(
-                        sys.executable, "-c", _BURST, addr[0], str(addr[1]), str(int(mb * 1e6)),
-                        str(datagram_bytes),
-                    )  # fmt: skip
                 await asyncio.sleep(0.005)
                 lags.append((t - t0, time.perf_counter() - t - 0.005))
                 stats["loop_max_lag_s"] = max(lag for _, lag in lags)
-                if proc is not None:
+                if t >= burst_at:
                     stats["loop_max_lag_burst_s"] = max(lag for tt, lag in lags if tt >= at_wall_s - 0.1)
                     before = [lag for tt, lag in lags if tt < at_wall_s]
                     stats["loop_max_lag_before_s"] = max(before, default=0.0)
