@@ -40,6 +40,7 @@ MODES = {
 }
 TAKEOVERS = {"ardupilot": ("LOITER", "RTL"), "px4": ("HOLD", "RTL")}
 HANDBACK = {"ardupilot": "GUIDED", "px4": "OFFBOARD"}
+MAVPROXY_NAMES = {"HOLD": "LOITER"}  # pymavlink's PX4 mode table calls AUTO.LOITER (HOLD) LOITER
 
 
 @dataclass
@@ -197,33 +198,36 @@ def test_operator_takes_the_relay_from_a_pymavlink_script(
     assert err.count("resumed:") == watch_count(watch, "resumed:"), err[-3000:]
 
 
-def test_operator_takes_the_relay_with_mavproxy(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("autopilot", "driver"), [("ardupilot", "pymavlink")])
+def test_operator_takes_the_relay_with_mavproxy(tmp_path: Path, autopilot: str, driver: str) -> None:
     from test_sim_mavproxy import MAVPROXY, MODULES
 
     mp_port, watch_port = free_udp_port(), free_udp_port()
-    proc, tlog = start_service(tmp_path, "ardupilot", "pymavlink", mp_port, watch_port)
+    proc, tlog = start_service(tmp_path, autopilot, driver, mp_port, watch_port)
+    mp_log = (tmp_path / "mavproxy.out").open("w")  # read after: an unread pipe would stall MAVProxy
     conn = mavutil.mavlink_connection(
         f"udpin:127.0.0.1:{watch_port}", source_system=254, source_component=190
     )
     mp = subprocess.Popen(
         [sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{mp_port}",  # interactive: stdin
          f"--default-modules={MODULES}", "--target-system=1", "--state-basedir", str(tmp_path)],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
+        stdin=subprocess.PIPE, stdout=mp_log, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
     )  # fmt: skip
     try:
         watch = Watch()
 
         def send_mode(name: str) -> None:
             assert mp.stdin is not None
-            mp.stdin.write(f"mode {name}\n")
+            mp.stdin.write(f"mode {MAVPROXY_NAMES.get(name, name)}\n")
             mp.stdin.flush()
 
-        times = operate(conn, watch, "ardupilot", send_mode)
+        times = operate(conn, watch, autopilot, send_mode)
     finally:
         mp.terminate()
         mp.communicate(timeout=30)
+        mp_log.close()
         err = stop_service(proc)
         conn.close()
-    check_tlog(tlog, "ardupilot", times, watch.texts)
+    check_tlog(tlog, autopilot, times, watch.texts)
     one_notice_each(watch, tmp_path / "report.json")
     assert err.count("paused:") == watch_count(watch, "paused:"), err[-3000:]

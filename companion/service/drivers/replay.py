@@ -14,6 +14,7 @@ accepted (the report says what guidance *would* have been sent).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import Counter
 from collections.abc import Callable
@@ -48,6 +49,11 @@ class ReplayRelayDriver(MachineDriver):
         self.targets: list[tuple[float, float, float]] = []
         self.next_tick_s = -math.inf
         self._setup(settings, frame, fleet, relay_sysid, event, self._deliver_ok, self._fire)
+        if send is None:
+            # dry: the request is "accepted" at once, the recorded relay shows GUIDED when the live request
+            # took effect; until a HEARTBEAT first confirms it, the old mode is the live run's wait, not a
+            # takeover (after that, a recorded mode change pauses the replay as it paused the live run)
+            self.machine.config = dataclasses.replace(self.machine.config, confirm_s=math.inf)
 
     # --- messages ---------------------------------------------------------------------------------------
     def _deliver(self, msg: MAVLinkMessage) -> list[MAVLinkMessage]:
