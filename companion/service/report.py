@@ -121,15 +121,24 @@ def load_truth(path: str | Path) -> Truth:
     roles: dict[int, str] = {}
     try:
         with p.open(newline="", encoding="utf-8") as fh:
-            for line, rec in enumerate(csv.DictReader(fh), start=2):
+            reader = csv.reader(fh)  # by column index: DictReader costs seconds on a long run's truth
+            header = next(reader, [])
+            col = {name: i for i, name in enumerate(header)}
+            try:
+                i_s, i_t, i_x, i_y = col["sysid"], col["t_s"], col["x_m"], col["y_m"]
+            except KeyError as exc:
+                raise InputError(f"{p}:1: not a truth header (no {exc})") from None
+            i_role = col.get("role")
+            for line, rec in enumerate(reader, start=2):
                 try:
-                    sysid = int(rec["sysid"])
-                    rows.setdefault(sysid, []).append(
-                        (float(rec["t_s"]), float(rec["x_m"]), float(rec["y_m"]))
-                    )
-                except (KeyError, TypeError, ValueError) as exc:
+                    sysid = int(rec[i_s])
+                    rows.setdefault(sysid, []).append((float(rec[i_t]), float(rec[i_x]), float(rec[i_y])))
+                except (IndexError, TypeError, ValueError) as exc:
                     raise InputError(f"{p}:{line}: not a truth row ({exc})") from exc
-                roles[sysid] = rec.get("role") or "unknown"
+                if sysid not in roles:
+                    roles[sysid] = (
+                        rec[i_role] if i_role is not None and i_role < len(rec) else ""
+                    ) or "unknown"
     except OSError as exc:
         raise InputError(f"{p}: cannot read truth CSV: {exc.strerror or exc}") from exc
     if not rows:
@@ -175,17 +184,26 @@ def score_truth(
 
 def estimator_error(recorder: Recorder, truth: Truth) -> dict[str, Any]:
     """Position RMSE (m) of the recorded estimates against the interpolated truth, per vehicle and overall."""
-    per: dict[str, list[float]] = {}
-    for t, vid, x, y in recorder.estimates.rows:
-        tr = truth.pos_m.get(int(vid)) if isinstance(vid, int | str) and str(vid).isdigit() else None
-        if tr is None or truth.t_s.size < 2 or not truth.t_s[0] <= t <= truth.t_s[-1]:
-            continue
-        tx = float(np.interp(t, truth.t_s, tr[:, 0]))
-        ty = float(np.interp(t, truth.t_s, tr[:, 1]))
-        per.setdefault(str(vid), []).append((x - tx) ** 2 + (y - ty) ** 2)
-    rmse = {k: math.sqrt(sum(v) / len(v)) for k, v in per.items() if v}
-    every = [e for v in per.values() for e in v]
-    return {"rmse_m": math.sqrt(sum(every) / len(every)) if every else None, "per_vehicle_rmse_m": rmse}
+    by_vid: dict[str, list[tuple[float, float, float]]] = {}
+    if truth.t_s.size >= 2:
+        t0, t1 = truth.t_s[0], truth.t_s[-1]
+        for t, vid, x, y in recorder.estimates.rows:
+            if (
+                isinstance(vid, int | str)
+                and str(vid).isdigit()
+                and int(vid) in truth.pos_m
+                and t0 <= t <= t1
+            ):
+                by_vid.setdefault(str(vid), []).append((t, x, y))
+    per: dict[str, np.ndarray] = {}
+    for vid, rows in by_vid.items():  # one vectorised interpolation per vehicle
+        a = np.array(rows)
+        tr = truth.pos_m[int(vid)]
+        tx, ty = np.interp(a[:, 0], truth.t_s, tr[:, 0]), np.interp(a[:, 0], truth.t_s, tr[:, 1])
+        per[vid] = (a[:, 1] - tx) ** 2 + (a[:, 2] - ty) ** 2
+    rmse = {k: math.sqrt(float(v.mean())) for k, v in per.items() if v.size}
+    every = np.concatenate(list(per.values())) if per else np.zeros(0)
+    return {"rmse_m": math.sqrt(float(every.mean())) if every.size else None, "per_vehicle_rmse_m": rmse}
 
 
 def build_report(
@@ -389,8 +407,13 @@ def report_table(report: Mapping[str, Any]) -> Any:
         n, lag = health["episode_count"], health["max_lag_s"]
         rows.append(("FELL BEHIND", f"{n} time(s), up to {lag:.1f} s late (vehicle time); see report health"))
     if health.get("clock_rate_mismatch"):
-        rows.append(("VEHICLE CLOCK", f"x{health['clock_rate_mismatch']:.3g} of wall time, "
-                     f"the service ran at x{report.get('speedup')}"))
+        rows.append(
+            (
+                "VEHICLE CLOCK",
+                f"x{health['clock_rate_mismatch']:.3g} of wall time, "
+                f"the service ran at x{report.get('speedup')}",
+            )
+        )
     if not report.get("messages_in"):
         rows.append(("NO INPUT", "no MAVLink message arrived: is the fleet sending to this endpoint?"))
     for k, v in rows:
