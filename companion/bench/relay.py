@@ -259,20 +259,33 @@ def tracker_trajectories(scenario: int, settings: BenchSettings) -> dict[str, li
             for i, name in enumerate(tracks.names)}
 
 
+def run_group(tasks: Sequence[Task]) -> list[list[dict[str, Any]]]:
+    """:func:`run_task` of each task of one scenario, in one process (its estimator views made once)."""
+    return [run_task(t) for t in tasks]
+
+
 def run_tasks(tasks: Sequence[Task], execution: Execution,
               on_done: Callable[[Task, list[dict[str, Any]]], None] | None = None,
               ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """Every run of every task on the cluster ``execution`` describes (:mod:`companion.bench.executor`),
-    in task order whatever the cluster; and the execution record. A chunk holds at most one scenario's
-    tasks, so a worker makes a scenario's estimator views once for it (tasks are scenario-major)."""
-    per_scenario = max(1, sum(1 for t in tasks if t.scenario == tasks[0].scenario)) if tasks else 1
+    in task order whatever the cluster; and the execution record. The unit of work is one scenario's
+    tasks (consecutive tasks of the same scenario), so its estimator views are made once, on one worker."""
+    groups: list[list[Task]] = []
+    for t in tasks:
+        if groups and groups[-1][0].scenario == t.scenario:
+            groups[-1].append(t)
+        else:
+            groups.append([t])
 
-    def done(i: int, runs: list[dict[str, Any]]) -> None:
+    def done(i: int, results: list[list[dict[str, Any]]]) -> None:
         if on_done is not None:
-            on_done(tasks[i], runs)
+            for task, runs in zip(groups[i], results, strict=True):
+                on_done(task, runs)
 
-    results, record = map_chunks(run_task, tasks, execution, done, max_chunk=per_scenario)
-    return [run for res in results for run in res], record
+    results, record = map_chunks(run_group, groups, execution, done, max_chunk=1)
+    record["tasks"] = len(tasks)
+    record["scenario_groups"] = len(groups)
+    return [run for group in results for res in group for run in res], record
 
 
 def aggregate(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:

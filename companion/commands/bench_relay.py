@@ -344,6 +344,6 @@ def _print_timing(console: Any, timing: dict[str, Any], record: dict[str, Any]) 
     console.print(f"wall {timing['run_wall_s']:.1f} s (cluster ready in {record['startup_s']:.1f} s) on "
                   f"{record['n_workers']} worker(s) of {record['scheduler']} ({used} ran chunks; "
                   f"{record['chunks']} chunks of <= "
-                  f"{record['chunk_size']} tasks); runs' wall sum {timing['run_s_sum']:.1f} s, CPU sum "
+                  f"{record['chunk_size']} scenario(s)); runs' wall sum {timing['run_s_sum']:.1f} s, CPU sum "
                   f"{timing['cpu_s_sum']:.1f} s (planning loops; estimator views once per scenario); "
                   f"CPU s/run: {per_run}")
