@@ -80,6 +80,7 @@ def test_parameters_persist_in_the_profiles_param_file(tmp_path: Path) -> None:
     path = tmp_path / "params.json"
     svc = Service(options("ci", f"--set=service.param_file={path}"))
     ep = _Endpoint()
+    svc.links.kind_of = lambda _ep: "gcs"  # type: ignore[method-assign,assignment]  # as if a --gcs link
     pset = mav.MAVLink_param_set_message(1, 191, b"RLY_RANGE_M", 42_000.0, mav.MAV_PARAM_TYPE_REAL32)
     assert svc.component.receive(_msg(pset), ep, ("127.0.0.1", 1))  # type: ignore[arg-type]
     assert ep.sent  # the PARAM_VALUE echo

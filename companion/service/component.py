@@ -1,9 +1,10 @@
 """The companion's MAVLink component inside the live service: the handler's replies sent, parameters
 applied, the parameter file, signing on every link and the GCS-link admission rules.
 
-* Requests from GCS links that :class:`~companion.component.handler.Component` wants are answered on the
-  link and peer they came from (packed, signed and logged like everything the companion sends); its
-  STATUSTEXTs go to the GCS links through the announcer.
+* Requests from GCS links (not from an attach link: the MAVSDK bridge is the companion's own) that
+  :class:`~companion.component.handler.Component` wants are answered on the link and peer they came
+  from (packed, signed and logged like everything the companion sends); its STATUSTEXTs go to the GCS
+  links through the announcer.
 * Parameters: ``RLY_RANGE_M`` / ``RLY_MODE`` / ``RLY_ALGO`` / ``RLY_HORIZON`` -> ``Mission.reconfigure``
   (next plan); ``RLY_GUIDE_EN`` -> the operator hook (pause / resume); ``RLY_TASK_EN`` -> the tasker;
   ``RLY_SP_RATE_HZ`` -> the relay driver's stream rate. With ``service.param_file`` every accepted set is
@@ -84,8 +85,8 @@ class ServiceComponent:
 
     def receive(self, msg: MAVLinkMessage, endpoint: Endpoint, peer: Address) -> bool:
         """Answer ``msg`` if it is a request for the companion; True when answered."""
-        if not self.handler.wants(msg):
-            return False
+        if self.svc.links.kind_of(endpoint) != "gcs" or not self.handler.wants(msg):
+            return False  # an attach link (the MAVSDK bridge) is the companion's own: not answered
         self._sync_guidance()
         reply = self.handler.handle(msg)
         links = self.svc.links
