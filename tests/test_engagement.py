@@ -272,3 +272,29 @@ def test_frame_gate_drops_only_steering_frames_while_closed() -> None:
     allowed[0] = True
     assert gate.filter(hb + sp + cmd) == hb + sp + cmd
     assert split_frames(sp[:7]) == [(-1, sp[:7])]  # a truncated frame passes as one (counted downstream)
+
+
+def test_a_relay_whose_source_changes_engages_again_unless_the_operator_has_it() -> None:
+    from companion.service.drivers.engage import MachineDriver
+    from companion.service.fleet import Fleet
+
+    class _Driver(MachineDriver):
+        def __init__(self) -> None:
+            super().__init__()
+            self.requests = 0
+            self.stream = object()  # type: ignore[assignment]  # "started"
+            self.relay_sysid, self._event = 1, lambda _t, _s: None
+            self.fleet = Fleet({1: "relay"})  # no HEARTBEAT: guidance has nothing to go on
+        def _request_mode(self, now_s: float) -> None:
+            self.requests += 1
+
+    d = _Driver()
+    d.apply(Discovered(0.0, needs_mode=True, needs_priming=False))
+    d.apply(ModeAnswer(0.1, accepted=True))  # "engaged" on what a spoofer showed
+    d.identity_changed()
+    assert d.machine.state == "waiting" and d.machine.counts["engagements"] == 1  # counts kept
+    d.apply(Discovered(1.0, needs_mode=True, needs_priming=False))
+    assert d.requests == 2  # the real relay is asked for the mode
+    d.apply(OperatorRequest(2.0, "pause", "gcs"))
+    d.identity_changed()
+    assert d.machine.paused  # a pause the operator holds survives a source change

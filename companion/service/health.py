@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 Say = Callable[[str, str], None]  # (text, "warning" | "notice")
+MAX_EPISODES = 100
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,7 @@ class Health:
     _clocks: dict[int, tuple[float, float]] = field(default_factory=dict)  # sysid -> (wall, boot) first seen
     clock_mismatch: float | None = None  # the vehicles' median clock rate, when it did not match
     min_guidance_hz: float = math.inf  # the lowest guidance rate over a tick while the relay was engaged
+    dropped_episodes: int = 0
 
     @property
     def behind(self) -> bool:
@@ -87,6 +89,9 @@ class Health:
         if not self.behind:
             if lagging or missed >= c.missed_warn:
                 ep = Episode(t_s, max_lag_s=late_s, missed=missed, reinits=reinits)
+                if len(self.episodes) >= MAX_EPISODES:  # bounded: the first ones and the latest
+                    del self.episodes[MAX_EPISODES // 2]
+                    self.dropped_episodes += 1
                 self.episodes.append(ep)
                 self._calm = 0
                 self.shed(True)
@@ -133,7 +138,8 @@ class Health:
 
     def as_dict(self) -> dict[str, Any]:
         return {"behind": self.behind, "max_lag_s": round(self.max_lag_s, 3),
-                "episodes": [e.as_dict() for e in self.episodes[:50]], "episode_count": len(self.episodes),
+                "episodes": [e.as_dict() for e in self.episodes[:50]],
+                "episode_count": len(self.episodes) + self.dropped_episodes,
                 "clock_rate_mismatch": self.clock_mismatch,
                 "min_guidance_hz": None if math.isinf(self.min_guidance_hz)
                 else round(self.min_guidance_hz, 2)}  # fmt: skip

@@ -60,6 +60,8 @@ class ServiceHooks:
         self.counts[f"identity_{ev.kind}"] += 1
         if ev.kind == "route_moved":
             self.mission.reset_vehicle(v.sysid)  # a new source: its estimate starts afresh
+            if v.sysid == self.relay_sysid:  # whatever the old source showed, the engagement starts again
+                self.driver.identity_changed()
             self.announcer.event(f"{label} route moved to {ev.detail}", mav.MAV_SEVERITY_WARNING)
         elif ev.kind in ("unexpected", "conflict"):
             wall, key = time.monotonic(), v.sysid if ev.kind == "conflict" else -1

@@ -13,6 +13,8 @@ bridged to the fleet - what the MAVSDK driver connects to).
   ``max_hz``), so position-in to setpoint-out is one pass through the event loop.
 * ``operator_command(msg)`` - a ground station's command to the relay, seen on a GCS link.
 * ``operator_request(action, source)`` - an explicit ``pause`` / ``resume`` for the companion.
+* ``identity_changed()`` - the relay's route moved to another source (a spoofer held it before): the
+  engagement starts again from discovery, by the start-up policy.
 * ``await stop()`` - stop commanding. Nothing is sent on stop: ArduPilot GUIDED loiters at the last
   target and PX4 leaves OFFBOARD for HOLD by itself when the stream stops.
 """
@@ -112,6 +114,8 @@ class RelayDriver(Protocol):
     def operator_command(self, msg: MAVLinkMessage) -> None: ...
 
     def operator_request(self, action: str, source: str) -> tuple[bool, str]: ...
+
+    def identity_changed(self) -> None: ...
 
     async def stop(self) -> None: ...
 

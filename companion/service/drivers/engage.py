@@ -171,6 +171,17 @@ class MachineDriver:
             in_mode = req is None or mode_matches(relay.family, req, relay.custom_mode)
             self.apply(Heartbeat(now_s, in_mode, relay.mode_name()))
 
+    def identity_changed(self) -> None:
+        """The relay is another source now: forget what the old one showed and engage afresh (a machine in
+        the start state; the next sync() rediscovers it). A pause the operator holds is kept."""
+        if not hasattr(self, "stream") or self.machine.paused:
+            return
+        old = self.machine
+        self.machine = EngagementMachine(old.config, label=old.label, counts=old.counts)
+        self.kind, self.request, self._hb_seen_s = None, None, None
+        self._event(f"Relay {self.relay_sysid}: its source changed, engagement starts again",
+                    mav.MAV_SEVERITY_NOTICE)  # fmt: skip
+
     def tick(self, now_s: float) -> None:
         self.sync(now_s)
         self.apply(Tick(now_s))
