@@ -22,6 +22,7 @@ from companion.core.engagement import (
     Discovered,
     EngagementConfig,
     EngagementMachine,
+    Event,
     GuidanceNow,
     Heartbeat,
     Notice,
@@ -208,13 +209,14 @@ class MachineDriver:
         if self.machine.state in ("waiting", "stopped"):
             return False, f"Relay {self.relay_sysid}: {self.machine.state}, nothing to {action}"
         self.sync(now_s)
-        notes = [a for a in self.apply(OperatorRequest(now_s, action, source)) if isinstance(a, Notice)]  # type: ignore[arg-type]
+        req = OperatorRequest(now_s, "pause" if action == "pause" else "resume", source)
+        notes = [a for a in self.apply(req) if isinstance(a, Notice)]
         ignored = any(n.kind == "ignored" for n in notes)
         return not ignored, notes[0].text if notes else f"Relay {self.relay_sysid}: {action} under way"
 
     # --- actions out ------------------------------------------------------------------------------------
-    def apply(self, ev: object) -> list[Action]:
-        actions = self.machine.handle(ev)  # type: ignore[arg-type]
+    def apply(self, ev: Event) -> list[Action]:
+        actions = self.machine.handle(ev)
         for a in actions:
             if isinstance(a, Notice):
                 self._event(a.text, _SEVERITY[a.severity])
