@@ -1,24 +1,8 @@
 """What guidance each autopilot gets, and the MAVLink messages that carry it (pure: no I/O, no clock).
 
-Chosen from the relay's HEARTBEAT (``autopilot``, ``type``) unless the profile overrides it
-(``relay_driver.guidance``):
-
-==========================  =================  ==============================================================
-autopilot / vehicle type    mode engaged       guidance streamed (>= 2 Hz of vehicle time)
-==========================  =================  ==============================================================
-ArduPilot fixed-wing        GUIDED (15)        ``reposition``: COMMAND_INT DO_REPOSITION to a carrot point
-(ArduPlane)                                    ahead on the planned path + DO_CHANGE_SPEED when the planned
-                                               speed changes; SET_POSITION_TARGET_GLOBAL_INT carries only
-                                               the altitude (ArduPlane ignores its position). Option
-                                               ``mission_item``: MISSION_ITEM_INT current = 2 instead.
-ArduPilot multirotor        GUIDED (4)         ``setpoint``: SET_POSITION_TARGET_GLOBAL_INT position +
-(ArduCopter)                                   velocity on the planned path (feed-forward)
-ArduPilot rover             GUIDED (15)        ``setpoint`` (as ArduCopter)
-PX4 (any type)              OFFBOARD (main 6)  ``setpoint``; streamed *before* the mode change (PX4 refuses
-                                               OFFBOARD without a live setpoint stream); fixed-wing gets a
-                                               carrot position and DO_CHANGE_SPEED
-other / unknown autopilot   (none requested)   ``setpoint``
-==========================  =================  ==============================================================
+Which guidance (``setpoint``, ``reposition``, ``mission_item``) and which mode each autopilot family gets
+is data in :mod:`companion.service.drivers.autopilots` (the table is there); this module builds the
+messages.
 
 The planned path (:class:`PlannedPath`) is the engine's plan: the thesis step model turns by the
 planned yaw change at the start of a step and flies straight, so the path is the polyline through the
