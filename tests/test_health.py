@@ -126,7 +126,7 @@ def test_two_terminals_at_different_speedups_are_reported(tmp_path: Path) -> Non
     port = free_udp_port()
     run = subprocess.Popen(
         [sys.executable, "-m", "companion", "run", "ci", "--mavlink", f"udpin:127.0.0.1:{port}",
-         "--speedup", "5", "--duration", "150", "--no-console", "--report", str(tmp_path / "r.json")],
+         "--speedup", "5", "--duration", "60", "--no-console", "--report", str(tmp_path / "r.json")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     sim = subprocess.Popen(

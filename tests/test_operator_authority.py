@@ -158,7 +158,7 @@ def start_service(
     tmp_path: Path, autopilot: str, driver: str, *gcs: int
 ) -> tuple[subprocess.Popen[str], Path]:
     tlog = tmp_path / "run.tlog"
-    cmd = [sys.executable, "-m", "companion", "run", "ci", "--sim", "--speedup", "10", "--duration", "1200",
+    cmd = [sys.executable, "-m", "companion", "run", "ci", "--sim", "--speedup", "20", "--duration", "1200",
            "--set", f"vehicles.0.autopilot={autopilot}", "--relay-driver", driver, "--tlog", str(tlog),
            "--no-console", "--report", str(tmp_path / "report.json")]  # fmt: skip
     for port in gcs:

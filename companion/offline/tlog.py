@@ -67,8 +67,8 @@ SCORE_STEP_S = 2.0
 class LogClock:
     """What one pre-scan of a log says about its time: ``anchor`` = (unix s, service s) of the recording
     service's first own SYSTEM_TIME (None if it sent none), ``own_speedup`` from its first to last one
-    (None under 1 s of wall time), ``vehicle_speedup`` = Δtime_boot_ms / Δwall of GLOBAL_POSITION_INT,
-    median over vehicles (None if too short)."""
+    (None under 0.2 s of wall time or 1 s of service time), ``vehicle_speedup`` = Δtime_boot_ms / Δwall of
+    GLOBAL_POSITION_INT, median over vehicles (None if too short)."""
 
     anchor: tuple[float, float] | None
     own_speedup: float | None
@@ -98,7 +98,9 @@ def scan_clock(path: str | Path, own: tuple[int, int]) -> LogClock:
     own_rate = None
     if own_first is not None and own_last is not None:
         span = own_last[0] - own_first[0]
-        if span >= 1.0 and own_last[1] > own_first[1]:
+        # SYSTEM_TIME carries both clocks to the microsecond and millisecond: a fifth of a wall second and
+        # a vehicle second of them give the speed-up well (a short test run has no more)
+        if span >= 0.2 and own_last[1] - own_first[1] >= 1.0:
             own_rate = (own_last[1] - own_first[1]) / span
     return LogClock(own_first, own_rate, statistics.median(ratios) if ratios else None)
 
