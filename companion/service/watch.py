@@ -27,6 +27,7 @@ from companion.service.mission import Mission, NetworkState
 from companion.service.telemetry import VehicleStates, estimate_payloads, network_payload
 
 log = logging.getLogger("companion.service")
+GUIDANCE_WINDOW_WALL_S = 0.5  # the guidance rate is judged over this much wall time (x100: 50 s of vehicle)
 NO_FLEET_HINT_WALL_S = 10.0  # wall s without any vehicle before the service says where it listens
 
 
@@ -76,11 +77,17 @@ class ServiceWatch:
         m = self.mission.counts
         late = self.schedule.take_late()
         d = self.driver.stats() if self.relay_sysid is not None else None
-        rate = None  # guidance Hz over the tick, while the relay stayed engaged
-        if d is not None and d.state == "engaged" and self._guided_since is not None:
+        rate = None  # guidance Hz over a window of >= GUIDANCE_WINDOW_WALL_S of wall time, engaged throughout
+        engaged = d is not None and d.state == "engaged"
+        if not engaged or d is None:
+            self._guided_since = None
+        elif self._guided_since is None:
+            self._guided_since = (now, d.setpoints_sent)
+        else:
             t0, n0 = self._guided_since
-            rate = (d.setpoints_sent - n0) / (now - t0) if now - t0 >= 1.0 else None
-        self._guided_since = (now, d.setpoints_sent) if d is not None and d.state == "engaged" else None
+            if now - t0 >= max(1.0, GUIDANCE_WINDOW_WALL_S * self.clock.speedup):
+                rate = (d.setpoints_sent - n0) / (now - t0)
+                self._guided_since = (now, d.setpoints_sent)
         self.health.update(now, late, m["plan_slots_missed"], m["estimator_reinitialised"], rate)
         wall = time.monotonic()
         boots = {v.sysid: b for v in self.fleet if (b := v.timebase.last_boot_s) is not None}
