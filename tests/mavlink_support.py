@@ -8,7 +8,9 @@ from typing import Any
 from conftest import until
 from hypothesis import strategies as st
 
-from companion.mavlink.dialect import MAVLinkMessage
+from companion.mavlink.base import Address
+from companion.mavlink.codec import MavCodec
+from companion.mavlink.dialect import MAVLinkMessage, mavlink
 
 INT_RANGES = {
     "uint8_t": (0, 2**8 - 1),
@@ -53,3 +55,30 @@ def fields_of(cls: type[MAVLinkMessage], *, zeros: bool = False) -> st.SearchStr
 async def wait_for(cond: Callable[[], bool], timeout_s: float = 2.0) -> None:
     """Poll ``cond`` every 5 ms of loop time until true; AssertionError after ``timeout_s``."""
     await until(cond, timeout_s)
+
+
+# --- endpoint test helpers (a collecting sink, a HEARTBEAT frame) -------------------------------------
+Received = list[tuple[bytes, Address]]
+
+
+def collector() -> tuple[Received, Callable[[bytes, Address], None]]:
+    got: Received = []
+
+    def sink(data: bytes, peer: Address) -> None:
+        got.append((data, peer))
+
+    return got, sink
+
+
+def heartbeat(sysid: int = 1) -> bytes:
+    return MavCodec(sysid, 1).encode(mavlink.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3))
+
+
+def frames_of(n: int, sysid: int = 1) -> list[bytes]:
+    codec = MavCodec(sysid, 1)
+    return [
+        codec.encode(
+            mavlink.MAVLink_global_position_int_message(i, 473977420 + i, 85455940, 500, 20, 1, 2, 3, 9)
+        )
+        for i in range(n)
+    ]

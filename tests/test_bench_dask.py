@@ -56,8 +56,8 @@ def _n_workers(address: str) -> int:
 
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
-    if not DASK.exists():
-        pytest.skip("the dask CLI is not installed next to this Python")
+    # distributed (a dependency) installs the `dask` CLI beside this Python: missing is a broken install
+    assert DASK.exists(), f"{DASK} is missing: pip install -e . installs distributed and its dask CLI"
     tmp = tmp_path_factory.mktemp("dask")
     sched_file = tmp / "scheduler.json"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
