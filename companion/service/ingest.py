@@ -49,6 +49,7 @@ from companion.mavlink.base import Address, Endpoint
 from companion.mavlink.codec import CodecStats, PeerCodecs
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
+from companion.mavlink.framing import frame_size
 from companion.mavlink.tlog import TlogWriter
 from companion.mavlink.units import lat_lon_from_e7
 from companion.service.acks import CommandTracker
@@ -78,25 +79,17 @@ _MAX_DATAGRAM_BYTES = 16_384  # MAVLink over UDP fits an MTU; a bigger datagram 
 
 def _one_frame(data: bytes) -> bool:
     """Is ``data`` exactly one MAVLink frame by its header (v2 unsigned / signed, v1)? (no CRC check)"""
-    n = len(data)
-    if n < 8:
-        return False
-    if data[0] == 0xFD:
-        return n == data[1] + (25 if data[2] & 0x01 else 12)
-    return data[0] == 0xFE and n == data[1] + 8
+    return len(data) >= 8 and frame_size(data) == len(data)
 
 
 def _frames(data: bytes) -> bool:
     """Is ``data`` whole frames back to back by their headers (what a router packs into a datagram)?"""
     i, n = 0, len(data)
     while i + 3 <= n:
-        magic = data[i]
-        if magic == 0xFD:
-            i += data[i + 1] + (25 if data[i + 2] & 0x01 else 12)
-        elif magic == 0xFE:
-            i += data[i + 1] + 8
-        else:
+        size = frame_size(data, i)
+        if size is None:
             return False
+        i += size
     return i == n
 
 

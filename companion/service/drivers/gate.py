@@ -14,6 +14,7 @@ from typing import Any
 
 from companion.mavlink.base import Address, Sink
 from companion.mavlink.dialect import mavlink as mav
+from companion.mavlink.framing import V2_MAGIC, frame_size
 
 #: message ids that steer a vehicle or change its mode: held back while the gate is closed
 STEERING_IDS = frozenset({
@@ -22,7 +23,6 @@ STEERING_IDS = frozenset({
     mav.MAVLINK_MSG_ID_MISSION_ITEM_INT, mav.MAVLINK_MSG_ID_MISSION_ITEM, mav.MAVLINK_MSG_ID_SET_MODE,
     mav.MAVLINK_MSG_ID_MANUAL_CONTROL,
 })  # fmt: skip
-_V2, _V1 = 0xFD, 0xFE
 
 
 def split_frames(data: bytes) -> list[tuple[int, bytes]]:
@@ -31,18 +31,12 @@ def split_frames(data: bytes) -> list[tuple[int, bytes]]:
     out: list[tuple[int, bytes]] = []
     i, n = 0, len(data)
     while i < n:
-        magic = data[i]
-        if magic == _V2 and i + 10 <= n:
-            size = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
-            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-        elif magic == _V1 and i + 6 <= n:
-            size, msgid = 8 + data[i + 1], data[i + 5]
-        else:
+        size = frame_size(data, i)
+        if size is None or i + size > n:  # no magic, or cut short
             out.append((-1, data[i:]))
             break
-        if i + size > n:
-            out.append((-1, data[i:]))
-            break
+        v2 = data[i] == V2_MAGIC
+        msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16 if v2 else data[i + 5]
         out.append((msgid, data[i : i + size]))
         i += size
     return out
