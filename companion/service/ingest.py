@@ -29,8 +29,12 @@ What is rejected, each with a counter in :attr:`Ingest.counts` (and a rate-limit
 ``nonfinite``            NaN / inf in a float field used (VFR_HUD speeds, ...)
 ``shed_datagrams``       malformed datagrams (not whole frames back to back) from an address no fleet
                          vehicle speaks from, dropped unparsed once 10 ms of wall time per 50 ms went to
-                         parsing such garbage, or over 16 KiB (``shed_bytes``)
+                         parsing such garbage, or over 16 KiB (``shed_bytes``; see
+                         :mod:`~companion.service.receive_budget`)
 =======================  =========================================================================
+
+The handlers of a discovered vehicle's messages (positions, stamps, ACKs, ...) are in
+:mod:`~companion.service.vehicle_messages`.
 """
 
 from __future__ import annotations
@@ -44,12 +48,10 @@ from dataclasses import dataclass
 
 from companion.clock import Clock
 from companion.core.frames import FastLocalFrame, LocalFrame
-from companion.core.plausibility import check_report, heading_rad, limits_for
 from companion.mavlink.base import Address, Endpoint
 from companion.mavlink.codec import CodecStats, PeerCodecs
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
-from companion.mavlink.framing import frame_size
 from companion.mavlink.tlog import TlogWriter
 from companion.mavlink.units import lat_lon_from_e7
 from companion.service.acks import CommandTracker
@@ -57,40 +59,15 @@ from companion.service.drivers.operator import OPERATOR_MESSAGE_IDS
 from companion.service.fleet import Fix, Fleet, FleetEvent, FleetVehicle, is_vehicle_heartbeat
 from companion.service.identity import Claims
 from companion.service.links import Links
+from companion.service.receive_budget import ReceiveBudget, one_frame, whole_frames
+from companion.service.vehicle_messages import VehicleMessages
 
 log = logging.getLogger("companion.service")
 
 _GPI = mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 _HB = mav.MAVLINK_MSG_ID_HEARTBEAT
-_ACK = mav.MAVLINK_MSG_ID_COMMAND_ACK
-_MACK = mav.MAVLINK_MSG_ID_MISSION_ACK
-_TEXT = mav.MAVLINK_MSG_ID_STATUSTEXT
-_VFR = mav.MAVLINK_MSG_ID_VFR_HUD
-# stamps watched besides GLOBAL_POSITION_INT (reboots, time going backwards); not ATTITUDE: at 10 Hz it is
-# 40 % of an autopilot's stream and adds nothing to what SYSTEM_TIME and positions tell
-_STAMPED = {mav.MAVLINK_MSG_ID_SYSTEM_TIME}
 _DATAGRAM_KINDS = frozenset({"udpin", "udpout", "memory"})
 _LOG_EVERY_S = 5.0  # wall seconds between log lines of one kind
-# wall time for parsing malformed datagrams from strangers (garbage): 10 ms per 50 ms at most
-_SLOW_WINDOW_S = 0.05
-_SLOW_BUDGET_S = 0.01
-_MAX_DATAGRAM_BYTES = 16_384  # MAVLink over UDP fits an MTU; a bigger datagram is not parsed
-
-
-def _one_frame(data: bytes) -> bool:
-    """Is ``data`` exactly one MAVLink frame by its header (v2 unsigned / signed, v1)? (no CRC check)"""
-    return len(data) >= 8 and frame_size(data) == len(data)
-
-
-def _frames(data: bytes) -> bool:
-    """Is ``data`` whole frames back to back by their headers (what a router packs into a datagram)?"""
-    i, n = 0, len(data)
-    while i + 3 <= n:
-        size = frame_size(data, i)
-        if size is None:
-            return False
-        i += size
-    return i == n
 
 
 @dataclass
@@ -137,11 +114,6 @@ class Ingest:
         self.tlog = tlog
         self._wall = wall_time
         self.codecs = PeerCodecs(own[0], own[1])
-        self._slow_t0 = 0.0  # the budget window of datagrams that need the stream parser (perf_counter s)
-        self._slow_spent_s = 0.0
-        # where each expected vehicle speaks from (its holder's address): never shed
-        self._trusted: dict[int, tuple[int, Address]] = {}
-        self._trusted_sources: set[tuple[int, Address]] = set()
         self.claims = claims if claims is not None else Claims(silent_s=fleet.stale_after_s)
         # a verified signature moves an identity only when the codecs check signatures (a signing key)
         self.signed_evidence = False
@@ -152,16 +124,20 @@ class Ingest:
         self._enu: Callable[[float, float, float], tuple[float, float, float]] = (
             frame.enu_floats if isinstance(frame, FastLocalFrame) else self._enu_any
         )
+        self.budget = ReceiveBudget(self.counts, self._warn)
         # what a discovered vehicle's message does, by message id (HEARTBEAT is handled before)
-        self._handlers: dict[int, Callable[[FleetVehicle, MAVLinkMessage, float, float], None]] = {
-            _GPI: self._position,
-            _ACK: self._command_ack,
-            _MACK: self._mission_ack,
-            _VFR: self._vfr_hud,
-            _TEXT: self._statustext,
-        }
-        for mid in _STAMPED:
-            self._handlers[mid] = self._stamped
+        self.messages = VehicleMessages(
+            fleet=fleet,
+            acks=acks,
+            on_event=hooks.on_event,
+            on_fix=hooks.on_fix,
+            on_statustext=hooks.on_statustext,
+            own_sysid=own[0],
+            counts=self.counts,
+            warn=self._warn,
+            enu=self._enu,
+        )
+        self._handlers = self.messages.handlers
 
     # --- logging ----------------------------------------------------------------------------------------
     def _warn(self, key: str, text: str, *args: object) -> None:
@@ -187,14 +163,15 @@ class Ingest:
         t_in = time.perf_counter()
         codec = self.codecs.codec((id(endpoint), peer))
         datagram = endpoint.spec.kind in _DATAGRAM_KINDS
-        if datagram and not _one_frame(data):  # the byte-stream parser (several frames, or garbage)
-            trusted = (id(endpoint), peer) in self._trusted_sources or _frames(data)
-            if not trusted and not self._slow_budget(t_in, len(data)):
+        if datagram and not one_frame(data):  # the byte-stream parser (several frames, or garbage)
+            budget = self.budget
+            trusted = (id(endpoint), peer) in budget.trusted_sources or whole_frames(data)
+            if not trusted and not budget.admit(t_in, len(data)):
                 return
             bad = codec.stats.bad_data
             msgs = codec.decode_datagram(data)
             if not trusted and (not msgs or codec.stats.bad_data != bad):  # garbage: charged to the budget
-                self._slow_spent_s += time.perf_counter() - t_in
+                budget.charge(time.perf_counter() - t_in)
         else:  # a frame never spans datagrams: a truncated one must not swallow the next datagram
             msgs = codec.decode_datagram(data) if datagram else codec.decode(data)
         if not msgs:
@@ -235,20 +212,6 @@ class Ingest:
                 )
             else:
                 self._from_observer(msg, endpoint, peer, kind, now, t_in)
-
-    def _slow_budget(self, t_in: float, size: int) -> bool:
-        """May a malformed datagram from an address no fleet vehicle speaks from be parsed now? Parsing
-        garbage gets at most ``_SLOW_BUDGET_S`` of wall time per ``_SLOW_WINDOW_S`` (a burst cannot starve
-        planning and guidance; whole-frame datagrams and the vehicles' own are never charged nor shed),
-        none over ``_MAX_DATAGRAM_BYTES``; the rest is shed (counted, logged per 5 s)."""
-        if t_in - self._slow_t0 >= _SLOW_WINDOW_S:
-            self._slow_t0, self._slow_spent_s = t_in, 0.0
-        if size <= _MAX_DATAGRAM_BYTES and self._slow_spent_s < _SLOW_BUDGET_S:
-            return True
-        self.counts["shed_datagrams"] += 1
-        self.counts["shed_bytes"] += size
-        self._warn("shed_datagrams", "receive budget spent: dropped a %d-byte datagram (not one frame)", size)
-        return False
 
     @staticmethod
     def _where(endpoint: Endpoint, peer: Address) -> str:
@@ -298,13 +261,8 @@ class Ingest:
             else:
                 self.counts["other_component"] += 1
             return
-        if (
-            v is not None
-            and v.expected
-            and endpoint is not None
-            and self._trusted.get(sysid) != (source := (id(endpoint), peer))
-        ):
-            self._trust(sysid, source)
+        if v is not None and v.expected and endpoint is not None:
+            self.budget.trust(sysid, (id(endpoint), peer))
         if mid == _HB:
             self._heartbeat(msg, sysid, now, compid)
             return
@@ -319,36 +277,6 @@ class Ingest:
         handler = self._handlers.get(mid)
         if handler is not None:
             handler(v, msg, now, t_in)
-
-    def _trust(self, sysid: int, source: tuple[int, Address]) -> None:
-        old = self._trusted.get(sysid)
-        self._trusted[sysid] = source
-        self._trusted_sources = set(self._trusted.values())
-        if old is not None and old != source:
-            self.counts["trusted_source_moved"] += 1
-
-    def _stamped(self, v: FleetVehicle, msg: MAVLinkMessage, now: float, _t_in: float) -> None:
-        self._stamp(v, msg.time_boot_ms, now)
-
-    def _command_ack(self, v: FleetVehicle, msg: MAVLinkMessage, _now: float, _t_in: float) -> None:
-        if msg.target_system in (0, self.own[0]):
-            self.acks.on_command_ack(v.sysid, int(msg.command), int(msg.result))
-
-    def _mission_ack(self, v: FleetVehicle, msg: MAVLinkMessage, _now: float, _t_in: float) -> None:
-        if msg.target_system in (0, self.own[0]):
-            self.acks.on_mission_ack(v.sysid, int(msg.type))
-
-    def _vfr_hud(self, v: FleetVehicle, msg: MAVLinkMessage, _now: float, _t_in: float) -> None:
-        gs = float(msg.groundspeed)
-        if math.isfinite(gs) and math.isfinite(float(msg.airspeed)):
-            v.groundspeed_mps = gs
-        else:
-            self.counts["nonfinite"] += 1
-            self._warn("nonfinite", "system %d: VFR_HUD speed is not a number (ignored)", v.sysid)
-
-    def _statustext(self, v: FleetVehicle, msg: MAVLinkMessage, _now: float, _t_in: float) -> None:
-        text = msg.text if isinstance(msg.text, str) else str(msg.text)
-        self.hooks.on_statustext(v.sysid, text.rstrip("\x00"), int(msg.severity))
 
     def _heartbeat(self, msg: MAVLinkMessage, sysid: int, now: float, compid: int = 1) -> None:
         if not is_vehicle_heartbeat(int(msg.type), int(msg.autopilot)):
@@ -420,67 +348,6 @@ class Ingest:
             self.counts["route_moved"] += 1
             where = f"component {compid} at {self._where(endpoint, peer)} ({verdict.move})"
             self.hooks.on_event(self.fleet.rebind(v, compid, now, where))
-
-    def _stamp(self, v: FleetVehicle, time_boot_ms: int, now: float) -> float:
-        """Map a vehicle stamp to service time; NaN when the message's time cannot be used."""
-        st = v.timebase.observe(time_boot_ms, now)
-        if st.event == "reboot":
-            self.counts["reboot"] += 1
-            self._warn(
-                "reboot", "system %d rebooted (time_boot_ms reset, confirmed): re-initialised", v.sysid
-            )
-            self.hooks.on_event(self.fleet.reboot(v, now))
-        elif st.event == "backwards":
-            self.counts["time_backwards"] += 1
-            self._warn("time_backwards", "system %d: time_boot_ms older than the newest (dropped)", v.sysid)
-        elif st.event == "pending":
-            self.counts["time_backwards"] += 1
-            self.counts["reboot_pending"] += 1
-            self._warn("reboot_pending", "system %d: time_boot_ms far back, a reboot? (dropped)", v.sysid)
-        elif st.event == "jump":
-            self.counts["time_jump"] += 1
-            self._warn("time_jump", "system %d: time_boot_ms jumped ahead, timebase re-synchronised", v.sysid)
-        return st.t_s
-
-    def _position(self, v: FleetVehicle, msg: MAVLinkMessage, now: float, t_in: float) -> None:
-        t_s = self._stamp(v, msg.time_boot_ms, now)
-        if not math.isfinite(t_s):
-            return
-        try:
-            lat, lon = lat_lon_from_e7(int(msg.lat), int(msg.lon))
-        except ValueError as exc:
-            self.counts["bad_position"] += 1
-            self._warn("bad_position", "system %d: GLOBAL_POSITION_INT rejected: %s", v.sysid, exc)
-            return
-        alt = msg.alt / 1000.0
-        hdg = int(msg.hdg)
-        lim = limits_for(v.vehicle_class)
-        vn, ve = msg.vx / 100.0, msg.vy / 100.0
-        reason = check_report(lat, lon, alt, vn, ve, msg.vz / 100.0, hdg, lim)
-        e, n, _ = self._enu(lat, lon, alt) if reason is None else (0.0, 0.0, 0.0)
-        if reason is None and not v.jump_gate.check(t_s, e, n, lim):
-            reason = "jump"
-        if reason is not None:
-            key = "implausible_" + reason
-            self.counts[key] += 1
-            self._warn(key, "system %d: GLOBAL_POSITION_INT rejected (" + reason + ")", v.sysid)
-            return
-        fix = Fix(
-            t_s,
-            e,
-            n,
-            msg.relative_alt / 1000.0,
-            ve,
-            vn,
-            lat,
-            lon,
-            alt,
-            heading_rad(hdg),
-        )
-        v.fix = fix
-        v.counts["positions"] += 1
-        self.counts["positions"] += 1
-        self.hooks.on_fix(v, fix, t_in)
 
     def _enu_any(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
         e, n, u = self.frame.to_enu(lat_deg, lon_deg, alt_m)
