@@ -10,12 +10,12 @@ from filterpy.common import Q_continuous_white_noise, Q_discrete_white_noise
 from numpy.typing import NDArray
 
 from companion.core.estimator import (
-    EstimatorBank,
     EstimatorConfig,
     TrackerFilter,
     process_noise,
     transition,
 )
+from companion.core.estimator_bank import EstimatorBank
 from companion.core.scenario import chapter5_scenario, measurement_rng, scenario_measurements
 from companion.errors import ParameterError
 from companion.profiles import Estimator

@@ -31,7 +31,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.bench.executor import Execution, map_chunks
-from companion.core.estimator import EstimatorBank, EstimatorConfig, TrackerFilter
+from companion.core.estimator import EstimatorConfig, TrackerFilter
+from companion.core.estimator_bank import EstimatorBank
 from companion.core.scenario import measurement_rng, scenario_measurements
 from companion.core.tracks import Tracks
 from companion.errors import ParameterError

@@ -4,9 +4,9 @@
 service all drive, so they plan identically:
 
 * ``observe(vid, t_s, pos_m, vel_mps)`` feeds one tracker measurement (ENU metres, m/s, vehicle time s)
-  to the :class:`~companion.core.estimator.EstimatorBank`, which decimates to one accepted measurement per
-  ``update_period_s`` per tracker (the thesis refreshes its estimates every 30 s) and rejects NaN, old
-  and outlying measurements. Each accepted one bumps the estimate ``version``.
+  to the :class:`~companion.core.estimator_bank.EstimatorBank`, which decimates to one accepted
+  measurement per ``update_period_s`` per tracker (the thesis refreshes its estimates every 30 s) and
+  rejects NaN, old and outlying measurements. Each accepted one bumps the estimate ``version``.
 * ``plan(t_s, relay) -> RelayPlan`` predicts every tracker to ``t_s`` (constant-velocity Kalman mean;
   after a refresh the bank is asked once, later plans extrapolate the same mean exactly), builds the
   planner's :class:`TrackerView` and returns the first control, the planned positions over the horizon,
@@ -28,7 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.core.estimator import EstimatorBank, EstimatorConfig, UpdateResult
+from companion.core.estimator import EstimatorConfig, UpdateResult
+from companion.core.estimator_bank import EstimatorBank
 from companion.core.kinematics import wrap_angle
 from companion.core.link import DEFAULT_UNCERTAINTY_K_S, uncertainty_radius_m
 from companion.core.planner import (
