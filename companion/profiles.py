@@ -230,6 +230,20 @@ class Sim(_Model):
     truth_period_s: Annotated[float, Field(gt=0.0)] = 2.0
 
 
+class Web(_Model):
+    """The operator's page (``--web``). ``tile_url``: an optional slippy-map tile template drawn under the km
+    grid, ``http(s)://host/.../{z}/{x}/{y}.png``; None = the grid only, no request off the machine."""
+
+    tile_url: str | None = None
+
+    @field_validator("tile_url")
+    @classmethod
+    def _tile_template(cls, v: str | None) -> str | None:
+        from companion.web.tiles import check_tile_url
+
+        return None if v is None else check_tile_url(v)
+
+
 class Profile(_Model):
     name: str
     description: str = ""
@@ -244,6 +258,7 @@ class Profile(_Model):
     relay_driver: RelayDriverSettings = RelayDriverSettings()
     service: Service = Service()
     sim: Sim = Sim()
+    web: Web = Web()
 
     @model_validator(mode="after")
     def _roles(self) -> Profile:
