@@ -10,14 +10,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.core.connectivity import (
-    Method,
     component_labels,
     components,
     connectivity_probability,
     connectivity_probability_enumeration,
     is_connected,
-    relay_connectivity_probability,
 )
+from companion.core.relay_connectivity import Method, relay_connectivity_probability
 from companion.errors import ParameterError
 
 

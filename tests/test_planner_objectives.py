@@ -8,17 +8,14 @@ import numpy as np
 import pytest
 from numpy.typing import ArrayLike
 
-from companion.core.connectivity import (
-    components,
-    connectivity_probability_enumeration,
-    relay_connectivity_probability,
-)
+from companion.core.connectivity import components, connectivity_probability_enumeration
 from companion.core.link import tracker_link_matrix
 from companion.core.planner import PlannerConfig, RelayState, TrackerView, make_planner
 from companion.core.planner.margin import needed_range_m
 from companion.core.planner.network import network_probability, tracker_links
 from companion.core.planner.objectives import isolated_index, probability_at, relay_links
 from companion.core.planner.thesis import single_hop_achievable
+from companion.core.relay_connectivity import relay_connectivity_probability
 
 
 def view(pos: ArrayLike, vel: ArrayLike | None = None, r: float = 0.0, t_s: float = 0.0,

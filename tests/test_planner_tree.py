@@ -9,7 +9,6 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from companion.core.connectivity import relay_connectivity_probability
 from companion.core.kinematics import ControlSet, unicycle_step
 from companion.core.link import relay_link_probability, tracker_link_matrix
 from companion.core.planner import PlannerConfig, RelayState, TrackerView, make_planner
@@ -21,6 +20,7 @@ from companion.core.planner.objectives import (
     single_hop_stage,
 )
 from companion.core.planner.tree import Mayer, PlanningTree, Stage, search
+from companion.core.relay_connectivity import relay_connectivity_probability
 
 SMALL = ControlSet((20.0, 40.0), (-math.pi / 6, 0.0, math.pi / 6), 2.0)
 

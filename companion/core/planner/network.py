@@ -1,6 +1,6 @@
 """Exact fast paths for the planner's multi-hop connection probability (4.38).
 
-The general functions live in :mod:`companion.core.link` and :mod:`companion.core.connectivity`; a
+The general functions live in :mod:`companion.core.link` and :mod:`companion.core.relay_connectivity`; a
 planning cycle calls them once per tree level, and most of the time every link is certain (probability
 exactly 0 or 1: ``d + r_i + r_j <= R`` or ``d >= R + r_i + r_j``). These wrappers handle that case without
 their general machinery, exactly:
@@ -11,7 +11,7 @@ their general machinery, exactly:
   and the network (trackers + relay) is connected iff the relay links into each component K of it:
   ``prod_K (1 - prod_{i in K} (1 - p_rt[:, i]))`` (the relay links are independent). Components are
   memoised by the graph's edge pattern. Otherwise it defers to
-  :func:`~companion.core.connectivity.relay_connectivity_probability`.
+  :func:`~companion.core.relay_connectivity.relay_connectivity_probability`.
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.core.connectivity import relay_connectivity_probability
 from companion.core.link import tracker_link_probability
 from companion.core.planner.base import FloatArray
+from companion.core.relay_connectivity import relay_connectivity_probability
 
 
 @lru_cache(maxsize=32)
@@ -103,7 +103,7 @@ def network_probability(p_tt: FloatArray, p_rt: FloatArray) -> FloatArray:
 
     With m <= :data:`MAX_ENUMERATED` fractional tracker-tracker links, sums over their 2^m states the
     state's probability times the relay's chance of linking into every component of that (deterministic)
-    tracker graph; beyond, :func:`~companion.core.connectivity.relay_connectivity_probability`.
+    tracker graph; beyond, :func:`~companion.core.relay_connectivity.relay_connectivity_probability`.
     """
     n = p_tt.shape[0]
     m_cand = p_rt.shape[0]
