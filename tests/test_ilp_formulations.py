@@ -10,8 +10,8 @@ import pytest
 from ilp_support import KM, check_against, problem, random_instances
 
 from companion.errors import ParameterError
-from companion.ilp.bounds import coverage_conflicts, mirror_halves
-from companion.ilp.compact import Restriction, build_compact
+from companion.ilp.bounds import Restriction, coverage_conflicts, mirror_halves
+from companion.ilp.compact import build_compact
 from companion.ilp.coverage import _solve_lexicographic, lexicographic_is_exact, solve_coverage
 from companion.ilp.enumerate import enumerate_optimum
 from companion.ilp.literal import build_literal, literal_size

@@ -50,6 +50,15 @@ class Conflicts:
     triples: tuple[tuple[int, int, int], ...]
 
 
+@dataclass(frozen=True, eq=False)
+class Restriction:
+    """Second stage of the lexicographic solve: weighted coverage >= ``min_coverage``, and the cells,
+    pairs and triples of ``conflicts`` (which cannot reach it, :mod:`companion.ilp.bounds`) excluded."""
+
+    min_coverage: float
+    conflicts: Conflicts
+
+
 def _top_sum(gains: FloatArray, count: int) -> FloatArray:
     """Sum of the ``count`` largest values along the last axis (-inf entries mean 'not allowed')."""
     if count <= 0:

@@ -16,8 +16,9 @@ from typing import Literal
 import numpy as np
 
 from companion.errors import ParameterError, SolverError
-from companion.ilp.bounds import coverage_conflicts, max_diameter
-from companion.ilp.compact import Restriction, TrackerLayer, build_compact
+from companion.ilp.bounds import Restriction, coverage_conflicts, max_diameter
+from companion.ilp.compact import build_compact
+from companion.ilp.compact_labels import TrackerLayer
 from companion.ilp.heuristic import greedy_placement
 from companion.ilp.literal import MAX_FLOW_VARS, build_literal
 from companion.ilp.model import BuiltModel

@@ -270,3 +270,32 @@ def group_cover_columns(cover: BoolArray, weights: FloatArray) -> tuple[BoolArra
     w = np.zeros(first.size)
     np.add.at(w, inverse.ravel(), weights[keep])
     return cols[:, first], w
+
+
+@dataclass(frozen=True, eq=False)
+class SiteSubgraph:
+    """The placement cells a model may use (all, or those some tracker may reach), locally indexed.
+
+    Hop distances are recomputed on this subgraph: drones only sit on these cells, so paths between
+    drones never leave it.
+    """
+
+    cells: IntArray  #: local index -> global placement cell
+    comm: BoolArray
+    cover: BoolArray
+    nbrs: tuple[tuple[int, ...], ...]
+    dist: IntArray
+
+    @classmethod
+    def of(cls, geo: Geometry, active: BoolArray | None) -> SiteSubgraph:
+        cells = np.arange(geo.n_sites) if active is None else np.flatnonzero(active)
+        comm = geo.comm[np.ix_(cells, cells)]
+        nbrs = tuple(tuple(int(j) for j in np.flatnonzero(row)) for row in comm)
+        return cls(cells, comm, geo.cover[cells], nbrs, hop_distances(comm))
+
+    def balls(self, t: int) -> list[list[list[int]]]:
+        """balls[k][h] = local cells j != k within h hops of k, for h = 0..t."""
+        return [
+            [[int(j) for j in np.flatnonzero((row <= h) & (row > 0))] for h in range(t + 1)]
+            for row in self.dist
+        ]

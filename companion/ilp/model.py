@@ -10,6 +10,9 @@ import pulp
 
 from companion.errors import SolverError
 
+Var = Any  #: a PuLP variable (pulp is untyped)
+LE, GE, EQ = pulp.LpConstraintLE, pulp.LpConstraintGE, pulp.LpConstraintEQ
+
 
 class ModelTooLargeError(SolverError):
     """The literal formulation of this instance has more variables than the caller allowed."""
@@ -20,7 +23,7 @@ class BuiltModel:
     """A PuLP model plus the handles needed to read a placement back.
 
     ``x[i]`` is the occupancy of placement cell ``cells[i]`` (a binary variable); ``assign[(d, n)]``, present
-    only when trackers are labelled (:class:`~companion.ilp.compact.TrackerLayer`), is 1 when tracker
+    only when trackers are labelled (:class:`~companion.ilp.compact_labels.TrackerLayer`), is 1 when tracker
     ``d`` is sent to cell ``n``.
     """
 

@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.errors import ParameterError, SolverError
-from companion.ilp.compact import TrackerLayer
+from companion.ilp.compact_labels import TrackerLayer
 from companion.ilp.coverage import solve_coverage
 from companion.ilp.grid import DroneFit, Geometry, GridSpec
 from companion.ilp.problem import CoverageProblem
