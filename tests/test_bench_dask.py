@@ -189,14 +189,14 @@ def test_a_sweep_writes_its_finished_runs_as_it_goes(tmp_path: Path, monkeypatch
     import companion.commands.bench_relay as br
 
     writes: list[dict[str, Any]] = []
-    real = br._write
+    real = br.write_json
 
     def spy(out: Path, doc: dict[str, Any]) -> None:
         writes.append(json.loads(json.dumps(doc)))
         real(out, doc)
 
     monkeypatch.setattr(br, "CHECKPOINT_S", 0.0)
-    monkeypatch.setattr(br, "_write", spy)
+    monkeypatch.setattr(br, "write_json", spy)
     full = _relay(tmp_path, "full", "--workers", "1")
     partial = [w for w in writes if w.get("complete") is False]
     assert partial and 0 < len(partial[0]["runs"]) < len(full["runs"]) and full["complete"] is True

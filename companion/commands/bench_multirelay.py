@@ -44,7 +44,7 @@ def run_multi(args: argparse.Namespace) -> int:
     from companion.bench import executor
     from companion.bench.multirelay import DEFAULT_MULTI, KTask, aggregate_k, run_k_tasks
     from companion.bench.relay import RunSpec, run_specs
-    from companion.commands.bench_relay import _settings, _write
+    from companion.commands.bench_relay_settings import bench_settings, write_json
     from companion.core.multirelay.planner import MULTI_PLANNERS
 
     k, n = check_fleet(args)
@@ -56,8 +56,8 @@ def run_multi(args: argparse.Namespace) -> int:
                     "--algorithm",
                     f"unknown k-relay algorithm {a!r}; expected one of {', '.join(MULTI_PLANNERS)}",
                 )
-        args.algorithm = None  # the single-relay names are checked by _settings
-    settings, scenarios, ranges, modes, algorithms, horizons = _settings(args)
+        args.algorithm = None  # the single-relay names are checked by bench_settings
+    settings, scenarios, ranges, modes, algorithms, horizons = bench_settings(args)
     args.algorithm = chosen
     if settings.tracks_path is not None:
         from companion.tracks_io import load_tracks_csv
@@ -88,7 +88,7 @@ def run_multi(args: argparse.Namespace) -> int:
         f"bench relay: {k} relay(s), {n} trackers, {len(scenarios)} scenario(s) x {len(ranges)} "
         f"range(s) x modes {modes}: {n_runs} runs"
     )
-    _write(Path(args.json), {"settings": "running"})
+    write_json(Path(args.json), {"settings": "running"})
     t0 = time.perf_counter()
 
     def done(task: KTask, runs: list[dict[str, Any]]) -> None:
@@ -152,6 +152,6 @@ def run_multi(args: argparse.Namespace) -> int:
         "runs": runs,
         "aggregates": aggregates,
     }
-    _write(Path(args.json), doc)
+    write_json(Path(args.json), doc)
     console.print(f"wrote {args.json}")
     return 0

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from companion.bench.executor import add_arguments as add_execution_arguments
+from companion.commands.bench_relay_settings import DEFAULT_RANGES, bench_settings, write_json
 from companion.errors import ParameterError
 
 if TYPE_CHECKING:
@@ -19,9 +20,6 @@ if TYPE_CHECKING:
 
 HELP = ("Relay planners on the Chapter 5 scenarios (or --tracks): connected time vs the ideal relay, per "
         "scenario, range, mode, algorithm and horizon")
-
-DEFAULT_RANGES = "50,100,150,200"
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tracks", metavar="FILE.csv",
@@ -74,76 +72,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "joint, independent, kmeans)")
     parser.add_argument("--trackers", metavar="N", type=int, default=None,
                         help="trackers of the generated scenarios, 1..12 (default 3, the thesis's)")
-
-
-def _settings(args: argparse.Namespace) -> tuple[BenchSettings, list[int], list[float], list[Mode],
-                                                   dict[str, list[str]], list[int]]:
-    from companion.bench.relay import BenchSettings, parse_numbers, parse_scenarios
-    from companion.core.kinematics import ControlSet
-    from companion.core.planner import DEFAULT_ALGORITHMS, PLANNERS, LookaheadSettings
-
-    try:
-        scenarios = parse_scenarios(args.scenarios if args.scenarios is not None else
-                                    ("0" if args.tracks else "0-19"))
-    except ValueError as exc:
-        raise ParameterError("--scenarios", str(exc)) from None
-    try:
-        ranges = parse_numbers(args.ranges or [DEFAULT_RANGES])
-    except ValueError as exc:
-        raise ParameterError("--ranges", str(exc)) from None
-    bad = [r for r in ranges if not r > 0]
-    if bad:
-        raise ParameterError("--ranges", f"ranges must be > 0 km, got {bad[0]:g}")
-    try:
-        horizons = [int(h) for h in parse_numbers(args.horizon or ["0,4"], integer=True)]
-    except ValueError as exc:
-        raise ParameterError("--horizon", str(exc)) from None
-    for h in [*horizons, args.lookahead_horizon]:
-        if not 0 <= h <= 8:
-            raise ParameterError("--horizon", f"horizons must be integers in [0, 8], got {h}")
-    try:
-        speeds = tuple(parse_numbers([args.speeds])) if args.speeds.strip() else ()
-        turns = tuple(parse_numbers([args.heading_changes])) if args.heading_changes.strip() else ()
-    except ValueError as exc:
-        raise ParameterError("--speeds/--heading-changes", str(exc)) from None
-    if not speeds:
-        raise ParameterError("--speeds", "the control set needs at least one speed")
-    if not turns:
-        raise ParameterError("--heading-changes", "the control set needs at least one heading change")
-    controls = ControlSet.from_degrees(speeds, turns, args.step)
-    for name, value in (("--update-period", args.update_period), ("--lookahead-s", args.lookahead_s)):
-        if not (math.isfinite(value) and value >= 0):
-            raise ParameterError(name, f"must be finite and >= 0, got {value!r}")
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration >= args.step):
-        raise ParameterError("--duration", f"must be >= the step ({args.step} s), got {args.duration!r}")
-    if args.workers is not None and args.workers < 1:
-        raise ParameterError("--workers", f"must be >= 1, got {args.workers}")
-    modes: list[Mode] = [args.mode] if args.mode else ["single", "multi"]
-    algorithms: dict[str, list[str]] = {}
-    for m in modes:
-        if args.algorithm:
-            for a in args.algorithm:
-                if a not in PLANNERS:
-                    raise ParameterError("--algorithm",
-                                         f"unknown algorithm {a!r}; expected one of {', '.join(PLANNERS)}")
-            algorithms[m] = list(dict.fromkeys(args.algorithm))
-        else:
-            algorithms[m] = list(DEFAULT_ALGORITHMS[m])
-    tracks_path = None
-    if args.tracks:
-        from companion.tracks_io import load_tracks_csv
-
-        load_tracks_csv(args.tracks)  # validate once here: one clear error line, before any worker starts
-        tracks_path = str(Path(args.tracks).resolve())
-    settings = BenchSettings(
-        control_set=controls,
-        update_period_s=args.update_period,
-        lookahead=LookaheadSettings(lookahead_s=max(args.lookahead_s, args.step)),
-        lookahead_horizon=args.lookahead_horizon,
-        tracks_path=tracks_path,
-        duration_s=args.duration,
-    )
-    return settings, scenarios, ranges, modes, algorithms, horizons
 
 
 def _pairs(args: argparse.Namespace, algorithms: dict[str, list[str]] | None
@@ -218,11 +146,11 @@ def run(args: argparse.Namespace) -> int:
                                "sources": sources}
         settings = None
     else:
-        settings, scenarios, ranges, modes, algorithms, horizons = _settings(args)
+        settings, scenarios, ranges, modes, algorithms, horizons = bench_settings(args)
         pairs = _pairs(args, algorithms)
-        _write(Path(args.json), {"settings": "running"})  # an unwritable --json fails now, not after the runs
+        write_json(Path(args.json), {"settings": "running"})  # an unwritable --json fails now, not after runs
         runs, doc = _execute(args, console, settings, scenarios, ranges, modes, algorithms, horizons)
-        _write(Path(args.json), {**doc, "runs": runs})  # the runs are safe before any reporting
+        write_json(Path(args.json), {**doc, "runs": runs})  # the runs are safe before any reporting
     wall = time.perf_counter() - t0
     aggregates = add_intervals(aggregate(runs), runs, n_boot=args.bootstrap, seed=args.ci_seed)
     comparisons = []
@@ -257,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
                 "intervals": {"method": "percentile bootstrap over scenarios of the pooled ratio",
                               "level": 0.95, "resamples": args.bootstrap, "seed": args.ci_seed},
                 "plots": plots})
-    _write(out, doc)
+    write_json(out, doc)
     if args.markdown:
         from companion.bench.relay_report import markdown
 
@@ -272,14 +200,6 @@ def run(args: argparse.Namespace) -> int:
 MAX_MINUTES_ROWS = 30
 #: Seconds between the partial JSONs a running sweep writes (``complete: false``).
 CHECKPOINT_S = 60.0
-
-
-def _write(out: Path, doc: dict[str, Any]) -> None:
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(doc, indent=1))
-    except OSError as exc:
-        raise ParameterError("--json", f"cannot write {out}: {exc.strerror or exc}") from exc
 
 
 def _execute(args: argparse.Namespace, console: Any, settings: BenchSettings, scenarios: list[int],
@@ -322,7 +242,7 @@ def _execute(args: argparse.Namespace, console: Any, settings: BenchSettings, sc
             finished.extend(runs)
             if time.monotonic() - last[0] >= CHECKPOINT_S:  # a sweep stopped midway keeps its finished runs
                 last[0] = time.monotonic()
-                _write(Path(args.json), {"settings": saved, "complete": False, "runs": finished})
+                write_json(Path(args.json), {"settings": saved, "complete": False, "runs": finished})
 
         runs, record = run_tasks(tasks, execution, done)
     wall = time.perf_counter() - t0
