@@ -24,7 +24,7 @@ import os
 import time
 import zlib
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from companion.component.catalog import ALGORITHMS, MODES, companion_params
 from companion.component.handler import Component
@@ -34,9 +34,7 @@ from companion.mavlink.base import Address, Endpoint
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.signing import Signing
 from companion.service.gcs import heartbeat
-
-if TYPE_CHECKING:
-    from companion.service.service import Service
+from companion.service.ports import ComponentHost
 
 log = logging.getLogger("companion.service")
 _NOT_PERSISTED = frozenset({"RLY_GUIDE_EN", "RLY_TASK_EN"})
@@ -51,7 +49,7 @@ def make_signing(key_file: str | None) -> Signing | None:
 class ServiceComponent:
     """See the module docstring; built by the service in ``__init__`` (after its mission and links)."""
 
-    def __init__(self, svc: Service, signing: Signing | None) -> None:
+    def __init__(self, svc: ComponentHost, signing: Signing | None) -> None:
         self.svc = svc
         self.signing = signing
         p = svc.profile
@@ -196,7 +194,7 @@ class ServiceComponent:
         return out
 
 
-def signing_by_link(svc: Service) -> dict[str, dict[str, int]]:
+def signing_by_link(svc: ComponentHost) -> dict[str, dict[str, int]]:
     """Signing counters summed over the codecs of each link (peers of one link added)."""
     by_id = {id(lk.endpoint): f"{lk.kind} {lk.endpoint.spec.url}" for lk in svc.links.links}
     out: dict[str, dict[str, int]] = {}

@@ -19,10 +19,11 @@ import signal
 import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from companion.errors import EndpointError, ParameterError
 from companion.service.console import run_console
+from companion.service.ports import RunHost
 from companion.service.report import (
     Truth,
     build_report,
@@ -33,13 +34,10 @@ from companion.service.report import (
     write_report,
 )
 
-if TYPE_CHECKING:
-    from companion.service.service import Service
-
 log = logging.getLogger("companion.service")
 
 
-def _sim_connect(svc: Service) -> str:
+def _sim_connect(svc: RunHost) -> str:
     """``udpout:`` to the service's first udpin fleet endpoint (its real bound address, so port 0 works)."""
     for ep in svc.links.of_kind("fleet"):
         if ep.spec.kind == "udpin":
@@ -50,7 +48,7 @@ def _sim_connect(svc: Service) -> str:
     raise ParameterError("--sim", "needs a udpin fleet endpoint for the sim vehicles to send to")
 
 
-async def before_run(svc: Service) -> None:
+async def before_run(svc: RunHost) -> None:
     """Start the sim (``--sim``) and build the tasker (``ilp.enabled``); errors stop the start-up."""
     p = svc.profile
     if p.ilp.enabled:
@@ -115,7 +113,7 @@ async def before_run(svc: Service) -> None:
     )
 
 
-def banner(svc: Service) -> str:
+def banner(svc: RunHost) -> str:
     """The start-up line: what runs and where to point vehicles and ground stations."""
     parts = []
     for lk in svc.links.links:
@@ -133,14 +131,14 @@ def banner(svc: Service) -> str:
     )
 
 
-def _solver_pool(svc: Service) -> ProcessPoolExecutor:
+def _solver_pool(svc: RunHost) -> ProcessPoolExecutor:
     """One worker process for the ILP (spawned, not forked from the running loop); shut down after the run."""
     pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
     svc.executors.append(pool)
     return pool
 
 
-def _run_dir(svc: Service) -> Path:
+def _run_dir(svc: RunHost) -> Path:
     """Where a run's side files go: beside ``--report``, else a fresh temporary directory."""
     if svc.opt.report:
         rp = Path(svc.opt.report)
@@ -151,7 +149,7 @@ def _run_dir(svc: Service) -> Path:
     return d
 
 
-def spawn_optional(svc: Service, tg: asyncio.TaskGroup) -> None:
+def spawn_optional(svc: RunHost, tg: asyncio.TaskGroup) -> None:
     if svc.tasking is not None:
         tg.create_task(svc.tasking.run(), name="tasking")
     if svc.mqtt is not None:
@@ -171,7 +169,7 @@ def spawn_optional(svc: Service, tg: asyncio.TaskGroup) -> None:
 MQTT_STOP_WALL_S = 0.5
 
 
-async def before_stop(svc: Service) -> None:
+async def before_stop(svc: RunHost) -> None:
     """Inside the group, just before it is cancelled: let MQTT publish its "offline" status."""
     svc.bus.publish("service/status", svc.status_payload("stopping"), retain=True)
     for topic, payload in svc.vehicle_states.offline(svc.fleet):  # retained states no longer current
@@ -187,14 +185,14 @@ async def before_stop(svc: Service) -> None:
         await svc.web.stop()
 
 
-async def after_run(svc: Service) -> None:
+async def after_run(svc: RunHost) -> None:
     for pool in svc.executors:
         pool.shutdown(wait=False, cancel_futures=True)
     if svc.sim is not None:
         await svc.sim.stop()
 
 
-def make_report(svc: Service) -> dict[str, Any]:
+def make_report(svc: RunHost) -> dict[str, Any]:
     """Score against the truth (when known), compute the estimator error, plot, write ``--report``."""
     p = svc.profile
     truth: Truth | None = None
@@ -293,7 +291,7 @@ def make_report(svc: Service) -> dict[str, Any]:
     return report
 
 
-def _router_stats(svc: Service) -> dict[str, Any]:
+def _router_stats(svc: RunHost) -> dict[str, Any]:
     st = svc.router.stats
     return {
         "observed": st.observed,
