@@ -24,6 +24,13 @@ def planner_algorithms() -> tuple[str, ...]:
     return tuple(PLANNERS)
 
 
+def multi_planner_algorithms() -> tuple[str, ...]:
+    """The k-relay planners (k >= 2): companion.core.multirelay.planner.MULTI_PLANNERS."""
+    from companion.core.multirelay.planner import MULTI_PLANNERS
+
+    return tuple(MULTI_PLANNERS)
+
+
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -41,6 +48,9 @@ class Radio(_Model):
 
 class Planner(_Model):
     algorithm: str = "lookahead"
+    #: how many relays the planner flies together (None: every vehicle with role ``relay``); 2..3 need a
+    #: k-relay algorithm (``joint``, ``independent``, ``kmeans``)
+    relays: int | None = None
     horizon_steps: Annotated[int, Field(ge=0, le=8)] = 4
     step_s: Annotated[float, Field(gt=0.0)] = 2.0
     speeds_mps: tuple[float, ...] = (20.0, 30.0, 40.0)
@@ -51,8 +61,18 @@ class Planner(_Model):
     @field_validator("algorithm")
     @classmethod
     def _known_algorithm(cls, v: str) -> str:
-        if v not in planner_algorithms():
-            raise ValueError(f"unknown algorithm {v!r}; expected one of {', '.join(planner_algorithms())}")
+        known = (*planner_algorithms(), *multi_planner_algorithms())
+        if v not in known:
+            raise ValueError(f"unknown algorithm {v!r}; expected one of {', '.join(known)}")
+        return v
+
+    @field_validator("relays")
+    @classmethod
+    def _relays_in_range(cls, v: int | None) -> int | None:
+        from companion.core.multirelay import MAX_RELAYS
+
+        if v is not None and not 1 <= v <= MAX_RELAYS:
+            raise ValueError(f"the planner flies 1..{MAX_RELAYS} relays, got {v}")
         return v
 
     @field_validator("speeds_mps", "heading_changes_deg")
@@ -116,6 +136,15 @@ class Chapter5Motion(_Model):
     kind: Literal["chapter5"] = "chapter5"
     scenario: Annotated[int, Field(ge=0)]
     index: Annotated[int, Field(ge=0)]
+    #: the fleet size of the generator (``Chapter5Config.for_trackers``; 3 is the thesis's scenario, the
+    #: bench's ``--trackers N`` flies N of them)
+    trackers: Annotated[int, Field(ge=1, le=12)] = 3
+
+    @model_validator(mode="after")
+    def _index_in_fleet(self) -> Chapter5Motion:
+        if self.index >= self.trackers:
+            raise ValueError(f"index {self.index} is not below trackers ({self.trackers})")
+        return self
 
 
 class CsvMotion(_Model):
@@ -265,11 +294,34 @@ class Profile(_Model):
         ids = [v.sysid for v in self.vehicles]
         dup = sorted({i for i in ids if ids.count(i) > 1})
         if dup:
-            raise ValueError(f"system ids must be unique, repeated: {dup}")
-        relays = [v for v in self.vehicles if v.role == "relay"]
-        if len(relays) > 1:
-            raise ValueError("at most one vehicle may have role 'relay'")
+            roles = {i: sorted({v.role for v in self.vehicles if v.sysid == i}) for i in dup}
+            both = [f"{i} is both {' and '.join(r)}" for i, r in roles.items() if len(r) > 1]
+            what = f" (system id {'; '.join(both)})" if both else ""
+            raise ValueError(f"vehicles: system ids must be unique, repeated: {dup}{what}")
+        self._check_relays()
         return self
+
+    def _check_relays(self) -> None:
+        """k relays: as many as ``planner.relays`` asks, a planner for k, a driver that flies k."""
+        from companion.core.multirelay import MAX_RELAYS
+
+        relays = [v.sysid for v in self.vehicles if v.role == "relay"]
+        k, asked = len(relays), self.planner.relays
+        have = f"{k} relay vehicle{'s' if k != 1 else ''}" + (f" (sysids {relays})" if k else "")
+        if asked is not None and asked != k:
+            raise ValueError(f"planner.relays: {asked} relays requested, but the profile has {have}")
+        if k > MAX_RELAYS:
+            raise ValueError(f"vehicles: {have}; the planner flies 1..{MAX_RELAYS} relays")
+        alg = self.planner.algorithm
+        if k >= 2 and alg not in multi_planner_algorithms():
+            raise ValueError(f"planner.algorithm: {alg!r} plans one relay; with {k} relays use one of "
+                             f"{', '.join(multi_planner_algorithms())}")
+        if k <= 1 and alg in multi_planner_algorithms():
+            raise ValueError(f"planner.algorithm: {alg!r} plans 2..{MAX_RELAYS} relays and the profile has "
+                             f"{have}; use one of {', '.join(planner_algorithms())}")
+        if k >= 2 and self.relay_driver.kind == "mavsdk":
+            raise ValueError(f"relay_driver.kind: the mavsdk driver flies one relay, the profile has {have}; "
+                             "use pymavlink")
 
     # Convenience views ------------------------------------------------------------------------------
     def by_role(self, role: str) -> tuple[Vehicle, ...]:
@@ -277,8 +329,14 @@ class Profile(_Model):
 
     @property
     def relay(self) -> Vehicle | None:
+        """The (first) relay vehicle."""
         r = self.by_role("relay")
         return r[0] if r else None
+
+    @property
+    def relays(self) -> tuple[Vehicle, ...]:
+        """Every relay vehicle, in profile order (the order of the k-relay planner's relays)."""
+        return self.by_role("relay")
 
 
 def apply_overrides(profile: Profile, overrides: dict[str, Any], source: str = "<overrides>") -> Profile:
@@ -319,6 +377,9 @@ def _format_error(path: str, exc: ValidationError) -> str:
         loc = ".".join(str(part) for part in err["loc"])
         got = err.get("input")
         shown = "" if isinstance(got, dict | list) else f" (got {got!r})"
+        if not loc and err["type"] == "value_error":  # a whole-profile check names its own field
+            parts.append(str(err["msg"]).removeprefix("Value error, "))
+            continue
         parts.append(f"{loc or '<top>'}: {err['msg']}{shown}")
     return f"{path}: " + "; ".join(parts)
 

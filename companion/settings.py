@@ -7,14 +7,17 @@ converted (km -> m, degrees -> rad) exactly once.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from companion.core.engine import EngineConfig
+from companion.core.engine import EngineConfig, RelayEngine
 from companion.core.estimator import EstimatorConfig
 from companion.core.kinematics import ControlSet
 from companion.core.planner import LookaheadSettings, PlannerConfig
 from companion.errors import ParameterError
 from companion.profiles import Profile
+
+if TYPE_CHECKING:
+    from companion.core.multirelay.engine import MultiRelayEngine
 
 KMH = 1.0 / 3.6
 
@@ -50,6 +53,24 @@ def engine_config(profile: Profile) -> EngineConfig:
         update_period_s=profile.estimator.update_period_s,
         uncertainty_k_s=profile.estimator.uncertainty_k_s,
     )
+
+
+def relay_sysids(profile: Profile) -> tuple[int, ...]:
+    """The relays' system ids in profile order: the order of the k-relay planner's relays."""
+    return tuple(v.sysid for v in profile.relays)
+
+
+def make_engine(profile: Profile) -> RelayEngine | MultiRelayEngine:
+    """The engine of a profile: one relay (or none) -> :class:`RelayEngine`, exactly as before; k >= 2
+    relay vehicles -> :class:`MultiRelayEngine` with the profile's k-relay algorithm (the profile has
+    checked it is one)."""
+    config = engine_config(profile)
+    k = len(profile.relays)
+    if k <= 1:
+        return RelayEngine(config)
+    from companion.core.multirelay.engine import MultiRelayEngine
+
+    return MultiRelayEngine(config, k, algorithm=profile.planner.algorithm)
 
 
 def tasker(profile: Profile) -> Any:

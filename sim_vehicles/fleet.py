@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.core.frames import GeoPoint, LocalFrame
-from companion.core.scenario import chapter5_scenario
+from companion.core.scenario import Chapter5Config, chapter5_scenario
 from companion.core.tracks import Tracks
 from companion.errors import CompanionError, ProfileError
 from companion.mavlink.codec import key_from_passphrase
@@ -87,19 +87,20 @@ class _Sources:
         self.dir = profile_dir
         self.seed = seed
         self.duration_s = duration_s
-        self._chapter5: dict[int, Tracks] = {}
+        self._chapter5: dict[tuple[int, int], Tracks] = {}
         self._csv: dict[Path, Tracks] = {}
 
     def for_vehicle(self, k: int, v: Vehicle) -> Source | None:
         m = v.motion
         where = f"vehicles[{k}].motion"
         if isinstance(m, Chapter5Motion):
-            tracks = self._chapter5.get(m.scenario)
-            if tracks is None:
+            tracks = self._chapter5.get((m.scenario, m.trackers))
+            if tracks is None:  # the bench's generator for this fleet size (3: the thesis's scenario)
                 tracks = chapter5_scenario(
-                    m.scenario, duration_s=max(self.duration_s, CHAPTER5_MIN_DURATION_S)
-                )
-                self._chapter5[m.scenario] = tracks
+                    m.scenario, duration_s=max(self.duration_s, CHAPTER5_MIN_DURATION_S),
+                    config=Chapter5Config.for_trackers(m.trackers),
+                )  # fmt: skip
+                self._chapter5[(m.scenario, m.trackers)] = tracks
             if m.index >= tracks.n:
                 raise ProfileError(f"{where}.index: scenario has {tracks.n} trackers, got index {m.index}")
             return TrackSource(tracks, m.index)

@@ -5,7 +5,8 @@ Profile overrides (names are stable; any other field with ``--set path.to.field=
 =====================  =======================================================================
 ``--trackers 2,3,4``   these system ids are the trackers (listed vehicles get role ``tracker``,
                        unlisted ids are added as guided trackers, other trackers lose the role)
-``--relay 1``          this system id is the relay (likewise)
+``--relay 1``          this system id is the relay (likewise; ``--relay 1,5``: two relays)
+``--relays K``         ``planner.relays``: K relays flown together (must match the relay vehicles)
 ``--range-km R``       ``radio.range_km``
 ``--mode single|multi`` ``radio.mode``
 ``--algorithm NAME``   ``planner.algorithm``
@@ -66,7 +67,9 @@ class RunOptions:
 def add_profile_flags(p: argparse.ArgumentParser) -> None:
     """The profile-override flags shared by ``run`` and ``demo``."""
     p.add_argument("--trackers", metavar="SYSIDS", help="system ids of the trackers, e.g. 2,3,4")
-    p.add_argument("--relay", metavar="SYSID", type=int, help="system id of the relay")
+    p.add_argument("--relay", metavar="SYSIDS", help="system id(s) of the relay(s), e.g. 1 or 1,5")
+    p.add_argument("--relays", metavar="K", type=int,
+                   help="relays the planner flies together (default: every relay vehicle)")
     p.add_argument("--range-km", metavar="R", type=float, help="radio range (km)")
     p.add_argument("--mode", choices=("single", "multi"), help="single- or multi-hop network")
     p.add_argument("--algorithm", metavar="NAME", help=f"planner: {', '.join(planner_algorithms())}")
@@ -154,6 +157,8 @@ def apply_flags(profile: Profile, args: argparse.Namespace, source: str = "comma
         over["planner.algorithm"] = args.algorithm
     if getattr(args, "seed", None) is not None:
         over["seed"] = args.seed
+    if getattr(args, "relays", None) is not None:
+        over["planner.relays"] = args.relays
     if getattr(args, "origin", None):
         parts = args.origin.split(",")
         try:
@@ -184,10 +189,15 @@ def apply_flags(profile: Profile, args: argparse.Namespace, source: str = "comma
         raise ParameterError("flags", str(exc)) from exc
     if getattr(args, "trackers", None) or getattr(args, "relay", None) is not None:
         data = out.model_dump(mode="json")
-        if getattr(args, "trackers", None):
-            _retag(data, _ids(args.trackers, "--trackers"), "tracker")
+        trackers = _ids(args.trackers, "--trackers") if getattr(args, "trackers", None) else []
+        if trackers:
+            _retag(data, trackers, "tracker")
         if getattr(args, "relay", None) is not None:
-            _retag(data, _ids(str(args.relay), "--relay"), "relay")
+            relays = _ids(str(args.relay), "--relay")
+            both = sorted(set(relays) & set(trackers))
+            if both:
+                raise ParameterError("--relay", f"system id(s) {both} also given to --trackers")
+            _retag(data, relays, "relay")
         from companion.profiles import parse_profile
 
         out = parse_profile(data, source)
