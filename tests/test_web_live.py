@@ -2,11 +2,14 @@
 
 The page names the fleet, shows the network state and the running truth ratio; pause on the page stops
 the companion's guidance to the relay on the MAVLink side (read back from the run's tlog: no guidance
-message leaves between the pause and the resume) and resume restarts it."""
+message leaves between the pause and the resume) and resume restarts it. ``companion replay ci --web``
+plays the offline replay in the page (pause / resume pause the playback), and ``companion replay ci --tlog
+FILE --web`` a log recorded by a real run."""
 
 from __future__ import annotations
 
 import asyncio
+import json
 import os
 import re
 import signal
@@ -16,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from web_support import browser_page
+from web_support import browser_page, start_cli
 
 from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.tlog import read_tlog
@@ -117,33 +120,6 @@ async def test_live_page_and_pause_resume_on_the_wire(tmp_path: Path) -> None:
     assert after, "guidance did not restart after resume"
 
 
-async def _start(args: list[str]) -> tuple[asyncio.subprocess.Process, str, list[str], asyncio.Task[None]]:
-    """The CLI in a child; its page URL (from the start-up line on stderr) and the stderr lines so far."""
-    proc = await asyncio.create_subprocess_exec(
-        sys.executable,
-        "-m",
-        "companion",
-        *args,
-        stdout=asyncio.subprocess.PIPE,
-        stderr=asyncio.subprocess.PIPE,
-    )
-    lines: list[str] = []
-    url: asyncio.Future[str] = asyncio.get_running_loop().create_future()
-
-    async def drain() -> None:
-        assert proc.stderr is not None
-        while line := (await proc.stderr.readline()).decode():
-            lines.append(line)
-            m = re.search(r"page (http://127\.0\.0\.1:\d+/)", line)
-            if m and not url.done():
-                url.set_result(m.group(1))
-        if not url.done():
-            url.set_exception(AssertionError("no page URL on stderr:\n" + "".join(lines)))
-
-    reader = asyncio.create_task(drain())
-    return proc, await asyncio.wait_for(url, 60), lines, reader
-
-
 async def _service_time(page: Any) -> float:
     text = await page.text_content("#clock") or ""
     m = re.search(r"service time ([0-9.]+) s", text)
@@ -155,7 +131,7 @@ async def test_replay_plays_in_the_page_and_pauses(tmp_path: Path) -> None:
     report = tmp_path / "replay.json"
     args = ["replay", "ci", "--web", "127.0.0.1:0", "--web-speed", "60", "--duration", "3600",
             "--report", str(report), "--quiet"]  # fmt: skip
-    proc, url, lines, reader = await _start(args)
+    proc, url, lines, reader = await start_cli(args)
     try:
         async with browser_page(url) as (page, watch):
             await _wait_text(page, "#clock", "replay at x60")
@@ -186,3 +162,86 @@ async def test_replay_plays_in_the_page_and_pauses(tmp_path: Path) -> None:
         reader.cancel()
     assert proc.returncode == 0, "".join(lines[-20:])
     assert report.exists() and (tmp_path / "replay_connectivity.png").exists()
+
+
+@pytest.mark.timeout(420)  # a live run to record, the log replayed twice (once at x10 in the page)
+async def test_tlog_replay_plays_in_the_page(tmp_path: Path) -> None:
+    """A log recorded by a real ``companion run ci --sim`` replayed with ``--web``: the page names the
+    fleet, shows the banner and updates; the replay reports what the same log replayed unpaced reports."""
+    from companion.offline.tlog import replay_tlog
+    from companion.profiles import load_profile
+
+    log, report = tmp_path / "live.tlog", tmp_path / "paced.json"
+    rec = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "companion", "run", "ci", "--sim", "--duration", "120", "--speedup", "25",
+        "--tlog", str(log), "--no-console",
+        stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE,
+    )  # fmt: skip
+    _, err = await asyncio.wait_for(rec.communicate(), 150)
+    assert rec.returncode == 0, err.decode()[-2000:]
+    plain = await asyncio.to_thread(replay_tlog, load_profile("ci"), log, plots=False)
+    args = ["replay", "ci", "--tlog", str(log), "--web", "127.0.0.1:0", "--web-speed", "10", "--web-hold",
+            "--report", str(report), "--quiet", "--no-plots"]  # fmt: skip
+    proc, url, lines, reader = await start_cli(args)
+    try:
+        async with browser_page(url) as (page, watch):
+            await _wait_text(page, "#clock", "tlog replay at x10")
+            assert "log live.tlog" in (await page.text_content("#profile") or "")
+            for sysid, role in ((1, "relay"), (2, "tracker"), (3, "tracker"), (4, "tracker")):
+                await page.wait_for_selector(f'#vehicles tr[data-sysid="{sysid}"][data-role="{role}"]',
+                                             timeout=60_000)  # fmt: skip
+            await page.wait_for_function(
+                "['connected', 'partitioned'].includes(document.querySelector('#banner').dataset.state)",
+                timeout=60_000,
+            )
+            assert "multi-hop" in (await page.text_content("#banner-detail") or "")
+            t_seen = await _service_time(page)
+            await page.wait_for_function(  # it updates: the replay's time moves on in the page
+                "(t) => parseFloat((document.querySelector('#clock').textContent"
+                " .match(/service time ([0-9.]+)/) || [0, 0])[1]) > t",
+                arg=t_seen,
+                timeout=60_000,
+            )
+            await _wait_text(page, "#health", "setpoints")  # the dry relay driver's guidance, counted
+            await _wait_text(page, "#ratio", "no truth in a log")
+            await _wait_text(page, "#clock", "offline", timeout_ms=120_000)  # played to the end, held
+            assert watch.errors == [] and watch.off_machine() == []
+        proc.send_signal(signal.SIGINT)  # ends the hold
+        await asyncio.wait_for(proc.wait(), 60)
+        await reader
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+        reader.cancel()
+    assert proc.returncode == 0, "".join(lines[-20:])
+    rep = json.loads(report.read_text())
+    assert rep["tlog"]["speedup_source"] == "companion" and rep["truth_known"] is False
+    # paced or not, the same replay: the same messages, plans and guidance
+    for key in ("messages_in", "plans", "setpoints_sent", "duration_s"):
+        assert rep[key] == plain[key], (key, rep[key], plain[key])
+    assert rep["guidance_agreement"] == plain["guidance_agreement"]
+    assert rep["guidance_agreement"]["compared"] > 0
+
+
+def test_an_unusable_log_is_one_line_before_a_page(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from conftest import assert_usage_error
+
+    from companion.cli import main
+    from companion.mavlink.codec import MavCodec
+    from companion.mavlink.tlog import TlogWriter
+
+    garbage = tmp_path / "garbage.tlog"
+    garbage.write_bytes(bytes(range(256)) * 8)
+    gcs_only = tmp_path / "gcs.tlog"
+    with TlogWriter(gcs_only) as w:
+        gcs = MavCodec(255, 190)
+        for k in range(5):
+            hb = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)
+            w.write(gcs.encode(hb), 1.7e9 + k)
+    for log, needle in ((garbage, "not a usable tlog"), (gcs_only, "no usable GLOBAL_POSITION_INT")):
+        code = main(["replay", "ci", "--tlog", str(log), "--web", "127.0.0.1:0", "--quiet"])
+        line = assert_usage_error(code, capsys.readouterr().err, str(log), needle)
+        assert "page" not in line  # said before a page was served (no start-up line)

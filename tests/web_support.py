@@ -1,9 +1,13 @@
 """Helpers for the operator-page tests: Debian's chromium under Playwright, a recorder of every request,
-and scripted Bus payloads (a relay, two trackers, a target) that can partition."""
+the CLI in a child process with its page URL, and scripted Bus payloads (a relay, two trackers, a target)
+that can partition."""
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+import re
+import sys
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -65,6 +69,50 @@ async def browser_page(url: str) -> AsyncIterator[tuple[Any, PageWatch]]:
             yield page, watch
         finally:
             await browser.close()
+
+
+async def start_cli(
+    args: list[str],
+) -> tuple[asyncio.subprocess.Process, str, list[str], asyncio.Task[None]]:
+    """``python -m companion ARGS`` in a child; its page URL (from the start-up line on stderr), the stderr
+    lines so far (kept up to date) and the task that reads them (a full pipe would stall the child)."""
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-m",
+        "companion",
+        *args,
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+    )
+    lines: list[str] = []
+    url: asyncio.Future[str] = asyncio.get_running_loop().create_future()
+
+    async def drain() -> None:
+        assert proc.stderr is not None
+        while line := (await proc.stderr.readline()).decode():
+            lines.append(line)
+            m = re.search(r"page (http://127\.0\.0\.1:\d+/)", line)
+            if m and not url.done():
+                url.set_result(m.group(1))
+        if not url.done():
+            url.set_exception(AssertionError("no page URL on stderr:\n" + "".join(lines)))
+
+    async def drain_stdout() -> None:
+        assert proc.stdout is not None
+        while await proc.stdout.read(65536):
+            pass
+
+    async def drain_both() -> None:
+        await asyncio.gather(drain(), drain_stdout())
+
+    reader = asyncio.create_task(drain_both())
+    try:
+        return proc, await asyncio.wait_for(url, 60), lines, reader
+    except BaseException:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+        raise
 
 
 def scripted_fleet(bus: Bus, t_s: float, *, partitioned: bool = False) -> None:

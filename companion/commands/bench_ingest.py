@@ -11,7 +11,11 @@ GLOBAL_POSITION_INT entering the service to the setpoint it triggers leaving it 
 includes a plan when one is due). ``ingest_msg_s`` is the best received rate with < 1 % loss.
 ``--repeat N`` runs every step N times (a fresh service each time) and reports the medians (each run is
 kept in the JSON); ``--tlog FILE`` also logs every message in and out, as ``companion run --tlog`` does;
-``--web HOST:PORT`` serves the operator's page meanwhile (to measure the service with a browser attached).
+``--web HOST:PORT`` serves the operator's page meanwhile and ``--browser PATH`` (implies ``--web
+127.0.0.1:0``) keeps a headless chromium open on it for every step (:mod:`companion.web.browser`: launched
+once the service is up, measured only once the page's WebSocket is connected, killed at the end of the
+step): the flight loop's figures with a browser attached. Each step records the page server's connected
+clients (min / max over the window) and the snapshots it sent, so the JSON shows the browser was there.
 
 Memory: ``--memory-duration S`` of vehicle time of the CI profile with its sim vehicles (``--sim``, a child
 process) at ``--memory-speedup``, the service's RSS sampled every wall second; the slope (MB per hour of
@@ -46,6 +50,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repeat", type=int, default=1, help="runs per step; medians are reported (default 1)")
     p.add_argument("--tlog", metavar="FILE", help="log every message to this tlog while measuring")
     p.add_argument("--web", metavar="HOST:PORT", help="serve the operator's page while measuring")
+    p.add_argument(
+        "--browser",
+        metavar="PATH",
+        help="keep this chromium open (headless) on the page meanwhile; implies --web",
+    )
     p.add_argument("--position-hz", type=float, default=5.0, help="GLOBAL_POSITION_INT rate per vehicle")
     p.add_argument("--algorithm", default="hybrid", help="planner running meanwhile (default hybrid)")
     p.add_argument("--memory-duration", type=float, default=24 * 3600.0, help="vehicle seconds (0 = skip)")
@@ -77,6 +86,7 @@ async def _step(
     algorithm: str,
     tlog: str | None = None,
     web: str | None = None,
+    browser: str | None = None,
 ) -> dict[str, Any]:
     from companion.bench.loadgen import per_vehicle_rate_hz, start_sender
     from companion.commands.options import RunOptions
@@ -96,21 +106,37 @@ async def _step(
     run = asyncio.create_task(svc.run())
     while not svc.started:  # noqa: ASYNC110 - polling state that has no event
         await asyncio.sleep(0.01)
-    ep = svc.links.of_kind("fleet")[0]
-    port = ep.local_address[1]  # type: ignore[attr-defined]
-    proc, result = start_sender(port, n, speedup, window_s * speedup, position_hz, (47.397742, 8.545594))
-    while svc.ingest.counts["messages_in"] == 0 and proc.is_alive():  # noqa: ASYNC110
-        await asyncio.sleep(0.005)
-    m0, c0, w0 = svc.ingest.counts["messages_in"], time.process_time(), time.perf_counter()
-    plans0, lat0 = svc.mission.counts["plans"], len(svc.driver.stats().latencies_s)
-    while proc.is_alive():  # noqa: ASYNC110 - a child process
-        await asyncio.sleep(0.05)
-    sent, sender_wall = await asyncio.to_thread(result.get, True, 30)
-    await asyncio.sleep(0.3)  # drain the socket
-    m1, c1, w1 = svc.ingest.counts["messages_in"], time.process_time(), time.perf_counter()
-    plans = svc.mission.counts["plans"] - plans0
-    lat = np.array(list(svc.driver.stats().latencies_s)[lat0:]) * 1e3
-    plan_lat = np.array([r[0] for r in svc.recorder.latencies_s.rows[-max(plans, 1) :]]) * 1e3
+    page = svc.web.server.page if svc.web is not None else None
+    try:
+        viewer = await _attach(browser, svc) if browser else None
+    except BaseException:
+        svc.stop()
+        await run
+        raise
+    try:
+        ep = svc.links.of_kind("fleet")[0]
+        port = ep.local_address[1]  # type: ignore[attr-defined]
+        proc, result = start_sender(port, n, speedup, window_s * speedup, position_hz, (47.397742, 8.545594))
+        while svc.ingest.counts["messages_in"] == 0 and proc.is_alive():  # noqa: ASYNC110
+            await asyncio.sleep(0.005)
+        m0, c0, w0 = svc.ingest.counts["messages_in"], time.process_time(), time.perf_counter()
+        plans0, lat0 = svc.mission.counts["plans"], len(svc.driver.stats().latencies_s)
+        sent0 = page.sent if page is not None else 0
+        clients = []
+        while proc.is_alive():
+            await asyncio.sleep(0.05)
+            if page is not None:
+                clients.append(page.clients)
+        sent, sender_wall = await asyncio.to_thread(result.get, True, 30)
+        await asyncio.sleep(0.3)  # drain the socket
+        m1, c1, w1 = svc.ingest.counts["messages_in"], time.process_time(), time.perf_counter()
+        plans = svc.mission.counts["plans"] - plans0
+        lat = np.array(list(svc.driver.stats().latencies_s)[lat0:]) * 1e3
+        plan_lat = np.array([r[0] for r in svc.recorder.latencies_s.rows[-max(plans, 1) :]]) * 1e3
+        pushed = page.sent - sent0 if page is not None else None
+    finally:
+        if viewer is not None:
+            viewer.stop()
     svc.stop()
     await run
     received = m1 - m0
@@ -132,7 +158,29 @@ async def _step(
         "setpoint_latency_p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
         "setpoints": int(lat.size),
         "sender_wall_s": sender_wall,
+        "page_clients_min": min(clients, default=None),
+        "page_clients_max": max(clients, default=None),
+        "page_snapshots_sent": pushed,
     }
+
+
+async def _attach(path: str, svc: Any, timeout_s: float = 60.0) -> Any:
+    """A headless browser on the service's page, once the page counts its WebSocket (CompanionError if it
+    never connects: the figure would be one without a browser)."""
+    from companion.errors import EndpointError
+    from companion.web.browser import HeadlessBrowser
+
+    viewer = HeadlessBrowser(path)
+    viewer.start(svc.web.url)
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    while svc.web.server.page.clients < 1:
+        if not viewer.running or loop.time() > deadline:
+            viewer.stop()
+            why = "exited" if loop.time() <= deadline else f"did not connect in {timeout_s:.0f} s"
+            raise EndpointError(f"--browser {path}: the browser {why} (page {svc.web.url})")
+        await asyncio.sleep(0.05)
+    return viewer
 
 
 def _median_step(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -213,26 +261,53 @@ def run(args: argparse.Namespace) -> int:
         raise ParameterError("--vehicles/--speedups", "need >= 2 vehicles and speed-ups > 0")
     if args.repeat < 1:
         raise ParameterError("--repeat", f"must be >= 1, got {args.repeat}")
+    web = args.web
+    if args.browser:
+        from companion.web.browser import browser_path
+
+        browser_path(args.browser)  # a missing browser: one line, before any step
+        web = web or "127.0.0.1:0"
     con = Console()
     steps = []
+    every_run: list[dict[str, Any]] = []
     for k in speedups:
         runs = []
         for _ in range(args.repeat):
             st = asyncio.run(
-                _step(args.vehicles, k, args.window, args.position_hz, args.algorithm, args.tlog, args.web)
+                _step(
+                    args.vehicles,
+                    k,
+                    args.window,
+                    args.position_hz,
+                    args.algorithm,
+                    args.tlog,
+                    web,
+                    args.browser,
+                )
             )
             runs.append(st)
+            every_run.append(st)
             p99 = st["setpoint_latency_p99_ms"]
+            page = (
+                f", page: {st['page_snapshots_sent']} snapshots, {st['page_clients_min']}-"
+                f"{st['page_clients_max']} browsers"
+                if web
+                else ""
+            )
             con.print(
                 f"x{k:g}: offered {st['offered_msg_s']:,.0f} msg/s, received {st['received_msg_s']:,.0f}/s "
                 f"({st['msg_per_cpu_s']:,.0f} per CPU s), loss {100 * st['loss']:.2f} %, "
-                f"setpoint p99 {'-' if p99 is None else f'{p99:.2f}'} ms"
+                f"setpoint p99 {'-' if p99 is None else f'{p99:.2f}'} ms" + page
             )
         steps.append(_median_step(runs))
     ok = [s for s in steps if s["loss"] < 0.01]
     out: dict[str, Any] = {
         "repeat": args.repeat,
         "tlog": bool(args.tlog),
+        "web": web,
+        "browser": args.browser,
+        # every run of every step measured with the browser's WebSocket open the whole window
+        "browser_attached": bool(args.browser) and all((r["page_clients_min"] or 0) >= 1 for r in every_run),
         "steps": steps,
         "ingest_msg_s": max((s["received_msg_s"] for s in ok), default=None),
         "msg_per_cpu_s": max((s["msg_per_cpu_s"] for s in steps), default=None),
@@ -241,7 +316,10 @@ def run(args: argparse.Namespace) -> int:
     if args.memory_duration > 0:
         out["memory"] = asyncio.run(_memory(args.memory_duration, args.memory_speedup))
     title = "companion bench ingest" + (f" (medians of {args.repeat} runs)" if args.repeat > 1 else "")
-    t = Table(title=title + (", tlog on" if args.tlog else ""))
+    extra = (", tlog on" if args.tlog else "") + (
+        ", a browser on the page" if args.browser else ", page served" if web else ""
+    )
+    t = Table(title=title + extra)
     for c in (
         "speed-up",
         "offered msg/s",

@@ -29,7 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --tlog: the recording's speed-up (default: inferred from the log)")
     parser.add_argument("--no-plots", action="store_true", help="do not write plots beside the report")
     parser.add_argument("--quiet", action="store_true", help="no summary table")
-    parser.add_argument("--web", metavar="HOST:PORT", help="play the replay in the live page served here")
+    parser.add_argument("--web", metavar="HOST:PORT",
+                        help="play the replay (or the --tlog log) in the live page served here")  # fmt: skip
     parser.add_argument("--web-speed", metavar="K", type=float, default=60.0,
                         help="with --web: vehicle seconds per wall second (default 60)")
     parser.add_argument("--web-hold", action="store_true", help="with --web: keep the page up after the end")
@@ -50,8 +51,12 @@ def run(args: argparse.Namespace) -> int:
     plots = not args.no_plots
     web_speed = _positive("--web-speed", args.web_speed)
     if args.web and args.tlog:
-        raise ParameterError("--web", "plays profile replays, not --tlog logs")
-    if args.web:
+        from companion.web.replay import tlog_in_page
+
+        report = tlog_in_page(profile, args.tlog, args.web, speed=float(web_speed or 60.0),
+                              hold=args.web_hold, speedup=speedup, duration_s=duration,
+                              report_path=args.report, plots=plots)  # fmt: skip
+    elif args.web:
         from companion.web.replay import replay_in_page
 
         report = replay_in_page(profile, args.web, speed=float(web_speed or 60.0), hold=args.web_hold,
@@ -62,15 +67,14 @@ def run(args: argparse.Namespace) -> int:
 
         report = replay_tlog(profile, args.tlog, speedup=speedup, duration_s=duration,
                              report_path=args.report, plots=plots)  # fmt: skip
-        tl = report["tlog"]
-        if tl["truncated"]:
-            print(f"companion: warning: {args.tlog}: the log ends inside a record (replayed up to it)",
-                  file=sys.stderr)
     else:
         from companion.offline.profile import replay_profile
 
         report = replay_profile(profile, profile_path=str(resolve_profile_path(args.profile)), seed=args.seed,
                                 duration_s=duration, report_path=args.report, plots=plots)  # fmt: skip
+    if args.tlog and report["tlog"]["truncated"]:
+        print(f"companion: warning: {args.tlog}: the log ends inside a record (replayed up to it)",
+              file=sys.stderr)  # fmt: skip
     if not args.quiet:
         console = Console()
         console.print(report_table(report))

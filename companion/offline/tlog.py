@@ -31,6 +31,7 @@ import math
 import statistics
 import time
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -68,11 +69,15 @@ class LogClock:
     """What one pre-scan of a log says about its time: ``anchor`` = (unix s, service s) of the recording
     service's first own SYSTEM_TIME (None if it sent none), ``own_speedup`` from its first to last one
     (None under 0.2 s of wall time or 1 s of service time), ``vehicle_speedup`` = Δtime_boot_ms / Δwall of
-    GLOBAL_POSITION_INT, median over vehicles (None if too short)."""
+    GLOBAL_POSITION_INT, median over vehicles (None if too short); ``records`` read and the system ids that
+    sent GLOBAL_POSITION_INT (``positions_from``), whether it ends inside a record."""
 
     anchor: tuple[float, float] | None
     own_speedup: float | None
     vehicle_speedup: float | None
+    records: int = 0
+    positions_from: frozenset[int] = frozenset()
+    truncated: bool = False
 
 
 def scan_clock(path: str | Path, own: tuple[int, int]) -> LogClock:
@@ -81,7 +86,10 @@ def scan_clock(path: str | Path, own: tuple[int, int]) -> LogClock:
     last: dict[int, tuple[float, float]] = {}
     own_first: tuple[float, float] | None = None
     own_last: tuple[float, float] | None = None
-    for t_unix, msg in read_tlog(path):
+    records = 0
+    reader = read_tlog(path)
+    for t_unix, msg in reader:
+        records += 1
         mid = msg.get_msgId()
         if mid == _GPI:
             s = msg.get_srcSystem()
@@ -102,7 +110,8 @@ def scan_clock(path: str | Path, own: tuple[int, int]) -> LogClock:
         # a vehicle second of them give the speed-up well (a short test run has no more)
         if span >= 0.2 and own_last[1] - own_first[1] >= 1.0:
             own_rate = (own_last[1] - own_first[1]) / span
-    return LogClock(own_first, own_rate, statistics.median(ratios) if ratios else None)
+    vehicle_rate = statistics.median(ratios) if ratios else None
+    return LogClock(own_first, own_rate, vehicle_rate, records, frozenset(first), reader.stats.truncated)
 
 
 class TlogReplay:
@@ -116,7 +125,7 @@ class TlogReplay:
         relay = p.relay
         self.relay_sysid = relay.sysid if relay is not None else None
         self.own = (p.service.system_id or self.relay_sysid or 1, p.service.component_id)
-        clock = scan_clock(self.path, self.own)
+        self.scan = clock = scan_clock(self.path, self.own)
         self.anchor = clock.anchor
         own_rate, inferred = clock.own_speedup, clock.vehicle_speedup
         self.speedup = float(speedup if speedup is not None else own_rate or inferred or 1.0)
@@ -189,7 +198,19 @@ class TlogReplay:
             self.recorded_targets.append((t, float(e), float(n)))
 
     # --- the loop ---------------------------------------------------------------------------------------
+    @property
+    def t_s(self) -> float:
+        """Service time of the last record replayed."""
+        return self.clock.t
+
     def run(self) -> None:
+        for _ in self.steps():
+            pass
+
+    def steps(self) -> Iterator[float]:
+        """:meth:`run` one record at a time: yields the service time of each record once it is handled
+        (``companion replay --tlog FILE --web`` paces it on the wall clock). ``wall_s`` counts the time
+        spent handling them; a consumer that stops early gets the counters up to there (no :meth:`_check`)."""
         p = self.profile
         sched = Schedule()
         sched.every(p.service.record_period_s, self.host.record, "recorder")
@@ -199,27 +220,33 @@ class TlogReplay:
             sched.every(1.0 / driver_settings(p).stream_hz, self.driver.tick, "relay-stream")
         sched.start(0.0)
         reader = read_tlog(self.path)
+        self.wall_s = 0.0
         wall0 = time.perf_counter()
         t0: float | None = None
-        for t_unix, msg in reader:
-            if t0 is None:
-                t0 = t_unix
-                if self.anchor is not None:  # the grids start with the log, as the live timers did
-                    self.t_first_s = self._service_s(t_unix, t0)
-                    self.clock.set(self.t_first_s)
-                    sched.start(self.t_first_s)
-            now = max(self.clock.t, self._service_s(t_unix, t0))
-            if self.duration_s is not None and now - self.t_first_s > self.duration_s:
-                break
-            sched.until(now)
-            self.clock.set(now)
-            self.counts["records"] += 1
-            if self._is_own(msg):
-                self._recorded_guidance(msg, now)
-                continue
-            self.ingest.receive(self.endpoint, bytes(msg.get_msgbuf()), f"tlog:{msg.get_srcSystem()}")
-        self.read_stats = reader.stats
-        self.wall_s = time.perf_counter() - wall0
+        try:
+            for t_unix, msg in reader:
+                if t0 is None:
+                    t0 = t_unix
+                    if self.anchor is not None:  # the grids start with the log, as the live timers did
+                        self.t_first_s = self._service_s(t_unix, t0)
+                        self.clock.set(self.t_first_s)
+                        sched.start(self.t_first_s)
+                now = max(self.clock.t, self._service_s(t_unix, t0))
+                if self.duration_s is not None and now - self.t_first_s > self.duration_s:
+                    break
+                sched.until(now)
+                self.clock.set(now)
+                self.counts["records"] += 1
+                if self._is_own(msg):
+                    self._recorded_guidance(msg, now)
+                else:
+                    self.ingest.receive(self.endpoint, bytes(msg.get_msgbuf()), f"tlog:{msg.get_srcSystem()}")
+                self.wall_s += time.perf_counter() - wall0
+                yield now
+                wall0 = time.perf_counter()
+            self.wall_s += time.perf_counter() - wall0
+        finally:
+            self.read_stats = reader.stats
         self._check()
 
     def _service_s(self, t_unix: float, t0_unix: float) -> float:
@@ -232,6 +259,18 @@ class TlogReplay:
     def _stale(self, t: float) -> None:
         for ev in self.fleet.check_stale(t):
             self._on_event(ev)
+
+    def precheck(self) -> None:
+        """:meth:`_check`'s verdict from the pre-scan, before replaying: no record, or no position report
+        of the profile's vehicles (the web replay says so before it serves a page)."""
+        if self.scan.records == 0:
+            why = "it ends inside its first record" if self.scan.truncated else "no MAVLink record"
+            raise InputError(f"{self.path}: not a usable tlog: {why}")
+        ids = sorted(v.sysid for v in self.profile.vehicles)
+        if not self.scan.positions_from & set(ids):
+            heard = ", ".join(map(str, sorted(self.scan.positions_from))) or "none"
+            raise InputError(f"{self.path}: no usable GLOBAL_POSITION_INT from the profile's vehicles "
+                             f"(system ids {', '.join(map(str, ids))}; heard {heard})")  # fmt: skip
 
     def _check(self) -> None:
         if self.counts["records"] == 0:

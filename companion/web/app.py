@@ -3,7 +3,7 @@
 Routes::
 
     GET  /                 the page (companion/web/static/index.html)
-    GET  /static/NAME      its script and style sheet (shipped in the package, read once at start-up and
+    GET  /static/NAME      its scripts and style sheet (shipped in the package, read once at start-up and
                            served from memory; nothing from elsewhere)
     GET  /api/state        the current snapshot (JSON; the same object the WebSocket pushes)
     WS   /ws               pushes the snapshot at most ``push_hz`` times a second of wall time, and only
@@ -16,7 +16,9 @@ Access: when a token is set (the page is bound to an address other than 127.0.0.
 ``/ws`` need it, as ``?token=`` or the ``X-Companion-Token`` header (the page passes on the ``?token=`` it
 was opened with); a wrong or missing token is 401 (WebSocket close 1008). A request whose ``Origin`` is not
 the page's own host is refused (403; WebSocket close 1008), so another web site open in the operator's
-browser cannot drive the controls. Every response carries a Content-Security-Policy of 'self' only.
+browser cannot drive the controls. Every response carries a Content-Security-Policy of 'self' only (plus,
+for images only, the tile server of the profile's ``web.tile_url`` when it has one: see
+:mod:`companion.web.tiles`).
 """
 
 from __future__ import annotations
@@ -44,8 +46,22 @@ STATIC_DIR = Path(__file__).with_name("static")
 OperatorHook = Callable[[str, str], tuple[bool, str]]
 ACTIONS = ("pause", "resume")
 CSP = "default-src 'self'; img-src 'self' data:; style-src 'self'; script-src 'self'; connect-src 'self'"
+
+
+def content_policy(tile_url: str | None) -> str:
+    """:data:`CSP`, with the tile server of ``tile_url`` (a checked template) allowed as an image source."""
+    if not tile_url:
+        return CSP
+    from companion.web.tiles import tile_source
+
+    return CSP.replace("img-src 'self' data:", f"img-src 'self' data: {tile_source(tile_url)}")
 SEND_TIMEOUT_S = 5.0
-STATIC_FILES = {"index.html": "text/html", "app.js": "text/javascript", "style.css": "text/css"}
+STATIC_FILES = {
+    "index.html": "text/html",
+    "app.js": "text/javascript",
+    "tiles.js": "text/javascript",
+    "style.css": "text/css",
+}
 
 
 def _finite(value: Any) -> Any:
@@ -68,14 +84,15 @@ def to_json(obj: Any) -> str:
 
 
 class _SecurityHeaders:
-    def __init__(self, app: ASGIApp) -> None:
+    def __init__(self, app: ASGIApp, csp: str = CSP) -> None:
         self.app = app
+        self.csp = csp.encode()
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         async def send_with_headers(message: Any) -> None:
             if message["type"] == "http.response.start":
                 headers = list(message.get("headers", []))
-                headers.append((b"content-security-policy", CSP.encode()))
+                headers.append((b"content-security-policy", self.csp))
                 headers.append((b"x-content-type-options", b"nosniff"))
                 headers.append((b"cache-control", b"no-store"))
                 message = {**message, "headers": headers}
@@ -116,7 +133,8 @@ class PageApp:
             WebSocketRoute("/ws", self._ws),
             Route("/static/{name}", self._static),
         ]
-        self.asgi: ASGIApp = _SecurityHeaders(Starlette(routes=routes))
+        csp = content_policy(self.state.info.get("tile_url"))
+        self.asgi: ASGIApp = _SecurityHeaders(Starlette(routes=routes), csp)
 
     # --- access -----------------------------------------------------------------------------------------
     def _authorised(self, conn: HTTPConnection) -> bool:

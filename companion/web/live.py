@@ -41,6 +41,7 @@ def page_info(svc: Any) -> dict[str, Any]:
         "origin": {"lat_deg": p.origin.lat_deg, "lon_deg": p.origin.lon_deg},
         "relay": svc.relay_sysid,
         "roles": {str(v.sysid): v.role for v in p.vehicles},
+        "tile_url": p.web.tile_url,
     }
 
 

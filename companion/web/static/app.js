@@ -54,8 +54,9 @@ function renderBanner() {
     setBanner("partitioned", "PARTITIONED", detail);
   }
   const st = snap.status || {};
-  $("profile").textContent = info.profile || st.profile || "";
-  const kind = info.kind === "replay" ? `replay at x${fmt(info.speed, 0)}` : `x${fmt(st.speedup, 0)}`;
+  const log = info.tlog ? info.tlog.split("/").pop() : "";
+  $("profile").textContent = (info.profile || st.profile || "") + (log ? ` - log ${log}` : "");
+  const kind = info.kind === "replay" ? `${log ? "tlog " : ""}replay at x${fmt(info.speed, 0)}` : `x${fmt(st.speedup, 0)}`;
   $("clock").textContent = `${st.state || "?"} - service time ${fmt(st.t_s, 1, " s")} (${kind}), ` +
     `${st.plans ?? 0} plans, ${st.messages_in ?? 0} messages in`;
 }
@@ -105,6 +106,7 @@ function drawMap() {
   const sx = w / (view.x1 - view.x0);
   const X = (x) => (x - view.x0) * sx, Y = (y) => h - (y - view.y0) * sx;
   ctx.clearRect(0, 0, w, h);
+  drawTiles(ctx, X, Y, sx, (snap && snap.info) || {}, view, () => { if (snap) drawMap(); });
   // grid in km, labelled; the origin of the local frame
   const step = niceStep(view.x1 - view.x0);
   ctx.strokeStyle = "#e4e7eb"; ctx.fillStyle = "#7b8794"; ctx.lineWidth = 1; ctx.font = "11px system-ui";
@@ -313,7 +315,8 @@ function drawTimeline() {
   const s = snap.truth;
   $("ratio").textContent = s && s.ratio !== null && s.ratio !== undefined
     ? `- connected ${fmt(s.connected_s, 0, " s")} of ideal ${fmt(s.ideal_s, 0, " s")}: ratio ${fmt(100 * s.ratio, 2, " %")} (truth)`
-    : "- no truth in this run (ratio needs the sim or a replay)";
+    : snap.info && snap.info.tlog ? "- no truth in a log (the replay's report scores the reported positions)"
+    : "- no truth in this run (ratio needs the sim or a profile replay)";
 }
 
 function render() {
