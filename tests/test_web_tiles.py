@@ -56,6 +56,14 @@ def test_profile_key_and_content_policy(tmp_path: Path, capsys: pytest.CaptureFi
     assert p.web.tile_url == url
     assert "img-src 'self' data: http://127.0.0.1:9;" in content_policy(url)
     assert "connect-src 'self'" in content_policy(url)  # images only: nothing else may leave the machine
+    # the key reaches the page's facts of a live run and of a replay
+    from types import SimpleNamespace
+
+    from companion.web.live import page_info
+    from companion.web.replay import replay_info
+
+    assert page_info(SimpleNamespace(profile=p, relay_sysid=1))["tile_url"] == url
+    assert replay_info(p, 1)["tile_url"] == url and replay_info(parse_profile(base), 1)["tile_url"] is None
     with pytest.raises(ProfileError, match=r"web\.tile_url: .*lacks \{x\}"):
         parse_profile({**base, "web": {"tile_url": "http://h/{z}/{y}.png"}}, "bad.yaml")
     # the CLI: one line naming the file and the key, exit 2
