@@ -57,6 +57,8 @@ and runs the others through, and the update reports ``reinitialised``. An accept
 inconsistent one clears the chain, so isolated outliers never move the estimate. (With 3, runs of 1 %
 random 100 m glitches produced a chain of three "consistent" glitches about once in 10^5 samples.)
 A filter that only coasts also grows P until a measurement passes the gate again.
+
+One filter per vehicle, with decimation and outcome counters: :mod:`companion.core.estimator_bank`.
 """
 
 from __future__ import annotations
