@@ -27,6 +27,7 @@ ones listed in :data:`WALL_CLOCK_FIELDS`.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections import Counter
@@ -36,13 +37,13 @@ from typing import Any
 
 import numpy as np
 
-from companion.core.engine import RelayEngine
 from companion.core.frames import FastLocalFrame, LocalFrame
 from companion.errors import CompanionError, ProfileError
 from companion.mavlink.codec import MavCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
 from companion.profiles import Profile
+from companion.service.drivers.multi import combined_stats
 from companion.service.drivers.replay import ReplayRelayDriver
 from companion.service.fleet import Fix, Fleet
 from companion.service.gcs import severity_name
@@ -57,7 +58,7 @@ from companion.service.report import (
     score_truth,
     write_report,
 )
-from companion.settings import driver_settings, engine_config, radio_range_m
+from companion.settings import driver_settings, make_engine, radio_range_m, relay_sysids
 
 #: Report fields measured on the wall clock (everything else is a function of profile, flags and seed).
 WALL_CLOCK_FIELDS = ("wall_s", "plan_latency_ms", "vehicle_s_per_wall_s", "files")
@@ -65,11 +66,10 @@ MAX_EVENTS = 200
 
 
 def make_mission(profile: Profile, frame: LocalFrame, fleet: Fleet) -> Mission:
-    relay = profile.relay
+    """The live service's mission for ``profile`` (one relay, or k planned jointly)."""
     return Mission(
-        RelayEngine(engine_config(profile)), frame, fleet,
-        relay_sysid=relay.sysid if relay is not None else None, range_m=radio_range_m(profile),
-        mode=profile.radio.mode, altitude_m=profile.planner.altitude_m,
+        make_engine(profile), frame, fleet, relay_sysids=relay_sysids(profile),
+        range_m=radio_range_m(profile), mode=profile.radio.mode, altitude_m=profile.planner.altitude_m,
     )  # fmt: skip
 
 
@@ -106,16 +106,16 @@ class ProfileReplay:
         self.counts: Counter[str] = Counter()
         self.tasking: Counter[str] = Counter()
         self.t_s = 0.0
-        self.driver: ReplayRelayDriver | None = None
-        if self.relay_sysid is not None:
-            relay_ap = self.sim.by_sysid(self.relay_sysid)
-            self.driver = ReplayRelayDriver(
-                driver_settings(p), self.frame, self.fleet, self.relay_sysid,
-                lambda msg: self.deliver(relay_ap, msg), self.event,
+        self.drivers: dict[int, ReplayRelayDriver] = {}  # one per relay, each its own engagement
+        for sid in self.mission.relay_sysids:
+            self.drivers[sid] = ReplayRelayDriver(
+                driver_settings(p), self.frame, self.fleet, sid, functools.partial(self.deliver,
+                self.sim.by_sysid(sid)), self.event,
             )  # fmt: skip
+        self.driver: ReplayRelayDriver | None = next(iter(self.drivers.values()), None)
         self.host = FlightHost(self.mission, self.recorder, self.driver, self.event,
                                record_period_s=p.service.record_period_s,
-                               stale_after_s=p.estimator.stale_after_s)  # fmt: skip
+                               stale_after_s=p.estimator.stale_after_s, drivers=self.drivers)  # fmt: skip
         self.tasker: Any = tasker
         if p.ilp.enabled and tasker is None:
             from companion.service.tasking import make_tasker
@@ -182,7 +182,8 @@ class ProfileReplay:
                     self._fix(ap, t, origin_alt)
                 if self.driver is not None:
                     self.host.plan(t)
-                    self.driver.tick(t)
+                    for drv in self.drivers.values():
+                        drv.tick(t)
                 after.until(t)
                 self.wall_s += time.perf_counter() - wall0
                 yield t
@@ -270,8 +271,10 @@ class ProfileReplay:
         truth = self.truth()
         trackers = [v.sysid for v in p.by_role("tracker")]
         score = score_truth(truth, radio_range_m(p), p.radio.mode, trackers=trackers,
-                            relay=self.relay_sysid)  # fmt: skip
+                            relays=self.mission.relay_sysids)  # fmt: skip
         d = self.driver.stats() if self.driver is not None else None
+        if len(self.drivers) > 1:
+            d = combined_stats({sid: drv.stats() for sid, drv in self.drivers.items()})
         counters = {
             "replay": dict(self.counts), "fleet": dict(self.fleet.counts),
             "mission": dict(self.mission.counts), "driver": d.as_dict() if d is not None else {},

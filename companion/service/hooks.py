@@ -35,6 +35,7 @@ class ServiceHooks:
     driver: RelayDriver
     announcer: Announcer
     relay_sysid: int | None
+    relay_drivers: dict[int, RelayDriver]  # sysid -> its driver (one relay: {sysid: driver})
     counts: Counter[str]
     sim_started: asyncio.Event
     first_vehicle_s: float
@@ -60,8 +61,8 @@ class ServiceHooks:
         self.counts[f"identity_{ev.kind}"] += 1
         if ev.kind == "route_moved":
             self.mission.reset_vehicle(v.sysid)  # a new source: its estimate starts afresh
-            if v.sysid == self.relay_sysid:  # whatever the old source showed, the engagement starts again
-                self.driver.identity_changed()
+            if v.sysid in self.relay_drivers:  # whatever the old source showed, its engagement starts again
+                self.relay_drivers[v.sysid].identity_changed()
             self.announcer.event(f"{label} route moved to {ev.detail}", mav.MAV_SEVERITY_WARNING)
         elif ev.kind in ("unexpected", "conflict"):
             wall, key = time.monotonic(), v.sysid if ev.kind == "conflict" else -1
@@ -87,8 +88,10 @@ class ServiceHooks:
 
     def _on_operator(self, target: int, msg: MAVLinkMessage) -> None:
         self.counts["operator_commands"] += 1
-        if self.relay_sysid is not None and target in (0, self.relay_sysid):
-            self.driver.operator_command(msg)
+        if self.relay_sysid is not None and target == 0:
+            self.driver.operator_command(msg)  # every relay's driver
+        elif target in self.relay_drivers:  # that relay's own: the others stay guided
+            self.relay_drivers[target].operator_command(msg)
         v = self.fleet.get(target)
         if self.tasking is not None and v is not None and v.role == "tracker":
             self.tasking.operator_command(target, msg)

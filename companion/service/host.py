@@ -6,8 +6,9 @@ ingest, periodic tasks on a :class:`~companion.clock.ScaledClock`), the profile 
 (:mod:`companion.offline.tlog`, fixes from a recorded log). Each calls :class:`FlightHost`:
 
 * :meth:`FlightHost.on_fix` - a vehicle's fix, routed by role: trackers to the engine (a re-initialised
-  estimate is announced), targets kept for tasking, the relay's fix triggers the due plan and the
-  driver's guidance (position in to guidance out in one pass);
+  estimate is announced), targets kept for tasking, a relay's fix triggers the due plan and that relay
+  driver's guidance (position in to guidance out in one pass); with several relays each has its own
+  driver (``drivers``: sysid -> driver) and a joint plan gives each its own path;
 * :meth:`FlightHost.on_fleet_event` - discovered / stale / back / reboot, announced; a reboot resets the
   vehicle's estimate;
 * :meth:`FlightHost.plan` - the planning slot on the ``planner.step_s`` grid (a relay fix usually comes
@@ -26,7 +27,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import Counter
-from collections.abc import Callable, Hashable
+from collections.abc import Callable, Hashable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -50,14 +51,22 @@ class GuidedRelay(Protocol):
 
 
 class FlightHost:
-    """See the module docstring. ``driver`` None: no relay (estimates only)."""
+    """See the module docstring. ``driver`` None: no relay (estimates only); ``drivers``: one per relay
+    (sysid -> driver; default: ``driver`` for the mission's one relay)."""
 
     def __init__(self, mission: Mission, recorder: Recorder, driver: GuidedRelay | None,
                  announce: Announce, *, record_period_s: float, stale_after_s: float,
-                 on_plan: Callable[[], None] | None = None) -> None:  # fmt: skip
+                 on_plan: Callable[[], None] | None = None,
+                 drivers: Mapping[int, GuidedRelay] | None = None) -> None:  # fmt: skip
         self.mission = mission
         self.recorder = recorder
         self.driver = driver
+        if drivers is not None:
+            self.drivers: dict[int, GuidedRelay] = dict(drivers)
+        elif driver is not None and mission.relay_sysid is not None:
+            self.drivers = {mission.relay_sysid: driver}
+        else:
+            self.drivers = {}
         self.announce = announce
         self.record_period_s = record_period_s
         self.stale_after_s = stale_after_s
@@ -74,9 +83,9 @@ class FlightHost:
                 self.announce(f"Tracker {v.sysid}: estimate re-initialised (jump)", mav.MAV_SEVERITY_NOTICE)
         elif v.role == "target":
             self.mission.observe_target(v.sysid, fix)
-        elif v.sysid == self.relay_sysid and self.driver is not None:
+        elif (drv := self.drivers.get(v.sysid)) is not None:
             self.plan(t_s)
-            self.driver.on_relay_fix(t_s, t_in_perf)
+            drv.on_relay_fix(t_s, t_in_perf)
 
     def on_fleet_event(self, ev: FleetEvent) -> None:
         v = ev.vehicle
@@ -95,14 +104,16 @@ class FlightHost:
 
     # --- slots ------------------------------------------------------------------------------------------
     def plan(self, t_s: float) -> None:
-        path = self.mission.plan_if_due(t_s)
-        if path is None:
+        paths = self.mission.plan_if_due(t_s)
+        if paths is None:
             return
         plan = self.mission.last_plan
         assert plan is not None
-        self.recorder.plan(plan.latency_s)
-        if self.driver is not None:
-            self.driver.update_plan(path, t_s)
+        self.recorder.plan(plan.latency_s)  # one joint cycle, one latency
+        for sysid, path in paths.items():
+            drv = self.drivers.get(sysid)
+            if drv is not None:
+                drv.update_plan(path, t_s)
         if self.on_plan is not None:
             self.on_plan()
 

@@ -10,12 +10,20 @@
   of that fix) or by the service's planning timer if no fix comes. Missed slots are skipped, not made up.
 * The relay state is its last fix extrapolated to the plan time: position + velocity * age, yaw = the
   course over ground (the thesis kinematics' yaw) or the reported heading below 1 m/s.
+* Several relays (k = 2..3, a :class:`~companion.core.multirelay.engine.MultiRelayEngine`): one joint
+  plan per slot for every relay, in the profile's relay order (``relay_sysids``), made at the first fix
+  of *any* relay once due; a plan needs a fix of every relay (a stale relay counts at its last fix,
+  counted in ``plan_relay_stale``). A relay its operator has taken is still planned for where it is, so
+  the others plan around it; only its driver stops sending. ``paths`` / ``plans`` hold each relay's
+  (``path`` / ``last_plan``: the first relay's, as with one relay).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,8 +32,12 @@ import numpy as np
 from companion.core.engine import RelayEngine, RelayPlan
 from companion.core.estimator import UpdateResult
 from companion.core.frames import LocalFrame, heading_to_yaw_enu
+from companion.core.multirelay.engine import MultiRelayEngine
+from companion.core.multirelay.network import connected_series_k
+from companion.core.multirelay.planner import MULTI_PLANNERS, MultiPlannerConfig, make_multi_planner
 from companion.core.planner import RelayState
 from companion.core.planner.scoring import connected_series
+from companion.errors import ParameterError
 from companion.service.drivers.guidance import PlannedPath
 from companion.service.fleet import Fix, Fleet
 
@@ -44,27 +56,38 @@ class NetworkState:
 
 
 class Mission:
-    """See the module docstring. ``relay_sysid`` None: no relay (estimates only, no plans)."""
+    """See the module docstring. ``relay_sysid`` None: no relay (estimates only, no plans);
+    ``relay_sysids``: several relays (with a :class:`MultiRelayEngine` for as many)."""
 
     def __init__(
         self,
-        engine: RelayEngine,
+        engine: RelayEngine | MultiRelayEngine,
         frame: LocalFrame,
         fleet: Fleet,
         *,
-        relay_sysid: int | None,
+        relay_sysid: int | None = None,
+        relay_sysids: Sequence[int] | None = None,
         range_m: float,
         mode: str,
         altitude_m: float,
     ) -> None:
-        self.engine = engine
+        ids = tuple(relay_sysids) if relay_sysids is not None else (
+            () if relay_sysid is None else (relay_sysid,))  # fmt: skip
+        self.multi = engine if isinstance(engine, MultiRelayEngine) else None
+        k = self.multi.relays if self.multi is not None else 1
+        if (self.multi is not None and len(ids) != k) or len(ids) > k:
+            raise ParameterError("relays", f"the engine plans {k} relay(s), the mission has {len(ids)}")
+        self.engine: RelayEngine = engine.estimates if isinstance(engine, MultiRelayEngine) else engine
         self.frame = frame
         self.fleet = fleet
-        self.relay_sysid = relay_sysid
+        self.relay_sysids: tuple[int, ...] = ids
+        self.relay_sysid = ids[0] if ids else None
+        self.plans: dict[int, RelayPlan] = {}
+        self.paths: dict[int, PlannedPath] = {}
         self.range_m = range_m
         self.mode = mode
         self.altitude_m = altitude_m
-        self.step_s = engine.step_s
+        self.step_s = self.engine.step_s
         self.next_plan_s: float | None = None
         self.last_plan: RelayPlan | None = None
         self.path: PlannedPath | None = None
@@ -79,10 +102,35 @@ class Mission:
 
     def _apply_pending(self) -> None:
         changes, self._pending = self._pending, {}
-        self.engine.reconfigure(**changes)
+        if self.multi is not None:
+            self._reconfigure_multi(changes)
+        else:
+            self.engine.reconfigure(**changes)
         self.range_m = float(changes.get("range_m", self.range_m))
         self.mode = str(changes.get("mode", self.mode))
         self.counts["reconfigured"] += 1
+
+    def _reconfigure_multi(self, changes: dict[str, Any]) -> None:
+        """The k-relay planner afresh on the new range / mode / horizon (a single-relay algorithm name,
+        RLY_ALGO's table, is not one it can fly: ignored, counted)."""
+        m = self.multi
+        assert m is not None
+        cfg: dict[str, Any] = {}
+        if "range_m" in changes:
+            cfg["range_m"] = float(changes["range_m"])
+        if "mode" in changes:
+            cfg["mode"] = str(changes["mode"])
+        if "horizon_steps" in changes:
+            cfg["horizon_steps"] = int(changes["horizon_steps"])
+        planner_cfg = dataclasses.replace(m.config.planner, **cfg)
+        algorithm = changes.get("algorithm") or m.planner.name
+        if algorithm not in MULTI_PLANNERS:
+            self.counts["reconfigure_algorithm_ignored"] += 1
+            algorithm = m.planner.name
+        m.config = dataclasses.replace(m.config, planner=planner_cfg)
+        m.multi = MultiPlannerConfig(planner_cfg, m.relays, m.multi.target_margin)
+        m.planner = make_multi_planner(algorithm, m.multi)
+        self.engine.config = dataclasses.replace(self.engine.config, planner=planner_cfg)
 
     # --- inputs -----------------------------------------------------------------------------------------
     def observe_tracker(self, sysid: int, fix: Fix) -> UpdateResult:
@@ -101,21 +149,26 @@ class Mission:
         self.targets.pop(sysid, None)
 
     # --- relay ------------------------------------------------------------------------------------------
-    def relay_fix(self) -> Fix | None:
-        if self.relay_sysid is None:
+    def relay_fix(self, sysid: int | None = None) -> Fix | None:
+        sid = self.relay_sysid if sysid is None else sysid
+        if sid is None:
             return None
-        v = self.fleet.get(self.relay_sysid)
+        v = self.fleet.get(sid)
         return None if v is None else v.fix
 
-    def relay_state(self, t_s: float) -> RelayState | None:
-        """The relay at ``t_s`` from its last fix (None without a fix or when the relay is stale)."""
-        if self.relay_sysid is None:
+    def relay_state(
+        self, t_s: float, sysid: int | None = None, *, stale_ok: bool = False
+    ) -> RelayState | None:
+        """Relay ``sysid`` (default: the first) at ``t_s`` from its last fix (None without a fix or when the
+        relay is stale; ``stale_ok``: a stale relay at its last fix, not extrapolated)."""
+        sid = self.relay_sysid if sysid is None else sysid
+        if sid is None:
             return None
-        v = self.fleet.get(self.relay_sysid)
-        if v is None or v.fix is None or v.stale:
+        v = self.fleet.get(sid)
+        if v is None or v.fix is None or (v.stale and not stale_ok):
             return None
         f = v.fix
-        dt = max(0.0, t_s - f.t_s)
+        dt = max(0.0, t_s - f.t_s) if not v.stale else 0.0
         speed = f.speed_mps
         if speed >= 1.0:
             yaw = math.atan2(f.vy_mps, f.vx_mps)
@@ -129,14 +182,31 @@ class Mission:
     def plan_due(self, t_s: float) -> bool:
         return self.next_plan_s is None or t_s >= self.next_plan_s - PLAN_TOLERANCE * self.step_s
 
-    def plan_if_due(self, t_s: float) -> PlannedPath | None:
-        """Plan when due (module docstring); the new path, or None (not due / cannot plan, counted)."""
+    def _relay_states(self, t_s: float) -> list[RelayState] | None:
+        """Every relay's state for a plan (module docstring), or None when one has no fix."""
+        if self.multi is None:
+            one = self.relay_state(t_s)
+            return None if one is None else [one]
+        states = []
+        for sid in self.relay_sysids:
+            st = self.relay_state(t_s, sid, stale_ok=True)
+            if st is None:
+                return None
+            v = self.fleet.get(sid)
+            if v is not None and v.stale:
+                self.counts["plan_relay_stale"] += 1
+            states.append(st)
+        return states
+
+    def plan_if_due(self, t_s: float) -> dict[int, PlannedPath] | None:
+        """Plan when due (module docstring); the new path of every relay (sysid -> path), or None (not due
+        / cannot plan, counted)."""
         if not self.plan_due(t_s):
             return None
         if self._pending:
             self._apply_pending()
-        relay = self.relay_state(t_s)
-        if relay is None:
+        relays = self._relay_states(t_s)
+        if relays is None:
             self.counts["plan_skipped_no_relay"] += 1
             return None
         if len(self.engine.bank) == 0:
@@ -148,13 +218,19 @@ class Mission:
         if missed > 0:
             self.counts["plan_slots_missed"] += missed
         self.next_plan_s += (max(missed, 0) + 1) * self.step_s
-        plan = self.engine.plan(t_s, relay)
-        self.last_plan = plan
+        if self.multi is None:
+            plans: tuple[RelayPlan, ...] = (self.engine.plan(t_s, relays[0]),)
+        else:
+            plans = self.multi.plan(t_s, relays)
         self.counts["plans"] += 1
-        self.path = PlannedPath.from_plan(
-            t_s, (relay.x_m, relay.y_m), plan.times_s, plan.positions_m, self.altitude_m
-        )
-        return self.path
+        self.plans, self.paths = {}, {}
+        for sid, relay, plan in zip(self.relay_sysids, relays, plans, strict=True):
+            self.plans[sid] = plan
+            self.paths[sid] = PlannedPath.from_plan(
+                t_s, (relay.x_m, relay.y_m), plan.times_s, plan.positions_m, self.altitude_m
+            )
+        self.last_plan, self.path = plans[0], self.paths[self.relay_sysids[0]]
+        return dict(self.paths)
 
     # --- state ------------------------------------------------------------------------------------------
     def estimates(self, t_s: float) -> dict[int, tuple[float, float, float, float]]:
@@ -168,34 +244,46 @@ class Mission:
         }
 
     def network(self, t_s: float) -> NetworkState:
-        """Hard-range connectivity of the estimated trackers and the relay's current state."""
+        """Hard-range connectivity of the estimated trackers and the relays' current states (the k-relay
+        network with several relays: relay-relay links count in both modes)."""
         prob = self.last_plan.probability if self.last_plan is not None else math.nan
         est = self.estimates(t_s)
-        relay = self.relay_state(t_s)
-        if not est or relay is None:
+        relays = [(sid, st) for sid in self.relay_sysids if (st := self.relay_state(t_s, sid)) is not None]
+        if not est or not relays:
             return NetworkState(t_s, None, prob, tuple(est), ())
         ids = tuple(est)
         pos = np.array([[est[i][0], est[i][1]] for i in ids])
-        q = np.array([relay.x_m, relay.y_m])
-        conn = bool(connected_series(pos[:, None, :], q[None, :], self.range_m, self.mode)[0])  # type: ignore[arg-type]
-        nodes = (*ids, int(self.relay_sysid or 0))
-        pts = np.vstack([pos, q[None, :]])
+        q = np.array([[st.x_m, st.y_m] for _, st in relays])
+        if self.multi is None:
+            conn = bool(connected_series(pos[:, None, :], q, self.range_m, self.mode)[0])  # type: ignore[arg-type]
+        else:
+            conn = bool(connected_series_k(pos[:, None, :], q[:, None, :], self.range_m, self.mode)[0])
+        nodes = (*ids, *(int(sid) for sid, _ in relays))
+        pts = np.vstack([pos, q])
         d2 = ((pts[:, None, :] - pts[None, :, :]) ** 2).sum(axis=2)
         r2 = self.range_m**2
         n = len(nodes)
         edges = []
         for a in range(n):
             for b in range(a + 1, n):
-                relay_edge = b == n - 1
+                relay_edge = b >= len(ids)
                 if d2[a, b] <= r2 and (self.mode == "multi" or relay_edge):
                     edges.append((nodes[a], nodes[b]))
         return NetworkState(t_s, conn, prob, nodes, tuple(edges))
 
     def plan_payload(self) -> dict[str, Any] | None:
-        """The ``relay/plan`` bus payload of the last plan."""
+        """The ``relay/plan`` bus payload of the last plan (the first relay's; with several relays also
+        ``relay`` and ``relays`` {sysid: the same fields for each relay})."""
         plan, path = self.last_plan, self.path
         if plan is None or path is None:
             return None
+        out = self._payload(plan, path)
+        if self.multi is not None and self.relay_sysid is not None:
+            out["relay"] = self.relay_sysid
+            out["relays"] = {str(sid): self._payload(self.plans[sid], self.paths[sid]) for sid in self.paths}
+        return out
+
+    def _payload(self, plan: RelayPlan, path: PlannedPath) -> dict[str, Any]:
         lat, lon, _ = self.frame.to_geodetic(path.points_m[:, 0], path.points_m[:, 1], 0.0)
         return {
             "t_s": plan.t_s,

@@ -5,12 +5,8 @@ Pieces (use them in this order):
 * :class:`Recorder` - bounded time series of what the service believed during the run (relay position,
   tracker estimates, estimated connected flag, connection probability) plus plan latencies. Memory is
   bounded: past ``max_samples`` the series is thinned by two and the sampling stride doubles.
-* :func:`load_truth` / :func:`score_truth` - scoring on TRUE positions, exactly as ``companion bench
-  relay`` scores: on the truth grid (the sim writes every ``truth_period_s``, 2 s), each step counts as
-  connected when the network is connected at its start (single-hop: every tracker within R of the relay;
-  multi-hop: the trackers + relay graph is connected); ``ideal_s`` counts the steps where some relay
-  position connects the network; ``ratio = connected_s / ideal_s``.
-* :func:`estimator_error` - RMSE of the recorded estimates against the truth (interpolated).
+* :func:`load_truth` / :func:`score_truth` / :func:`estimator_error` - scoring on TRUE positions, exactly
+  as ``companion bench relay`` scores, one relay or k (:mod:`companion.service.truth_score`, re-exported).
 * :func:`build_report` -> a JSON-ready dict with at least ``connected_s``, ``ideal_s``, ``ratio`` (None
   without truth), ``setpoints_sent``, ``messages_in``; :func:`write_report`, :func:`save_plots`,
   :func:`report_table`.
@@ -18,19 +14,22 @@ Pieces (use them in this order):
 
 from __future__ import annotations
 
-import csv
 import json
 import math
-from collections.abc import Hashable, Mapping, Sequence
+from collections.abc import Hashable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from companion.core.ideal import ideal_series
-from companion.core.planner.scoring import connected_series
 from companion.errors import InputError
+from companion.service.truth_score import Truth, estimator_error, load_truth, score_k, score_truth
+
+__all__ = [
+    "Recorder", "Truth", "build_report", "estimator_error", "load_truth", "report_table", "save_plots",
+    "score_truth", "write_report",
+]  # fmt: skip
 
 
 class _Series:
@@ -101,111 +100,6 @@ class Recorder:
         return {"p50": float(np.median(lat)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
 
 
-@dataclass(frozen=True)
-class Truth:
-    """True positions on a uniform grid: ``t_s (T,)``, ``pos_m`` {sysid: (T, 2)}, ``roles`` {sysid: role}."""
-
-    t_s: np.ndarray
-    pos_m: dict[int, np.ndarray]
-    roles: dict[int, str]
-
-    def with_role(self, role: str) -> list[int]:
-        return sorted(s for s, r in self.roles.items() if r == role)
-
-
-def load_truth(path: str | Path) -> Truth:
-    """Read a sim truth CSV (``t_s,vehicle,x_m,y_m,...,sysid,role,...``); rows of the last, partial time
-    step (a run stopped mid-write) are dropped so every vehicle has the same grid."""
-    p = Path(path)
-    rows: dict[int, list[tuple[float, float, float]]] = {}
-    roles: dict[int, str] = {}
-    try:
-        with p.open(newline="", encoding="utf-8") as fh:
-            reader = csv.reader(fh)  # by column index: DictReader costs seconds on a long run's truth
-            header = next(reader, [])
-            col = {name: i for i, name in enumerate(header)}
-            try:
-                i_s, i_t, i_x, i_y = col["sysid"], col["t_s"], col["x_m"], col["y_m"]
-            except KeyError as exc:
-                raise InputError(f"{p}:1: not a truth header (no {exc})") from None
-            i_role = col.get("role")
-            for line, rec in enumerate(reader, start=2):
-                try:
-                    sysid = int(rec[i_s])
-                    rows.setdefault(sysid, []).append((float(rec[i_t]), float(rec[i_x]), float(rec[i_y])))
-                except (IndexError, TypeError, ValueError) as exc:
-                    raise InputError(f"{p}:{line}: not a truth row ({exc})") from exc
-                if sysid not in roles:
-                    roles[sysid] = (
-                        rec[i_role] if i_role is not None and i_role < len(rec) else ""
-                    ) or "unknown"
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read truth CSV: {exc.strerror or exc}") from exc
-    if not rows:
-        return Truth(np.zeros(0), {}, {})
-    n = min(len(r) for r in rows.values())
-    first = next(iter(rows.values()))
-    t = np.array([r[0] for r in first[:n]])
-    pos = {s: np.array([(r[1], r[2]) for r in rs[:n]]) for s, rs in rows.items()}
-    return Truth(t, pos, roles)
-
-
-def score_truth(
-    truth: Truth,
-    range_m: float,
-    mode: str,
-    *,
-    trackers: Sequence[int] | None = None,
-    relay: int | None = None,
-    t_from_s: float = -math.inf,
-    t_to_s: float = math.inf,
-) -> dict[str, Any]:
-    """Connected / ideal seconds on the truth grid (bench rules, module docstring)."""
-    trk = list(trackers) if trackers is not None else truth.with_role("tracker")
-    rel = relay if relay is not None else next(iter(truth.with_role("relay")), None)
-    sel = (truth.t_s >= t_from_s) & (truth.t_s <= t_to_s)
-    t = truth.t_s[sel]
-    out: dict[str, Any] = {"connected_s": None, "ideal_s": None, "ratio": None, "scored_steps": 0}
-    if t.size < 2 or not trk or rel is None or any(s not in truth.pos_m for s in [*trk, rel]):
-        return out
-    dt = float(np.median(np.diff(t)))
-    pos = np.stack([truth.pos_m[s][sel] for s in trk])  # (N, T, 2)
-    relay_xy = truth.pos_m[rel][sel]
-    scored = slice(0, t.size - 1)
-    conn = connected_series(pos, relay_xy, range_m, mode)  # type: ignore[arg-type]
-    out["connected_s"] = float(np.count_nonzero(conn[scored])) * dt
-    out["scored_steps"] = t.size - 1
-    out["step_s"] = dt
-    ideal = ideal_series(pos, range_m, mode)  # type: ignore[arg-type]
-    out["ideal_s"] = float(np.count_nonzero(ideal[scored])) * dt
-    out["ratio"] = out["connected_s"] / out["ideal_s"] if out["ideal_s"] > 0 else None
-    return out
-
-
-def estimator_error(recorder: Recorder, truth: Truth) -> dict[str, Any]:
-    """Position RMSE (m) of the recorded estimates against the interpolated truth, per vehicle and overall."""
-    by_vid: dict[str, list[tuple[float, float, float]]] = {}
-    if truth.t_s.size >= 2:
-        t0, t1 = truth.t_s[0], truth.t_s[-1]
-        for t, vid, x, y in recorder.estimates.rows:
-            if (
-                isinstance(vid, int | str)
-                and str(vid).isdigit()
-                and int(vid) in truth.pos_m
-                and t0 <= t <= t1
-            ):
-                by_vid.setdefault(str(vid), []).append((t, x, y))
-    per: dict[str, np.ndarray] = {}
-    for vid, rows in by_vid.items():  # one vectorised interpolation per vehicle
-        a = np.array(rows)
-        tr = truth.pos_m[int(vid)]
-        tx, ty = np.interp(a[:, 0], truth.t_s, tr[:, 0]), np.interp(a[:, 0], truth.t_s, tr[:, 1])
-        per[vid] = (a[:, 1] - tx) ** 2 + (a[:, 2] - ty) ** 2
-    rmse = {k: math.sqrt(float(v.mean())) for k, v in per.items() if v.size}
-    every = np.concatenate(list(per.values())) if per else np.zeros(0)
-    return {"rmse_m": math.sqrt(float(every.mean())) if every.size else None, "per_vehicle_rmse_m": rmse}
-
-
 def build_report(
     *,
     profile: str,
@@ -223,7 +117,7 @@ def build_report(
 ) -> dict[str, Any]:
     """The report dict (``connected_s``/``ideal_s``/``ratio`` None when no truth was available)."""
     sc = dict(score or {})
-    return {
+    out = {
         "profile": profile,
         **dict(settings),
         "duration_s": duration_s,
@@ -243,6 +137,15 @@ def build_report(
         "counters": dict(counters or {}),
         "files": dict(files or {}),
     }
+    for key in ("relays", "ideal_lower_s", "ideal_one_s", "ratio_one"):  # k >= 2 relays (truth_score)
+        if key in sc:
+            out[key] = sc[key]
+    per = ((counters or {}).get("driver") or {}).get("relays")
+    if per:  # each relay's own engagement and guidance (companion.service.drivers.multi)
+        keep = ("state", "guidance", "mode", "setpoints_sent", "engagements", "pauses", "resumes",
+                "mode_lost")  # fmt: skip
+        out["per_relay"] = {sid: {k: st.get(k) for k in keep} for sid, st in per.items()}
+    return out
 
 
 def _json_default(o: object) -> Any:
@@ -297,7 +200,8 @@ def save_plots(
     if truth is not None and truth.t_s.size:
         for sysid, xy in sorted(truth.pos_m.items()):
             role = truth.roles.get(sysid, "?")
-            c = "k" if role == "relay" else "0.6" if role == "target" else col(sysid)
+            shade = "k" if sysid == min(truth.with_role("relay")) else "0.35"  # relays: black, then grey
+            c = shade if role == "relay" else "0.6" if role == "target" else col(sysid)
             style = ":" if role == "target" else "-"
             label = f"{role} {sysid} (truth)" if role != "target" else None
             if role == "target" and not targets_labelled:
@@ -340,11 +244,14 @@ def save_plots(
             from companion.core.planner.scoring import connected_series
 
             pos = np.stack([truth.pos_m[s] for s in trk])
-            conn = connected_series(pos, truth.pos_m[rel[0]], range_m, mode)  # type: ignore[arg-type]
-            ideal = ideal_series(pos, range_m, mode)  # type: ignore[arg-type]
+            if len(rel) > 1:  # the k-relay network and its ideal (the report's score, cached)
+                conn, ideal, _, _ = score_k(pos, np.stack([truth.pos_m[s] for s in rel]), range_m, mode)
+            else:
+                conn = connected_series(pos, truth.pos_m[rel[0]], range_m, mode)  # type: ignore[arg-type]
+                ideal = ideal_series(pos, range_m, mode)  # type: ignore[arg-type]
             tt = (truth.t_s - truth_offset_s) / 60.0
             ax.step(tt, np.where(ideal, 1.04, np.nan), where="post", lw=2.5, color="0.7",
-                    label="ideal relay could connect (truth)")  # fmt: skip
+                    label=f"ideal {'relays' if len(rel) > 1 else 'relay'} could connect (truth)")  # fmt: skip
             ax.step(tt, np.where(conn, 1.0, 0.0) * 0.98, where="post", lw=0.8, color="tab:red", alpha=0.7,
                     label="connected (truth)")  # fmt: skip
             dt = np.diff(truth.t_s, append=truth.t_s[-1])
@@ -383,6 +290,7 @@ def report_table(report: Mapping[str, Any]) -> Any:
         ("connected (truth)", fmt(report.get("connected_s"), " s")),
         ("ideal relay (truth)", fmt(report.get("ideal_s"), " s")),
         ("ratio", f"{100 * ratio:.2f} %" if isinstance(ratio, float) else "-"),
+        *_k_rows(report),
         ("connected (estimated)", fmt(report.get("connected_estimated_s"), " s")),
         (
             "duration (vehicle) / wall",
@@ -419,3 +327,18 @@ def report_table(report: Mapping[str, Any]) -> Any:
     for k, v in rows:
         t.add_row(k, v)
     return t
+
+
+def _k_rows(report: Mapping[str, Any]) -> list[tuple[str, str]]:
+    """Rows of a k-relay run: the ideal's sides, the single-relay ideal, each relay's engagement."""
+    rows: list[tuple[str, str]] = []
+    k = report.get("relays")
+    if isinstance(k, int) and k > 1:
+        one, r1 = report.get("ideal_one_s"), report.get("ratio_one")
+        rows.append((f"ideal {k} relays: certified side", f"{report.get('ideal_lower_s') or 0:,.1f} s"))
+        rows.append(("ideal one relay, ratio over it",
+                     f"{one or 0:,.1f} s, " + (f"{100 * r1:.2f} %" if isinstance(r1, float) else "-")))
+    for sid, st in (report.get("per_relay") or {}).items():
+        rows.append((f"relay {sid}", f"{st.get('state')}, {st.get('guidance')}: {st.get('setpoints_sent')} "
+                     f"setpoints, {st.get('engagements')} engagements, {st.get('pauses')} pauses"))
+    return rows

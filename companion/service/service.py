@@ -47,7 +47,7 @@ from companion.mavlink.tlog import TlogWriter
 from companion.service.acks import CommandTracker
 from companion.service.bus import Bus
 from companion.service.component import ServiceComponent, make_signing
-from companion.service.drivers import make_driver
+from companion.service.drivers import make_relay_driver, relay_drivers
 from companion.service.drivers.base import DriverContext, RelayDriver
 from companion.service.fleet import Fleet
 from companion.service.gcs import Announcer, severity_name
@@ -64,7 +64,7 @@ from companion.service.telemetry import (
 )
 from companion.service.timebase import VehicleTimebase
 from companion.service.watch import ServiceWatch
-from companion.settings import driver_settings, engine_config, radio_range_m
+from companion.settings import driver_settings, make_engine, radio_range_m, relay_sysids
 
 log = logging.getLogger("companion.service")
 
@@ -94,6 +94,7 @@ class Service(ServiceHooks, ServiceWatch):
         self.bus = Bus()
         relay = p.relay
         self.relay_sysid = relay.sysid if relay is not None else None
+        self.relay_sysids = relay_sysids(p)  # several relays: each its own driver (drivers/multi.py)
         sysid = p.service.system_id or self.relay_sysid or 1
         self.own = (sysid, p.service.component_id)
         # a route moves only on evidence (companion.service.identity), never because its holder went quiet
@@ -124,16 +125,16 @@ class Service(ServiceHooks, ServiceWatch):
         self.announcer = Announcer(
             self.links.to_observers, self.boot_ms, self._publish_event, heartbeat_send=self.links.broadcast
         )
-        self.engine = RelayEngine(engine_config(p))
         self.mission = Mission(
-            self.engine,
+            make_engine(p),  # one relay: RelayEngine; k >= 2: MultiRelayEngine
             self.frame,
             self.fleet,
-            relay_sysid=self.relay_sysid,
+            relay_sysids=self.relay_sysids,
             range_m=radio_range_m(p),
             mode=p.radio.mode,
             altitude_m=p.planner.altitude_m,
         )
+        self.engine: RelayEngine = self.mission.engine  # the estimates (and one relay's planner)
         hooks = IngestHooks(self._on_event, self._on_fix, self._on_operator, self._on_statustext)
         self.ingest = Ingest(
             clock=self.clock,
@@ -154,11 +155,13 @@ class Service(ServiceHooks, ServiceWatch):
         self.ingest.admit, self.ingest.component = self.component.admit, self.component.receive
         self.vehicle_states = VehicleStates()  # retained vehicle/<id>/state kept true (mode, armed, stale)
         self.recorder = Recorder()
-        self.driver: RelayDriver = make_driver(options.relay_driver or p.relay_driver.kind)
+        self.driver: RelayDriver = make_relay_driver(options.relay_driver or p.relay_driver.kind,
+                                                     self.relay_sysids)  # fmt: skip
+        self.relay_drivers = relay_drivers(self.driver, self.relay_sysids)
         self.host = FlightHost(
             self.mission, self.recorder, self.driver if self.relay_sysid is not None else None,
             self.announcer.event, record_period_s=s.record_period_s, stale_after_s=self.fleet.stale_after_s,
-            on_plan=self._publish_plan,
+            on_plan=self._publish_plan, drivers=self.relay_drivers,
         )  # fmt: skip
         self.schedule = self._schedule()
         self.health = Health(options.speedup, self._say, shed=self._shed)

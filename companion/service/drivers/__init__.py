@@ -8,6 +8,7 @@ from :data:`DRIVERS`.
 from __future__ import annotations
 
 import importlib
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -43,3 +44,29 @@ def make_driver(kind: str) -> RelayDriver:
         raise ParameterError("relay-driver", f"the {kind} driver is not available: {exc}") from exc
     driver: RelayDriver = factory()
     return driver
+
+
+def make_relay_driver(kind: str, relay_sysids: Sequence[int]) -> RelayDriver:
+    """The driver of a mission's relays: :func:`make_driver` for one relay (or none); for several, one
+    driver per relay behind a :class:`~companion.service.drivers.multi.MultiRelayDriver` (only drivers
+    that fly a given relay, ``pymavlink``, can). ParameterError naming ``relay-driver`` otherwise."""
+    from companion.errors import ParameterError
+
+    if len(relay_sysids) <= 1:
+        return make_driver(kind)
+    from companion.service.drivers.multi import MultiRelayDriver
+    from companion.service.drivers.pymavlink import PymavlinkDriver
+
+    if type(make_driver(kind)) is not PymavlinkDriver:
+        raise ParameterError("relay-driver", f"the {kind} driver flies one relay; with "
+                             f"{len(relay_sysids)} relays use pymavlink")  # fmt: skip
+    return MultiRelayDriver({sid: PymavlinkDriver(sid) for sid in relay_sysids})
+
+
+def relay_drivers(driver: RelayDriver, relay_sysids: Sequence[int]) -> dict[int, RelayDriver]:
+    """sysid -> the driver of that relay (what the flight host routes fixes and paths to)."""
+    from companion.service.drivers.multi import MultiRelayDriver
+
+    if isinstance(driver, MultiRelayDriver):
+        return dict(driver.drivers)
+    return {sid: driver for sid in relay_sysids[:1]}

@@ -31,14 +31,18 @@ class PymavlinkDriver(MachineDriver):
 
     name = "pymavlink"
 
-    def __init__(self) -> None:
+    def __init__(self, relay_sysid: int | None = None) -> None:
+        """``relay_sysid``: the relay this driver flies (None: the context's ``relay_sysid``); with several
+        relays each has its own driver on the service's one context (companion.service.drivers.multi)."""
         super().__init__()
         self._ctx: DriverContext | None = None
         self._stopped = asyncio.Event()
+        self._relay_override = relay_sysid
+        self._task_prefix = "relay" if relay_sysid is None else f"relay-{relay_sysid}"
 
     async def start(self, ctx: DriverContext) -> None:
         self._ctx = ctx
-        sysid = ctx.relay_sysid
+        sysid = ctx.relay_sysid if self._relay_override is None else self._relay_override
 
         def deliver(msg: MAVLinkMessage) -> bool:
             return ctx.send(msg, sysid)
@@ -47,8 +51,8 @@ class PymavlinkDriver(MachineDriver):
             return ctx.acks.fire(msg, sysid)
 
         self._setup(ctx.settings, ctx.frame, ctx.fleet, sysid, ctx.event, deliver, fire)
-        ctx.spawn(self._engage_loop(), "relay-engage")
-        ctx.spawn(self._stream_loop(), "relay-stream")
+        ctx.spawn(self._engage_loop(), f"{self._task_prefix}-engage")
+        ctx.spawn(self._stream_loop(), f"{self._task_prefix}-stream")
 
     def _boot_ms(self, now_s: float) -> int:
         return self._ctx.boot_ms() if self._ctx is not None else super()._boot_ms(now_s)
@@ -77,13 +81,13 @@ class PymavlinkDriver(MachineDriver):
     def _request_mode(self, now_s: float) -> None:
         ctx = self._ctx
         assert ctx is not None and self.request is not None
-        ctx.spawn(self._mode_exchange(ctx), "relay-mode-request")
+        ctx.spawn(self._mode_exchange(ctx), f"{self._task_prefix}-mode-request")
 
     async def _mode_exchange(self, ctx: DriverContext) -> None:
         assert self.request is not None
         s = ctx.settings
         msg = self.enc.set_mode(self.request)
-        res = await ctx.acks.command(msg, ctx.relay_sysid, timeout_s=s.ack_timeout_s, retries=s.mode_retries)
+        res = await ctx.acks.command(msg, self.relay_sysid, timeout_s=s.ack_timeout_s, retries=s.mode_retries)
         self._stats.acks[result_name(res.result)] += 1
         if not self._stopped.is_set():
             self.apply(ModeAnswer(ctx.clock.now_s(), res.accepted, result_name(res.result)))
