@@ -205,7 +205,7 @@ def make_report(svc: RunHost) -> dict[str, Any]:
             svc.mission.range_m,  # RLY_RANGE_M / RLY_MODE may have changed it: the values in force at the end
             svc.mission.mode,
             trackers=[v.sysid for v in p.by_role("tracker")],
-            relay=svc.relay_sysid,
+            relays=svc.mission.relay_sysids,  # several relays: the k-relay network and its ideal
         )
         if svc.truth_offset_s is not None:
             est = estimator_error(svc.recorder, truth)
