@@ -23,10 +23,7 @@ SIZE_CHECKED = ("companion", "tests")
 #: Files allowed over MAX_LINES for now. Empty this list; never add a file to it to make a change pass.
 OVER_LIMIT_ALLOWED = {
     # owned by issue 12/14 work, being split
-    "companion/service/report.py",
     "companion/core/multirelay/planner.py",
-    # owned by issue 12/14 work, being split (423 lines in that work, uncommitted when this list was made)
-    "companion/profiles.py",
 }
 
 

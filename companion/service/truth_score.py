@@ -18,7 +18,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -28,8 +28,12 @@ from companion.core.multirelay.network import connected_series_k
 from companion.core.planner.scoring import connected_series
 from companion.errors import InputError
 
-if TYPE_CHECKING:
-    from companion.service.report import Recorder
+
+class Recorded(Protocol):
+    """What :func:`estimator_error` reads of a :class:`companion.service.report.Recorder`: its estimate
+    samples (``estimates.rows`` of ``(t_s, vid, x_m, y_m)``)."""
+
+    estimates: Any
 
 
 @dataclass(frozen=True)
@@ -149,7 +153,7 @@ def score_k(
 _K_CACHE: list[tuple[Any, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]] = []
 
 
-def estimator_error(recorder: Recorder, truth: Truth) -> dict[str, Any]:
+def estimator_error(recorder: Recorded, truth: Truth) -> dict[str, Any]:
     """Position RMSE (m) of the recorded estimates against the interpolated truth, per vehicle and overall."""
     by_vid: dict[str, list[tuple[float, float, float]]] = {}
     if truth.t_s.size >= 2:
