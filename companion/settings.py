@@ -101,15 +101,23 @@ def tasker(profile: Profile) -> Any:
     )
 
 
-def driver_settings(profile: Profile) -> Any:
-    """The relay driver settings of ``profile`` (the relay's own guidance override wins)."""
+def driver_settings(profile: Profile, relay_sysid: int | None = None) -> Any:
+    """The relay driver settings of ``profile`` for relay ``relay_sysid`` (default: the first relay; the
+    relay's own guidance override wins)."""
     from companion.service.drivers.base import DriverSettings
 
     rd = profile.relay_driver
-    relay = profile.relay
+    relay = next((v for v in profile.relays if v.sysid == relay_sysid), profile.relay)
     override = relay.guidance if relay is not None and relay.guidance != "auto" else rd.guidance
     return DriverSettings(
         kind=rd.kind, guidance=override, stream_hz=rd.stream_hz, max_hz=rd.max_hz, carrot_s=rd.carrot_s,
         ack_timeout_s=rd.ack_timeout_s, mode_retries=rd.mode_retries, retry_interval_s=rd.retry_interval_s,
         prime_s=rd.prime_s, on_start=rd.on_start, altitude_m=profile.planner.altitude_m,
     )  # fmt: skip
+
+
+def relay_guidance(profile: Profile) -> dict[int, str]:
+    """Each relay's guidance kind: its own override, else ``relay_driver.guidance`` (several relays: each
+    driver gets its own; one relay: :func:`driver_settings` carries it)."""
+    rd = profile.relay_driver.guidance
+    return {v.sysid: v.guidance if v.guidance != "auto" else rd for v in profile.relays}

@@ -155,3 +155,16 @@ def test_two_relays_are_planned_jointly_and_an_operator_takes_one() -> None:
     console.print(report_table(rep))
     text = console.export_text()
     assert "relay 11" in text and "ideal one relay" in text
+
+
+def test_each_relay_keeps_its_own_guidance_override() -> None:
+    """relay 1 told MISSION_ITEM_INT, relay 11 left to its family (PX4 multicopter: setpoints)."""
+    from companion.profiles import apply_overrides
+    from companion.settings import relay_guidance
+
+    p = apply_overrides(load_profile("two_relays"), {"vehicles.0.guidance": "mission_item"})
+    assert relay_guidance(p) == {1: "mission_item", 11: "auto"}
+    replay = ProfileReplay(p, duration_s=40.0)
+    replay.run()
+    kinds = {sid: d.stats().guidance for sid, d in replay.drivers.items()}
+    assert kinds == {1: "mission_item", 11: "setpoint"}, kinds

@@ -109,7 +109,7 @@ class ProfileReplay:
         self.drivers: dict[int, ReplayRelayDriver] = {}  # one per relay, each its own engagement
         for sid in self.mission.relay_sysids:
             self.drivers[sid] = ReplayRelayDriver(
-                driver_settings(p), self.frame, self.fleet, sid, functools.partial(self.deliver,
+                driver_settings(p, sid), self.frame, self.fleet, sid, functools.partial(self.deliver,
                 self.sim.by_sysid(sid)), self.event,
             )  # fmt: skip
         self.driver: ReplayRelayDriver | None = next(iter(self.drivers.values()), None)

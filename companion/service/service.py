@@ -64,7 +64,7 @@ from companion.service.telemetry import (
 )
 from companion.service.timebase import VehicleTimebase
 from companion.service.watch import ServiceWatch
-from companion.settings import driver_settings, make_engine, radio_range_m, relay_sysids
+from companion.settings import driver_settings, make_engine, radio_range_m, relay_guidance, relay_sysids
 
 log = logging.getLogger("companion.service")
 
@@ -156,7 +156,7 @@ class Service(ServiceHooks, ServiceWatch):
         self.vehicle_states = VehicleStates()  # retained vehicle/<id>/state kept true (mode, armed, stale)
         self.recorder = Recorder()
         self.driver: RelayDriver = make_relay_driver(options.relay_driver or p.relay_driver.kind,
-                                                     self.relay_sysids)  # fmt: skip
+                                                     self.relay_sysids, relay_guidance(p))  # fmt: skip
         self.relay_drivers = relay_drivers(self.driver, self.relay_sysids)
         self.host = FlightHost(
             self.mission, self.recorder, self.driver if self.relay_sysid is not None else None,

@@ -8,7 +8,7 @@ from :data:`DRIVERS`.
 from __future__ import annotations
 
 import importlib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -46,10 +46,13 @@ def make_driver(kind: str) -> RelayDriver:
     return driver
 
 
-def make_relay_driver(kind: str, relay_sysids: Sequence[int]) -> RelayDriver:
+def make_relay_driver(
+    kind: str, relay_sysids: Sequence[int], guidance: Mapping[int, str] | None = None
+) -> RelayDriver:
     """The driver of a mission's relays: :func:`make_driver` for one relay (or none); for several, one
     driver per relay behind a :class:`~companion.service.drivers.multi.MultiRelayDriver` (only drivers
-    that fly a given relay, ``pymavlink``, can). ParameterError naming ``relay-driver`` otherwise."""
+    that fly a given relay, ``pymavlink``, can), each with its ``guidance`` kind (sysid -> kind).
+    ParameterError naming ``relay-driver`` otherwise."""
     from companion.errors import ParameterError
 
     if len(relay_sysids) <= 1:
@@ -60,7 +63,8 @@ def make_relay_driver(kind: str, relay_sysids: Sequence[int]) -> RelayDriver:
     if type(make_driver(kind)) is not PymavlinkDriver:
         raise ParameterError("relay-driver", f"the {kind} driver flies one relay; with "
                              f"{len(relay_sysids)} relays use pymavlink")  # fmt: skip
-    return MultiRelayDriver({sid: PymavlinkDriver(sid) for sid in relay_sysids})
+    kinds = guidance or {}
+    return MultiRelayDriver({sid: PymavlinkDriver(sid, kinds.get(sid)) for sid in relay_sysids})
 
 
 def relay_drivers(driver: RelayDriver, relay_sysids: Sequence[int]) -> dict[int, RelayDriver]:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from dataclasses import replace
 
 from companion.core.engagement import ModeAnswer, Stop
 from companion.mavlink.dialect import MAVLinkMessage
@@ -31,10 +32,12 @@ class PymavlinkDriver(MachineDriver):
 
     name = "pymavlink"
 
-    def __init__(self, relay_sysid: int | None = None) -> None:
+    def __init__(self, relay_sysid: int | None = None, guidance: str | None = None) -> None:
         """``relay_sysid``: the relay this driver flies (None: the context's ``relay_sysid``); with several
-        relays each has its own driver on the service's one context (companion.service.drivers.multi)."""
+        relays each has its own driver on the service's one context (companion.service.drivers.multi) and
+        its own ``guidance`` kind (None: the context's settings)."""
         super().__init__()
+        self._guidance = guidance
         self._ctx: DriverContext | None = None
         self._stopped = asyncio.Event()
         self._relay_override = relay_sysid
@@ -50,7 +53,8 @@ class PymavlinkDriver(MachineDriver):
         def fire(msg: MAVLinkMessage) -> bool:
             return ctx.acks.fire(msg, sysid)
 
-        self._setup(ctx.settings, ctx.frame, ctx.fleet, sysid, ctx.event, deliver, fire)
+        settings = ctx.settings if self._guidance is None else replace(ctx.settings, guidance=self._guidance)
+        self._setup(settings, ctx.frame, ctx.fleet, sysid, ctx.event, deliver, fire)
         ctx.spawn(self._engage_loop(), f"{self._task_prefix}-engage")
         ctx.spawn(self._stream_loop(), f"{self._task_prefix}-stream")
 
