@@ -21,6 +21,7 @@ TOPIC_SCHEMAS: dict[str, str] = {
     "vehicle/+/state": "vehicle_state.json",
     "network": "network.json",
     "relay/plan": "relay_plan.json",
+    "relay/+/plan": "relay_plan.json",  # several relays: each relay's plan
     "ilp/assignment": "ilp_assignment.json",
 }
 

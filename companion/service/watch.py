@@ -107,6 +107,8 @@ class ServiceWatch:
             payload = self.mission.plan_payload()
             if payload is not None:
                 self.bus.publish("relay/plan", payload)
+                for sysid, one in (payload.get("relays") or {}).items():  # several relays: each its own
+                    self.bus.publish(f"relay/{sysid}/plan", one)
 
     # --- periodic tasks (one Schedule, companion.service.host) ------------------------------------------
     def _schedule(self) -> Schedule:
