@@ -30,6 +30,7 @@ if TYPE_CHECKING:
     from companion.service.host import FlightHost, Schedule
     from companion.service.ingest import Ingest
     from companion.service.links import Links
+    from companion.service.live_truth import LiveTruth
     from companion.service.mission import Mission
     from companion.service.report import Recorder
     from companion.service.telemetry import VehicleStates
@@ -97,6 +98,7 @@ class RunHost(Protocol):
     web: Any
     truth_path: str | None
     truth_offset_s: float | None
+    live_truth: LiveTruth | None
 
     @property
     def component(self) -> ReportCounters: ...

@@ -17,12 +17,14 @@ import logging
 import multiprocessing
 import signal
 import tempfile
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 from companion.errors import EndpointError, ParameterError
 from companion.service.console import run_console
+from companion.service.live_truth import LiveTruth
 from companion.service.ports import RunHost
 from companion.service.report import (
     Truth,
@@ -104,6 +106,12 @@ async def before_run(svc: RunHost) -> None:
     await sim.wait_started(svc.sim_started)
     # the sim's vehicles send their first HEARTBEAT at sim time 0: sim time = service time - that moment
     svc.truth_offset_s = -svc.first_vehicle_s
+    svc.live_truth = LiveTruth(  # scored as the sim writes it: a stop reads only its last second
+        truth_path,
+        score=_scorer(svc),
+        key=lambda: (svc.mission.range_m, svc.mission.mode),
+        recorder=svc.recorder,
+    )
     log.info(
         "sim: pid %s -> %s at x%g, truth in %s",
         sim.proc.pid if sim.proc else "-",
@@ -156,6 +164,8 @@ def spawn_optional(svc: RunHost, tg: asyncio.TaskGroup) -> None:
         svc.mqtt_task = tg.create_task(svc.mqtt.run(), name="mqtt")
     if svc.web is not None:
         svc.web.spawn(tg)
+    if svc.live_truth is not None:
+        tg.create_task(svc.live_truth.run(), name="truth")
     import sys
 
     tg.create_task(
@@ -199,16 +209,14 @@ def make_report(svc: RunHost) -> dict[str, Any]:
     score: dict[str, Any] | None = None
     est: dict[str, Any] | None = None
     if svc.truth_path and Path(svc.truth_path).exists():
-        truth = load_truth(svc.truth_path)
-        score = score_truth(
-            truth,
-            svc.mission.range_m,  # RLY_RANGE_M / RLY_MODE may have changed it: the values in force at the end
-            svc.mission.mode,
-            trackers=[v.sysid for v in p.by_role("tracker")],
-            relays=svc.mission.relay_sysids,  # several relays: the k-relay network and its ideal
-        )
-        if svc.truth_offset_s is not None:
-            est = estimator_error(svc.recorder, truth)
+        live = svc.live_truth.finish() if svc.live_truth is not None else None
+        if live is not None:  # scored during the run (--sim): no O(run) work at the stop
+            score, est = live
+        else:
+            truth = load_truth(svc.truth_path)
+            score = _scorer(svc)(truth)
+            if svc.truth_offset_s is not None:
+                est = estimator_error(svc.recorder, truth)
     d = svc.driver.stats()
     tot = svc.ingest.codec_totals()
     counters = {
@@ -275,6 +283,8 @@ def make_report(svc: RunHost) -> dict[str, Any]:
         if svc.opt.plots and svc.stopped_by_signal:  # a signal asks for a stop within a second
             log.warning("stopped by a signal: report written without its plots (seconds of drawing)")
         elif svc.opt.plots:
+            if truth is None and svc.truth_path and Path(svc.truth_path).exists():
+                truth = load_truth(svc.truth_path)  # the plots draw the whole run
             try:
                 report["files"]["plots"] = save_plots(
                     svc.recorder,
@@ -289,6 +299,18 @@ def make_report(svc: RunHost) -> dict[str, Any]:
                 log.warning("plots not written: %s", exc)
         write_report(report, out)
     return report
+
+
+def _scorer(svc: RunHost) -> Callable[[Truth], dict[str, Any]]:
+    """The report's score on a truth, with the values in force when it is called (RLY_RANGE_M / RLY_MODE
+    may change them during the run; the report scores with those at the end)."""
+    trackers = [v.sysid for v in svc.profile.by_role("tracker")]
+
+    def score(truth: Truth) -> dict[str, Any]:
+        m = svc.mission  # several relays: the k-relay network and its ideal
+        return score_truth(truth, m.range_m, m.mode, trackers=trackers, relays=m.relay_sysids)
+
+    return score
 
 
 def _router_stats(svc: RunHost) -> dict[str, Any]:

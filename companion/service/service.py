@@ -57,6 +57,7 @@ from companion.service.host import FlightHost
 from companion.service.identity import Claims
 from companion.service.ingest import Ingest, IngestHooks
 from companion.service.links import Links
+from companion.service.live_truth import LiveTruth
 from companion.service.mission import Mission, NetworkState
 from companion.service.report import Recorder
 from companion.service.telemetry import (
@@ -176,6 +177,7 @@ class Service(ServiceHooks, ServiceWatch):
         self.web: Any = None  # companion.web.live.LiveWeb with --web
         self.executors: list[Any] = []  # worker pools (the ILP) shut down after the run
         self.truth_path: str | None = options.truth
+        self.live_truth: LiveTruth | None = None  # the sim's truth scored during the run (runtime.before_run)
         self._stop = asyncio.Event()
         self.sim_started = asyncio.Event()  # set at the first vehicle discovered
         self.first_vehicle_s = 0.0
