@@ -288,7 +288,8 @@ def report_table(report: Mapping[str, Any]) -> Any:
     ratio = report.get("ratio")
     rows = [
         ("connected (truth)", fmt(report.get("connected_s"), " s")),
-        ("ideal relay (truth)", fmt(report.get("ideal_s"), " s")),
+        (f"ideal {k} relays (truth)" if isinstance(k := report.get("relays"), int) and k > 1
+         else "ideal relay (truth)", fmt(report.get("ideal_s"), " s")),  # fmt: skip
         ("ratio", f"{100 * ratio:.2f} %" if isinstance(ratio, float) else "-"),
         *_k_rows(report),
         ("connected (estimated)", fmt(report.get("connected_estimated_s"), " s")),
