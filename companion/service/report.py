@@ -289,7 +289,7 @@ def report_table(report: Mapping[str, Any]) -> Any:
     rows = [
         ("connected (truth)", fmt(report.get("connected_s"), " s")),
         (f"ideal {k} relays (truth)" if isinstance(k := report.get("relays"), int) and k > 1
-         else "ideal relay (truth)", fmt(report.get("ideal_s"), " s")),  # fmt: skip
+         else "ideal relay (truth)", fmt(report.get("ideal_s"), " s")),
         ("ratio", f"{100 * ratio:.2f} %" if isinstance(ratio, float) else "-"),
         *_k_rows(report),
         ("connected (estimated)", fmt(report.get("connected_estimated_s"), " s")),
