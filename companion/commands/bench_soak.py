@@ -83,7 +83,12 @@ def _check_outputs(tlog: Path, report: Path) -> dict[str, Any]:
         out["tlog_error"] = str(exc)
     try:
         rep = json.loads(report.read_text(encoding="utf-8"))
-        out.update(report_ok=True, ratio=rep.get("ratio"), vehicle_s=rep.get("duration_s"))
+        out.update(
+            report_ok=True,
+            ratio=rep.get("ratio"),
+            vehicle_s=rep.get("duration_s"),
+            signal_to_report_s=rep.get("signal_to_report_s"),  # the stop inside the service
+        )
     except (OSError, ValueError) as exc:
         out.update(report_ok=False, report_error=str(exc))
     return out
@@ -184,7 +189,8 @@ def run(args: argparse.Namespace) -> int:
         f"soak: {wall:.0f} s wall at x{args.speedup:g}: RSS {res['rss_start_mb'] or 0:.1f} -> "
         f"{res['rss_mid_mb'] or 0:.1f} -> {res['rss_end_mb'] or 0:.1f} MB, last half "
         f"{res['rss_growth_last_half_mb'] or 0:+.2f} MB ({res['slope_last_half_mb_per_h'] or 0:+.2f} MB/h); "
-        f"SIGTERM -> exit {stop} (rc {rc}); tlog {res.get('tlog_records', 0)} records, truncated "
+        f"SIGTERM -> exit {stop} (report written {res.get('signal_to_report_s')} s after it; rc {rc}); "
+        f"tlog {res.get('tlog_records', 0)} records, truncated "
         f"{res.get('tlog_truncated')}; report ok {res.get('report_ok')}, ratio {res.get('ratio')}"
     )
     print(f"saved {args.json}" + (f" and {args.figure}" if samples else ""))

@@ -90,6 +90,7 @@ class RunHost(Protocol):
     t_end_s: float
     wall_s: float
     stopped_by_signal: bool
+    signalled_at: float | None
     # set by runtime.before_run (Any: their modules are imported only when chosen)
     sim: Any
     tasking: Any

@@ -17,6 +17,7 @@ import logging
 import multiprocessing
 import signal
 import tempfile
+import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -297,6 +298,8 @@ def make_report(svc: RunHost) -> dict[str, Any]:
                 )
             except (OSError, ValueError) as exc:  # a plot must never lose the report
                 log.warning("plots not written: %s", exc)
+        if svc.signalled_at is not None:  # how long the stop took in here (bench soak: to the exit)
+            report["signal_to_report_s"] = round(time.monotonic() - svc.signalled_at, 3)
         write_report(report, out)
     return report
 

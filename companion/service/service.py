@@ -190,6 +190,7 @@ class Service(ServiceHooks, ServiceWatch):
         self.t0_s = 0.0  # service time when the run (and the sim) started; --duration counts from here
         self.started = False
         self.stopped_by_signal = False  # SIGINT/SIGTERM: the report is written without its plots
+        self.signalled_at: float | None = None  # time.monotonic() of the signal (the report says how long)
 
     # --- small helpers ----------------------------------------------------------------------------------
     @property
@@ -280,6 +281,8 @@ class Service(ServiceHooks, ServiceWatch):
     def _signalled(self) -> None:
         """SIGINT/SIGTERM: stop now (the stop must take under a second: no plots, see runtime.make_report)."""
         self.stopped_by_signal = True
+        if self.signalled_at is None:
+            self.signalled_at = time.monotonic()
         self._stop.set()
 
     def _install_signals(self) -> list[signal.Signals]:
