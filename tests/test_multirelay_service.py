@@ -168,3 +168,55 @@ def test_each_relay_keeps_its_own_guidance_override() -> None:
     replay.run()
     kinds = {sid: d.stats().guidance for sid, d in replay.drivers.items()}
     assert kinds == {1: "mission_item", 11: "setpoint"}, kinds
+
+
+def _mission_with_fixes(relays: dict[int, tuple[float, float]], trackers: dict[int, tuple[float, float]],
+                        mode: str = "multi") -> Any:  # fmt: skip
+    """A two-relay Mission (two_relays' engine) with one fix per vehicle at t = 0 (ENU m, east 20 m/s)."""
+    from companion.core.frames import GeoPoint, LocalFrame
+    from companion.profiles import apply_overrides
+    from companion.service.fleet import Fix, Fleet
+    from companion.service.mission import Mission
+
+    p = apply_overrides(load_profile("two_relays"), {"radio.mode": mode})
+    roles = {**{s: "relay" for s in relays}, **{s: "tracker" for s in trackers}}
+    fleet = Fleet(roles)
+    mission = Mission(make_engine(p), LocalFrame(GeoPoint(47.0, 8.0, 0.0)), fleet,
+                      relay_sysids=tuple(relays), range_m=50e3, mode=mode, altitude_m=1000.0)  # fmt: skip
+    for sid, (x, y) in {**relays, **trackers}.items():
+        fleet.heartbeat(sid, mav.MAV_TYPE_FIXED_WING, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 15, 4, 0.0)
+        v = fleet.get(sid)
+        assert v is not None
+        v.fix = Fix(0.0, x, y, 1000.0, 20.0, 0.0, 47.0, 8.0, 1000.0)
+        if sid in trackers:
+            mission.observe_tracker(sid, v.fix)
+    return mission
+
+
+def test_the_k_relay_network_links_relays_and_needs_both() -> None:
+    """Trackers at 0 and 130 km, R = 50 km: neither relay alone reaches both, the two relays (45 km apart,
+    each 42.5 km from its tracker) connect them through their relay-relay link, in both modes."""
+    relays = {1: (42.5e3, 0.0), 11: (87.5e3, 0.0)}
+    trackers = {2: (0.0, 0.0), 3: (130e3, 0.0)}
+    for mode in ("multi", "single"):
+        m = _mission_with_fixes(relays, trackers, mode)
+        net = m.network(0.0)
+        assert net.connected is True, mode
+        assert set(net.nodes) == {1, 11, 2, 3}
+        assert {frozenset(e) for e in net.edges} == {frozenset(e) for e in ((2, 1), (1, 11), (3, 11))}
+        far = _mission_with_fixes({1: (42.5e3, 0.0), 11: (100e3, 0.0)}, trackers, mode)
+        assert far.network(0.0).connected is False
+
+
+def test_a_joint_plan_needs_every_relay_and_follows_a_range_change() -> None:
+    m = _mission_with_fixes({1: (10e3, 0.0), 11: (-10e3, 0.0)}, {2: (0.0, 0.0), 3: (30e3, 0.0)})
+    paths = m.plan_if_due(0.0)
+    assert paths is not None and set(paths) == {1, 11} and m.counts["plans"] == 1
+    assert m.plan_payload() is not None and set(m.plan_payload()["relays"]) == {"1", "11"}
+    m.reconfigure(range_m=80e3, mode="single", algorithm="hybrid")  # RLY_ALGO names one-relay planners
+    assert m.plan_if_due(2.0) is not None
+    assert m.multi is not None and m.multi.config.planner.range_m == 80e3 and m.mode == "single"
+    assert m.multi.planner.name == "joint" and m.counts["reconfigure_algorithm_ignored"] == 1
+    v = m.fleet.get(11)
+    v.fix = None  # relay 11 lost its fix (a reboot): no joint plan without it
+    assert m.plan_if_due(4.0) is None and m.counts["plan_skipped_no_relay"] == 1
