@@ -24,7 +24,8 @@ from companion.web.tiles import check_tile_url, tile_source
 
 pytestmark = pytest.mark.timeout(120)
 ORIGIN = (47.397742, 8.545594)  # the ci profile's
-TILE_RGB = (255, 0, 255)  # a colour nothing else on the map has
+TILE_RGB = (255, 0, 255)  # colours nothing else on the map has: every tile, and the one under the origin
+ORIGIN_TILE_RGB = (0, 255, 0)
 
 
 def test_tile_templates() -> None:
@@ -83,14 +84,29 @@ def _png(rgb: tuple[int, int, int]) -> bytes:
     return buf.getvalue()
 
 
+def _tile_of(lat_deg: float, lon_deg: float, z: int) -> tuple[int, int]:
+    x, y = _tile_xy(lat_deg, lon_deg, z)
+    return int(x), int(y)
+
+
+def _tile_xy(lat_deg: float, lon_deg: float, z: int) -> tuple[float, float]:
+    """Web-mercator tile coordinates (fractional) of a point at zoom ``z``."""
+    n = 2**z
+    lat = math.radians(lat_deg)
+    return (lon_deg + 180.0) / 360.0 * n, (1.0 - math.asinh(math.tan(lat)) / math.pi) / 2.0 * n
+
+
 @pytest.fixture(name="tile_server")
 def tile_server_fixture() -> Iterator[tuple[str, list[str]]]:
-    """A tile server on 127.0.0.1 (any free port): every GET gets a magenta PNG; the paths are recorded."""
-    body, paths = _png(TILE_RGB), []
+    """A tile server on 127.0.0.1 (any free port): /tiles/z/x/y.png is a green PNG for the tile under the
+    origin, magenta for any other; the paths asked for are recorded."""
+    magenta, origin_body, paths = _png(TILE_RGB), _png(ORIGIN_TILE_RGB), []
 
     class Handler(BaseHTTPRequestHandler):
         def do_GET(self) -> None:  # the stdlib's name
             paths.append(self.path)
+            zxy = [int(v) for v in self.path.removeprefix("/tiles/").removesuffix(".png").split("/")]
+            body = origin_body if (zxy[0], *_tile_of(*ORIGIN, zxy[0])) == tuple(zxy) else magenta
             self.send_response(200)
             self.send_header("Content-Type", "image/png")
             self.send_header("Content-Length", str(len(body)))
@@ -111,12 +127,6 @@ def tile_server_fixture() -> Iterator[tuple[str, list[str]]]:
         thread.join(10)
 
 
-def _tile_of(lat_deg: float, lon_deg: float, z: int) -> tuple[int, int]:
-    n = 2**z
-    lat = math.radians(lat_deg)
-    return int((lon_deg + 180.0) / 360.0 * n), int((1.0 - math.asinh(math.tan(lat)) / math.pi) / 2.0 * n)
-
-
 async def test_page_draws_tiles_from_the_profiles_server(tile_server: tuple[str, list[str]]) -> None:
     from companion.web.server import WebServer
 
@@ -133,26 +143,59 @@ async def test_page_draws_tiles_from_the_profiles_server(tile_server: tuple[str,
             await page.wait_for_function("document.querySelector('#banner').dataset.state === 'connected'",
                                          timeout=20_000)  # fmt: skip
             assert await wait_for(lambda: paths, 30.0, 0.1), "the page asked the tile server for nothing"
-            tiles: set[tuple[int, int, int]] = set()
-            for path in paths:
-                zxy = path.removeprefix("/tiles/").removesuffix(".png").split("/")
-                tiles.add((int(zxy[0]), int(zxy[1]), int(zxy[2])))
-            zooms = {t[0] for t in tiles}
-            assert len(zooms) == 1, zooms  # one zoom for one view
-            z = zooms.pop()
-            # the scripted fleet spans ~10 km on a 900 px map: tiles of ~256 px are zoom 12-13 at 47 deg
-            assert 10 <= z <= 15, z
-            assert (z, *_tile_of(*ORIGIN, z)) in tiles  # the tile under the origin
+
+            def asked() -> set[tuple[int, int, int]]:
+                out = set()
+                for path in list(paths):
+                    zxy = path.removeprefix("/tiles/").removesuffix(".png").split("/")
+                    out.add((int(zxy[0]), int(zxy[1]), int(zxy[2])))
+                return out
+
+            z = next(iter(asked()))[0]
+            # the scripted fleet spans ~3.5 km on a 900 px map: ~256 px tiles are zoom 15 at 47 deg
+            assert 13 <= z <= 16, z
+            under_origin = (z, *_tile_of(*ORIGIN, z))
+            assert await wait_for(lambda: under_origin in asked(), 30.0, 0.1), (under_origin, asked())
+            await asyncio.sleep(1.0)  # the rest of the view's tiles
+            tiles = asked()
+            assert {t[0] for t in tiles} == {z}  # one zoom for one view
             assert len(tiles) <= 64
-            # and they are drawn: the tiles' colour fills most of the map canvas
+            # and they are drawn: the tiles' colours fill most of the map canvas, and the green one (under the
+            # origin) is where the origin is, its east edge where the web-mercator maths puts it
             await asyncio.sleep(1.0)
-            shot = await page.locator("#map").screenshot()
+            geo = await page.evaluate("""() => {
+                const c = document.getElementById("map"), k = c.clientWidth / c.width;
+                const sx = c.width / (view.x1 - view.x0);
+                return {k, sx, left: c.clientLeft, top: c.clientTop,
+                        ox: -view.x0 * sx, oy: c.height + view.y0 * sx};
+            }""")
             import matplotlib.image as mpimg
             import numpy as np
 
+            shot = await page.locator("#map").screenshot()
             px = (mpimg.imread(io.BytesIO(shot), format="png")[:, :, :3] * 255).round().astype(int)
+
+            def colour_at(dx_px: float, dy_px: float) -> tuple[int, ...]:
+                x = round(geo["left"] + (geo["ox"] + dx_px) * geo["k"])
+                y = round(geo["top"] + (geo["oy"] + dy_px) * geo["k"])
+                return tuple(int(v) for v in px[y, x])
+
+            def near(a: tuple[int, ...], b: tuple[int, ...]) -> bool:
+                return max(abs(u - v) for u, v in zip(a, b, strict=True)) <= 8
+
             share = float(np.mean(np.all(np.abs(px - np.array(TILE_RGB)) <= 8, axis=2)))
+            share += float(np.mean(np.all(np.abs(px - np.array(ORIGIN_TILE_RGB)) <= 8, axis=2)))
             assert share > 0.5, share
+            # the origin tile's east and north edges, in canvas pixels from the origin (the relay sits on the
+            # origin: look 30 px south of it and 20 px west, clear of its symbol, links and labels)
+            fx, fy = _tile_xy(*ORIGIN, z)
+            tile_px = 2 * math.pi * 6378137.0 * math.cos(math.radians(ORIGIN[0])) / 2**z * geo["sx"]
+            east_px, north_px = (math.floor(fx) + 1 - fx) * tile_px, (fy - math.floor(fy)) * tile_px
+            assert east_px > 12 and 12 < north_px < tile_px - 40, (east_px, north_px, tile_px)
+            probes = [(east_px - 6, 30, ORIGIN_TILE_RGB), (east_px + 6, 30, TILE_RGB),
+                      (-20, -north_px + 6, ORIGIN_TILE_RGB), (-20, -north_px - 6, TILE_RGB)]  # fmt: skip
+            for dx, dy, rgb in probes:
+                assert near(colour_at(dx, dy), rgb), (dx, dy, colour_at(dx, dy), rgb)
             assert watch.errors == [] and watch.off_machine() == []
     finally:
         web.stop()
