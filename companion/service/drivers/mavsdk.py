@@ -53,9 +53,10 @@ from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
 from companion.core.engagement import ModeAnswer
 from companion.errors import EndpointError
-from companion.mavlink.base import Address, EndpointSpec, EndpointStats, Sink, SinkGuard
+from companion.mavlink.base import Address, EndpointSpec, Sink
 from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.endpoints import create_endpoint
+from companion.mavlink.memory import InProcessEndpoint
 from companion.service.drivers.autopilots import rules
 from companion.service.drivers.base import DriverContext
 from companion.service.drivers.engage import SPEED_CHANGE_MPS, SPEED_REFRESH_S
@@ -80,30 +81,17 @@ def route_mavsdk_logs() -> None:
     log_subscribe(_on_log)
 
 
-class MavsdkBridge:
+class MavsdkBridge(InProcessEndpoint):
     """An Endpoint over MAVSDK's ``raw://`` connection (see the module docstring). One peer: ``"mavsdk"``."""
 
     def __init__(self, sdk: Mavsdk, gate: FrameGate | None = None) -> None:
+        super().__init__(EndpointSpec(url="memory:mavsdk-raw", kind="memory", device=BRIDGE_PEER))
         self._sdk = sdk
         self.gate = gate
-        self._spec = EndpointSpec(url="memory:mavsdk-raw", kind="memory", device=BRIDGE_PEER)
-        self._stats = EndpointStats()
-        self._sink: SinkGuard | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
         self._handle: Any = None
-        self._closed = False
-
-    @property
-    def spec(self) -> EndpointSpec:
-        return self._spec
-
-    @property
-    def stats(self) -> EndpointStats:
-        return self._stats
 
     async def start(self, sink: Sink) -> None:
-        self._sink = SinkGuard(sink, self._stats, self._spec.url)
-        self._loop = asyncio.get_running_loop()
+        await super().start(sink)
         self._handle = self._sdk.subscribe_raw_bytes_to_be_sent(self._from_mavsdk)
 
     def _from_mavsdk(self, data: bytes) -> None:
@@ -114,7 +102,7 @@ class MavsdkBridge:
         try:
             loop.call_soon_threadsafe(self._deliver, data)
         except RuntimeError:  # the loop closed under a late MAVSDK callback
-            self._stats.tx_dropped += 1
+            self._dropped()
 
     def _deliver(self, data: bytes) -> None:
         if self._closed or self._sink is None:
@@ -123,18 +111,13 @@ class MavsdkBridge:
             data = self.gate.filter(data)
             if not data:
                 return
-        self._stats.rx_datagrams += 1
-        self._stats.rx_bytes += len(data)
-        self._sink(data, BRIDGE_PEER)
+        self._to_sink(data, BRIDGE_PEER)
 
     def send(self, data: bytes, peer: Address | None = None) -> bool:
         if self._closed:
-            self._stats.tx_dropped += 1
-            return False
+            return self._dropped()
         self._sdk.pass_received_raw_bytes(data)
-        self._stats.tx_datagrams += 1
-        self._stats.tx_bytes += len(data)
-        return True
+        return self._sent(data)
 
     def peers(self) -> list[Address]:
         return [BRIDGE_PEER]
