@@ -184,7 +184,8 @@ def _process_noise_many(dt_s: FloatArray, var: float, model: str) -> FloatArray:
         a, b, c = dt**4 / 4.0, dt**3 / 2.0, dt**2
     else:
         a, b, c = dt**3 / 3.0, dt**2 / 2.0, dt
-    return np.block([[a * _I2, b * _I2], [b * _I2, c * _I2]]) * var
+    q: FloatArray = np.block([[a * _I2, b * _I2], [b * _I2, c * _I2]]) * var  # numpy 2.4's stubs: Any
+    return q
 
 
 class TrackerFilter:

@@ -147,7 +147,8 @@ class GridSpec:
         p = np.asarray(xy_m, dtype=float).reshape(-1, 2)
         ix = np.clip(np.floor((p[:, 0] - x0) / step), 0, nx - 1).astype(np.int64)
         iy = np.clip(np.floor((p[:, 1] - y0) / step), 0, ny - 1).astype(np.int64)
-        return iy * nx + ix
+        cells: IntArray = iy * nx + ix  # numpy 2.4's stubs type this Any
+        return cells
 
 
 @dataclass(frozen=True, eq=False)
