@@ -25,6 +25,7 @@ from companion.mavlink.fastframe import decode_frame
 M = mavlink
 ALL_TYPES: list[type[MAVLinkMessage]] = sorted(M.mavlink_map.values(), key=lambda c: c.id)
 
+
 def message_of(cls: type[MAVLinkMessage]) -> st.SearchStrategy[MAVLinkMessage]:
     """Arbitrary field values for ``cls``, small values common (MAVLink 2 truncates trailing zero bytes)."""
     return fields_of(cls, zeros=True).map(lambda f: cls(**f))
@@ -203,6 +204,36 @@ async def test_udpin_reads_a_burst_in_order_from_several_peers(max_batch: int) -
         for s in senders:
             s.close()
         await server.close()
+
+
+async def test_a_readiness_event_stops_at_its_time_bound_and_the_rest_follows_in_order() -> None:
+    got: list[bytes] = []
+    ticks = 0
+
+    def sink(d: bytes, _p: Address) -> None:
+        got.append(d)
+
+    server = await open_endpoint("udpin:127.0.0.1:0", sink, max_wake_s=0.0)  # every check is past it
+    assert isinstance(server, UdpInEndpoint) and server.local_address is not None
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.connect(server.local_address)
+        n = 200
+        for i in range(n):
+            s.send(b"%d" % i)
+
+        async def ticker() -> None:  # a timer between the passes: the loop was not held by one reader
+            nonlocal ticks
+            while len(got) < n:
+                ticks += 1
+                await asyncio.sleep(0)
+
+        task = asyncio.create_task(ticker())
+        await wait_for(lambda: len(got) == n, timeout_s=10.0)
+        task.cancel()
+    assert [int(d) for d in got] == list(range(n))
+    assert server.stats.wake_bounded >= n // 16 - 1  # 15 datagrams a pass
+    assert ticks >= server.stats.wake_bounded // 2
+    await server.close()
 
 
 async def test_close_with_datagrams_waiting_delivers_none_of_them() -> None:

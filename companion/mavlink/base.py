@@ -69,6 +69,7 @@ class EndpointStats:
     unreachable: int = 0  # ICMP port unreachable / ECONNREFUSED: the peer is not up (yet)
     reconnects: int = 0  # successful re-connections / re-opens after a loss
     sink_errors: int = 0  # exceptions raised by the sink (logged once, then counted)
+    wake_bounded: int = 0  # readiness events that stopped reading at their time bound (the rest: next pass)
     last_error: str = ""
 
     def error(self, message: str) -> None:

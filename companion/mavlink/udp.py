@@ -7,8 +7,10 @@ drains the socket in a bounded loop instead.
 
 Receive path (the ingest hot path): on readiness, up to ``max_batch`` (default 256) datagrams are read with
 ``recvfrom`` until the socket would block; each is counted, its peer remembered and handed to the sink
-synchronously as ``bytes`` - no queue, no task, no copy. The bound keeps one busy
-socket from starving the loop's timers (256 datagrams are a few milliseconds of work).
+synchronously as ``bytes`` - no queue, no task, no copy. Two bounds keep one busy socket from starving the
+loop's timers: ``max_batch`` datagrams and ``max_wake_s`` (default 5 ms) of wall time per readiness event
+(checked every ``WAKE_CHECK_EVERY`` datagrams); what is left waits in the kernel for the next loop pass,
+after the timers due (the selector is level-triggered).
 
 Send policy (never blocks): a datagram goes straight to the socket; if the kernel buffer is full
 (``BlockingIOError``) it waits in a FIFO flushed when the socket is writable. When that FIFO would exceed
@@ -44,6 +46,8 @@ from companion.mavlink.base import (
 DEFAULT_TX_BUFFER_BYTES = 256 * 1024
 DEFAULT_RCVBUF_BYTES = 4 * 1024 * 1024  # asked for; Linux caps it at net.core.rmem_max
 DEFAULT_MAX_BATCH = 256  # datagrams read per readiness event at most
+DEFAULT_MAX_WAKE_S = 0.005  # wall time one readiness event may spend reading and handing to the sink
+WAKE_CHECK_EVERY = 16  # datagrams between two clock reads of that bound
 MAX_DATAGRAM_BYTES = 65535  # the largest UDP payload; MAVLink frames are <= 280 bytes
 
 
@@ -64,6 +68,7 @@ class _UdpBase:
         *,
         max_tx_buffer_bytes: int = DEFAULT_TX_BUFFER_BYTES,
         max_batch: int = DEFAULT_MAX_BATCH,
+        max_wake_s: float = DEFAULT_MAX_WAKE_S,
     ) -> None:
         if max_batch < 1:
             raise EndpointError(f"{spec.url}: max_batch must be >= 1, got {max_batch}")
@@ -74,6 +79,7 @@ class _UdpBase:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._max_tx = max_tx_buffer_bytes
         self._max_batch = max_batch
+        self._max_wake_s = max_wake_s
         self._txq: deque[tuple[bytes, Address | None]] = deque()
         self._txq_bytes = 0
         self._sink_logged = False
@@ -193,8 +199,11 @@ class UdpInEndpoint(_UdpBase):
         max_tx_buffer_bytes: int = DEFAULT_TX_BUFFER_BYTES,
         rcvbuf_bytes: int = DEFAULT_RCVBUF_BYTES,
         max_batch: int = DEFAULT_MAX_BATCH,
+        max_wake_s: float = DEFAULT_MAX_WAKE_S,
     ) -> None:
-        super().__init__(spec, max_tx_buffer_bytes=max_tx_buffer_bytes, max_batch=max_batch)
+        super().__init__(
+            spec, max_tx_buffer_bytes=max_tx_buffer_bytes, max_batch=max_batch, max_wake_s=max_wake_s
+        )
         self._peer_timeout_s = peer_timeout_s
         self._max_peers = max_peers
         self._rcvbuf = rcvbuf_bytes
@@ -226,7 +235,11 @@ class UdpInEndpoint(_UdpBase):
             return
         recvfrom, sink, st = sock.recvfrom, self._sink, self._stats
         heard, now = self._heard, time.monotonic()
-        for _ in range(self._max_batch):
+        deadline = time.perf_counter() + self._max_wake_s
+        for i in range(self._max_batch):
+            if i % WAKE_CHECK_EVERY == WAKE_CHECK_EVERY - 1 and time.perf_counter() > deadline:
+                st.wake_bounded += 1
+                return  # the rest on the next loop pass, after the timers due
             try:
                 data, addr = recvfrom(MAX_DATAGRAM_BYTES)
             except (BlockingIOError, InterruptedError):
@@ -301,7 +314,11 @@ class UdpOutEndpoint(_UdpBase):
         if sock is None or remote is None:
             return
         recv, sink, st = sock.recv, self._sink, self._stats
-        for _ in range(self._max_batch):
+        deadline = time.perf_counter() + self._max_wake_s
+        for i in range(self._max_batch):
+            if i % WAKE_CHECK_EVERY == WAKE_CHECK_EVERY - 1 and time.perf_counter() > deadline:
+                st.wake_bounded += 1
+                return
             try:
                 data = recv(MAX_DATAGRAM_BYTES)
             except (BlockingIOError, InterruptedError):
