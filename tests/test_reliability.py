@@ -130,6 +130,7 @@ def _frames(sysid: int, n: int) -> bytes:
 def test_a_garbage_burst_is_shed_but_a_vehicles_multi_frame_datagrams_never_are() -> None:
     svc = _service()
     ing = svc.ingest
+    ing.budget.rates = None  # the parsing budget alone (the per-source rates: test_ingest_budget.py)
     ep = create_endpoint("udpin:127.0.0.1:0")
     vehicle, stranger = ("127.0.0.1", 5001), ("127.0.0.1", 6001)
     ing.receive(ep, _frames(2, 1), vehicle)  # discovered: its address is trusted from now on

@@ -10,6 +10,7 @@ import asyncio
 import gc
 import itertools
 import math
+import os
 import random
 import struct
 import time
@@ -218,6 +219,7 @@ async def run_live(
         "fleet_members": len(svc.fleet),
         "unexpected_ids": len(svc.fleet.unexpected_ids),
         "shed_datagrams": ing["shed_datagrams"],
+        "rate_limited": ing["rate_limited"],
         **extra,
     }
     if tlog is not None:
@@ -306,6 +308,7 @@ def burst_attack(mb: float, at_wall_s: float, datagram_bytes: int = 1400) -> Att
                 lags.append((t - t0, time.perf_counter() - t - 0.005))
                 stats["loop_max_lag_s"] = max(lag for _, lag in lags)
                 if t >= burst_at:
+                    stats.setdefault("load_average_1min", os.getloadavg()[0])  # at the burst
                     stats["loop_max_lag_burst_s"] = max(lag for tt, lag in lags if tt >= at_wall_s - 0.1)
                     before = [lag for tt, lag in lags if tt < at_wall_s]
                     stats["loop_max_lag_before_s"] = max(before, default=0.0)

@@ -123,7 +123,7 @@ async def _burst(args: argparse.Namespace, tmp: str, con: Console) -> dict[str, 
         f"burst {args.burst_mb:g} MB at x1: loop max stall {r.get('loop_max_lag_burst_s', 0):.3f} s "
         f"(before {r.get('loop_max_lag_before_s', 0):.3f}), guidance gap max {r.get('gap_max_s', 0):.3f} s "
         f"(median {r.get('gap_median_s', 0):.3f}, before max {r.get('before', {}).get('gap_max_s', 0):.3f}), "
-        f"shed {r['shed_datagrams']}, receive CPU per 50 ms max "
+        f"shed {r['shed_datagrams']}, rate-limited {r.get('rate_limited', 0)}, receive CPU per 50 ms max "
         f"{r.get('receive_cpu_max_per_50ms_burst_s', 0):.3f} s (before "
         f"{r.get('receive_cpu_max_per_50ms_before_s', 0):.3f}), ratio {r['ratio']}"
     )
@@ -185,6 +185,8 @@ def run(args: argparse.Namespace) -> int:
                     "receive_cpu_max_per_50ms_burst_s",
                     "receive_cpu_max_per_50ms_before_s",
                     "shed_datagrams",
+                    "rate_limited",
+                    "load_average_1min",
                 )
             }
             res["burst"]["gap_max_before_s"] = statistics.median(

@@ -30,7 +30,9 @@ What is rejected, each with a counter in :attr:`Ingest.counts` (and a rate-limit
 ``shed_datagrams``       malformed datagrams (not whole frames back to back) from an address no fleet
                          vehicle speaks from, dropped unparsed once 10 ms of wall time per 50 ms went to
                          parsing such garbage, or over 16 KiB (``shed_bytes``; see
-                         :mod:`~companion.service.receive_budget`)
+                         :mod:`~companion.service.receive_budget`); stream chunks (TCP, serial) too
+``rate_limited``         a datagram / chunk from an untrusted source over its per-source rate budget,
+                         or the fleet links' strangers over theirs: dropped unparsed (``_bytes``)
 =======================  =========================================================================
 
 The handlers of a discovered vehicle's messages (positions, stamps, ACKs, ...) are in
@@ -161,19 +163,33 @@ class Ingest:
 
     def receive(self, endpoint: Endpoint, data: bytes, peer: Address) -> None:
         t_in = time.perf_counter()
-        codec = self.codecs.codec((id(endpoint), peer))
+        source = (id(endpoint), peer)
+        budget = self.budget
+        trusted = source in budget.trusted_sources
+        if not trusted and budget.rates is not None and endpoint.spec.kind != "memory":
+            why = budget.take(source, t_in, len(data), self.links.kind_of(endpoint) == "fleet")
+            if why:
+                self._warn(
+                    "rate_limited", "%s: over its rate budget (%s): dropped", self._where(endpoint, peer), why
+                )
+                return
+        codec = self.codecs.codec(source)
         datagram = endpoint.spec.kind in _DATAGRAM_KINDS
         if datagram and not one_frame(data):  # the byte-stream parser (several frames, or garbage)
-            budget = self.budget
-            trusted = (id(endpoint), peer) in budget.trusted_sources or whole_frames(data)
+            trusted = trusted or whole_frames(data)
             if not trusted and not budget.admit(t_in, len(data)):
+                budget.shed(len(data))
                 return
             bad = codec.stats.bad_data
             msgs = codec.decode_datagram(data)
             if not trusted and (not msgs or codec.stats.bad_data != bad):  # garbage: charged to the budget
                 budget.charge(time.perf_counter() - t_in)
-        else:  # a frame never spans datagrams: a truncated one must not swallow the next datagram
-            msgs = codec.decode_datagram(data) if datagram else codec.decode(data)
+        elif datagram:  # a frame never spans datagrams: a truncated one must not swallow the next datagram
+            msgs = codec.decode_datagram(data)
+        elif trusted or whole_frames(data):
+            msgs = codec.decode(data)
+        else:  # a stream chunk from a stranger, not whole frames: in pieces, under the budget
+            msgs = budget.parse_stream(codec, data, t_in)
         if not msgs:
             return
         counts = self.counts

@@ -14,7 +14,8 @@ against a live run through a real broker in the tests::
 
     <prefix>/service/status           retained, QoS 1: state ("starting", "online", "stopping", "offline"),
                                       profile, t_s, speedup, plans, driver_state, setpoints_sent,
-                                      messages_in, messages_out, bad_data, probability, connected, vehicles.
+                                      messages_in, messages_out, bad_data, rate_limited, shed_datagrams
+                                      (input dropped unparsed), probability, connected, vehicles.
                                       Last will (set at every connect): {"state": "offline", "profile",
                                       "reason": "connection lost"}; a clean stop publishes "offline" too.
     <prefix>/service/event            t_s, severity (MAV_SEVERITY name), text [, sysid of the sender]

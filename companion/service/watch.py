@@ -174,6 +174,9 @@ class ServiceWatch:
             "messages_in": self.ingest.counts["messages_in"],
             "messages_out": self.links.counts["messages_out"],
             "bad_data": tot.bad_data + tot.unknown_id + tot.bad_signature,
+            # what the receive budget dropped unparsed (companion.service.receive_budget)
+            "rate_limited": self.ingest.counts["rate_limited"],
+            "shed_datagrams": self.ingest.counts["shed_datagrams"],
             "probability": net_plan.probability if net_plan is not None else None,
             "connected": self._net.connected if self._net is not None else None,
             "vehicles": len(self.fleet),

@@ -58,6 +58,8 @@ REJECTED_INGEST = (
     "sysid_conflict",
     "undiscovered",
     "heartbeat_not_vehicle",
+    "rate_limited",
+    "shed_datagrams",
 )
 
 
