@@ -59,6 +59,5 @@ def test_the_browser_is_stopped_with_its_helpers(tmp_path: Path) -> None:
     assert proc is not None and viewer.running
     viewer.stop()
     assert proc.returncode is not None and viewer.proc is None
-    pgid = proc.pid
-    left = subprocess.run(["pgrep", "-g", str(pgid)], capture_output=True, text=True, check=False)
+    left = subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True, check=False)
     assert left.stdout.strip() == "", f"processes left in the browser's group: {left.stdout}"

@@ -16,6 +16,7 @@ import shutil
 import signal
 import subprocess
 import tempfile
+import time
 from pathlib import Path
 
 from companion.errors import ParameterError
@@ -79,6 +80,13 @@ class HeadlessBrowser:
                     continue
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(proc.pid, signal.SIGKILL)  # helpers that outlived the main process
+            deadline = time.monotonic() + STOP_WAIT_S
+            while time.monotonic() < deadline:  # until they are gone (reaped), not just signalled
+                try:
+                    os.killpg(proc.pid, 0)
+                except (ProcessLookupError, PermissionError):
+                    break
+                time.sleep(0.02)
         if self._profile is not None:
             self._profile.cleanup()
             self._profile = None
