@@ -1,0 +1,70 @@
+"""SIGTERM to ``companion run ci --sim`` as a user runs it: the process exits by itself (status 0), the tlog
+holds every message the service received (read back to its last record, not truncated) and the report is
+complete (scored against the truth, its counters agree with the tlog).
+
+No timed assertion: how long the stop takes is measured by ``companion bench soak`` (``stop_s``).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from companion.mavlink.tlog import read_tlog
+
+pytestmark = pytest.mark.timeout(300)
+
+
+def _lines(path: Path) -> int:
+    try:
+        return path.read_bytes().count(b"\n")
+    except OSError:
+        return 0
+
+
+def test_a_sigterm_run_exits_with_a_complete_tlog_and_report(tmp_path: Path) -> None:
+    tlog, report = tmp_path / "run.tlog", tmp_path / "report.json"
+    truth = tmp_path / "report_files" / "truth.csv"
+    cmd = [
+        sys.executable, "-m", "companion", "run", "ci", "--sim", "--speedup", "20", "--duration", "100000",
+        "--no-console", "--tlog", str(tlog), "--report", str(report),
+    ]  # fmt: skip
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.stderr is not None
+        line = p.stderr.readline()  # the start-up banner: the sim flies, the signal handlers are installed
+        assert line.startswith("companion: running ci with sim vehicles"), line
+        deadline = time.monotonic() + 180.0
+        while _lines(truth) < 200 and time.monotonic() < deadline and p.poll() is None:  # ~50 truth steps
+            time.sleep(0.2)
+        assert p.poll() is None, "the run ended before the signal"
+        p.send_signal(signal.SIGTERM)
+        out, err = p.communicate(timeout=180)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, err[-2000:]
+    assert "Traceback" not in err
+    rep = json.loads(report.read_text(encoding="utf-8"))
+    assert rep["ratio"] is not None and rep["truth_known"]  # scored against the sim's truth
+    assert rep["duration_s"] > 60.0 and rep["estimator"].get("rmse_m") is not None
+    assert rep["signal_to_report_s"] >= 0.0  # the stop's own time, measured by bench soak (no bound here)
+    reader = read_tlog(tlog)
+    own = (1, 191)
+    received = 0
+    sent = 0
+    for _t, m in reader:
+        if (m.get_srcSystem(), m.get_srcComponent()) == own:
+            sent += 1
+        else:
+            received += 1
+    assert not reader.stats.truncated and reader.stats.skipped_bytes == 0
+    assert received == rep["counters"]["ingest"]["messages_in"] > 1000  # every message received is in it
+    assert sent > 0 and rep["setpoints_sent"] > 0
+    assert "companion run report" in out
