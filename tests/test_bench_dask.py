@@ -117,7 +117,9 @@ def test_bench_relay_on_a_cluster_gives_the_local_runs_and_runs_on_the_workers(
     assert ex["scheduler"] == cluster.address and ex["local_cluster"] is False
     assert ex["n_workers"] == 2 and ex["tasks"] == 4
     assert ex["client_pid"] == os.getpid()
-    assert sum(w["items"] for w in ex["workers"]) == ex["scenario_groups"] == 2  # a scenario per chunk
+    assert ex["scenario_groups"] == 2
+    # the sweep's tail (here all of it) goes out task by task: a unit per chunk
+    assert sum(w["items"] for w in ex["workers"]) == ex["units"] == ex["chunks"] == 4
     for w in ex["workers"]:
         assert w["address"] in ex["cluster_workers"]
         assert w["pid"] != os.getpid()

@@ -25,6 +25,7 @@ from companion.bench.relay import (
     simulate,
     simulate_views,
     tracker_views,
+    work_units,
 )
 from companion.cli import main
 from companion.core.engine import RelayEngine
@@ -186,6 +187,20 @@ def test_runs_are_deterministic_and_scored_below_ideal() -> None:
     _check_runs(a)
     agg = aggregate(a)
     assert [g["algorithm"] for g in agg] == ["lookahead", "mid_point"]
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3])
+def test_work_units_keep_task_order_and_split_only_the_tail(workers: int) -> None:
+    specs = (RunSpec("mid_point", 2),)
+    tasks = [Task(sc, r, m, specs, BenchSettings()) for sc in range(9) for r in (50.0, 100.0)
+             for m in ("single", "multi")]  # fmt: skip
+    units = work_units(tasks, workers)
+    assert [t for u in units for t in u] == tasks
+    assert all(len({t.scenario for t in u}) == 1 for u in units)
+    whole = [u for u in units if len(u) == 4]
+    split = 0 if workers == 1 else min(9, 2 * workers)
+    assert len(whole) == 9 - split and len(units) == 9 - split + 4 * split
+    assert [u[0].scenario for u in whole] == list(range(9 - split))  # the tail is the sweep's end
 
 
 def test_tiny_planner_bench(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

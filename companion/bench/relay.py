@@ -259,6 +259,25 @@ def tracker_trajectories(scenario: int, settings: BenchSettings) -> dict[str, li
             for i, name in enumerate(tracks.names)}
 
 
+TAIL_SCENARIOS_PER_WORKER = 2
+REMOTE_WORKERS_GUESS = 8  # a remote cluster's size is known only once connected: split a few more
+
+
+def work_units(tasks: Sequence[Task], workers: int) -> list[list[Task]]:
+    """Consecutive tasks of one scenario as one unit, except the last ``TAIL_SCENARIOS_PER_WORKER *
+    workers`` scenarios: one unit per task (see :func:`run_tasks`). Order is kept."""
+    groups: list[list[Task]] = []
+    for t in tasks:
+        if groups and groups[-1][0].scenario == t.scenario:
+            groups[-1].append(t)
+        else:
+            groups.append([t])
+    if workers <= 1:
+        return groups
+    cut = max(0, len(groups) - TAIL_SCENARIOS_PER_WORKER * workers)
+    return groups[:cut] + [[t] for g in groups[cut:] for t in g]
+
+
 def run_group(tasks: Sequence[Task]) -> list[list[dict[str, Any]]]:
     """:func:`run_task` of each task of one scenario, in one process (its estimator views made once)."""
     return [run_task(t) for t in tasks]
@@ -269,13 +288,13 @@ def run_tasks(tasks: Sequence[Task], execution: Execution,
               ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """Every run of every task on the cluster ``execution`` describes (:mod:`companion.bench.executor`),
     in task order whatever the cluster; and the execution record. The unit of work is one scenario's
-    tasks (consecutive tasks of the same scenario), so its estimator views are made once, on one worker."""
-    groups: list[list[Task]] = []
-    for t in tasks:
-        if groups and groups[-1][0].scenario == t.scenario:
-            groups[-1].append(t)
-        else:
-            groups.append([t])
+    tasks (consecutive tasks of the same scenario), so its estimator views are made once, on one worker;
+    the last :data:`TAIL_SCENARIOS_PER_WORKER` scenarios per worker go out task by task, so the sweep ends
+    in short chunks instead of one worker finishing a whole scenario while the others idle (a worker's
+    caches still make a scenario's views once for the tasks it gets)."""
+    workers = execution.workers if execution.scheduler is None else REMOTE_WORKERS_GUESS
+    groups = work_units(tasks, workers)
+    n_scenarios = len({t.scenario for t in tasks})
 
     def done(i: int, results: list[list[dict[str, Any]]]) -> None:
         if on_done is not None:
@@ -284,7 +303,8 @@ def run_tasks(tasks: Sequence[Task], execution: Execution,
 
     results, record = map_chunks(run_group, groups, execution, done, max_chunk=1)
     record["tasks"] = len(tasks)
-    record["scenario_groups"] = len(groups)
+    record["scenario_groups"] = n_scenarios
+    record["units"] = len(groups)  # scenario groups + the tail's single tasks
     return [run for group in results for res in group for run in res], record
 
 
