@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
 import re
 import signal
 import sys
@@ -19,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from web_support import browser_page, start_cli
+from web_support import browser_page, fleet_shown, kill_cli, start_cli
 
 from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.tlog import read_tlog
@@ -55,39 +54,12 @@ async def _wait_text(page: Any, selector: str, text: str, timeout_ms: float = 60
 async def test_live_page_and_pause_resume_on_the_wire(tmp_path: Path) -> None:
     tlog = tmp_path / "run.tlog"
     # at x25 (an hour of vehicle time at most: the test stops it with SIGINT, as Ctrl-C would, once done)
-    args = ["-m", "companion", "run", "ci", "--sim", "--web", "127.0.0.1:0", "--speedup", "25",
+    args = ["run", "ci", "--sim", "--web", "127.0.0.1:0", "--speedup", "25",
             "--duration", "3600", "--no-console", "--tlog", str(tlog)]  # fmt: skip
-    proc = await asyncio.create_subprocess_exec(
-        sys.executable,
-        *args,
-        stdout=asyncio.subprocess.PIPE,
-        stderr=asyncio.subprocess.PIPE,
-        env=dict(os.environ),
-    )
-    assert proc.stderr is not None and proc.stdout is not None
-    lines: list[str] = []
-    url: asyncio.Future[str] = asyncio.get_running_loop().create_future()
-
-    async def drain() -> None:  # keep reading: a full pipe would stall the child
-        assert proc.stderr is not None
-        while line := (await proc.stderr.readline()).decode():
-            lines.append(line)
-            m = re.search(r"page (http://127\.0\.0\.1:\d+/)", line)
-            if m and not url.done():
-                url.set_result(m.group(1))
-        if not url.done():
-            url.set_exception(AssertionError("no page URL on stderr:\n" + "".join(lines)))
-
-    reader = asyncio.create_task(drain())
+    proc, url, lines, reader = await start_cli(args)
     try:
-        async with browser_page(await asyncio.wait_for(url, 60)) as (page, watch):
-            for sysid, role in ((1, "relay"), (2, "tracker"), (3, "tracker"), (4, "tracker")):
-                await page.wait_for_selector(f'#vehicles tr[data-sysid="{sysid}"][data-role="{role}"]',
-                                             timeout=60_000)  # fmt: skip
-            await page.wait_for_function(
-                "['connected', 'partitioned'].includes(document.querySelector('#banner').dataset.state)",
-                timeout=60_000,
-            )
+        async with browser_page(url) as (page, watch):
+            await fleet_shown(page, {1: "relay", 2: "tracker", 3: "tracker", 4: "tracker"})
             assert "multi-hop" in await page.text_content("#banner-detail")
             await _wait_text(page, "#ratio", "(truth)")  # the running score, from the sim's truth
             await _wait_text(page, "#health", "engaged")  # the relay driver streams guidance
@@ -106,10 +78,7 @@ async def test_live_page_and_pause_resume_on_the_wire(tmp_path: Path) -> None:
         await asyncio.wait_for(proc.wait(), 60)
         await reader
     finally:
-        if proc.returncode is None:
-            proc.kill()
-            await proc.wait()
-        reader.cancel()
+        await kill_cli(proc, reader)
     assert proc.returncode == 0, "".join(lines[-20:])
     sent = _guidance_times(tlog, relay=1)
     before = [t for t in sent if t < t_paused - 0.5]
@@ -156,10 +125,7 @@ async def test_replay_plays_in_the_page_and_pauses(tmp_path: Path) -> None:
         await asyncio.wait_for(proc.wait(), 60)
         await reader
     finally:
-        if proc.returncode is None:
-            proc.kill()
-            await proc.wait()
-        reader.cancel()
+        await kill_cli(proc, reader)
     assert proc.returncode == 0, "".join(lines[-20:])
     assert report.exists() and (tmp_path / "replay_connectivity.png").exists()
 
@@ -187,13 +153,7 @@ async def test_tlog_replay_plays_in_the_page(tmp_path: Path) -> None:
         async with browser_page(url) as (page, watch):
             await _wait_text(page, "#clock", "tlog replay at x10")
             assert "log live.tlog" in (await page.text_content("#profile") or "")
-            for sysid, role in ((1, "relay"), (2, "tracker"), (3, "tracker"), (4, "tracker")):
-                await page.wait_for_selector(f'#vehicles tr[data-sysid="{sysid}"][data-role="{role}"]',
-                                             timeout=60_000)  # fmt: skip
-            await page.wait_for_function(
-                "['connected', 'partitioned'].includes(document.querySelector('#banner').dataset.state)",
-                timeout=60_000,
-            )
+            await fleet_shown(page, {1: "relay", 2: "tracker", 3: "tracker", 4: "tracker"})
             assert "multi-hop" in (await page.text_content("#banner-detail") or "")
             t_seen = await _service_time(page)
             await page.wait_for_function(  # it updates: the replay's time moves on in the page
@@ -210,10 +170,7 @@ async def test_tlog_replay_plays_in_the_page(tmp_path: Path) -> None:
         await asyncio.wait_for(proc.wait(), 60)
         await reader
     finally:
-        if proc.returncode is None:
-            proc.kill()
-            await proc.wait()
-        reader.cancel()
+        await kill_cli(proc, reader)
     assert proc.returncode == 0, "".join(lines[-20:])
     rep = json.loads(report.read_text())
     assert rep["tlog"]["speedup_source"] == "companion" and rep["truth_known"] is False

@@ -115,6 +115,25 @@ async def start_cli(
         raise
 
 
+async def kill_cli(proc: asyncio.subprocess.Process, reader: asyncio.Task[None]) -> None:
+    """The end of a :func:`start_cli` child in a test's ``finally``: killed if still running, reader off."""
+    if proc.returncode is None:
+        proc.kill()
+        await proc.wait()
+    reader.cancel()
+
+
+async def fleet_shown(page: Any, roles: dict[int, str], timeout_ms: float = 60_000) -> None:
+    """The page's vehicle table names each system id with its role, and the banner has a state."""
+    for sysid, role in roles.items():
+        await page.wait_for_selector(f'#vehicles tr[data-sysid="{sysid}"][data-role="{role}"]',
+                                     timeout=timeout_ms)  # fmt: skip
+    await page.wait_for_function(
+        "['connected', 'partitioned'].includes(document.querySelector('#banner').dataset.state)",
+        timeout=timeout_ms,
+    )
+
+
 def scripted_fleet(bus: Bus, t_s: float, *, partitioned: bool = False) -> None:
     """Publish one status tick of a small scripted fleet: relay 1, trackers 2 and 3, target 101.
 
