@@ -324,7 +324,8 @@ def _format_error(path: str, exc: ValidationError) -> str:
         if not loc and err["type"] == "value_error":  # a whole-profile check names its own field
             parts.append(str(err["msg"]).removeprefix("Value error, "))
             continue
-        parts.append(f"{loc or '<top>'}: {err['msg']}{shown}")
+        msg = str(err["msg"]).removeprefix("Value error, ")  # a validator's own sentence
+        parts.append(f"{loc or '<top>'}: {msg}{shown}")
     return f"{path}: " + "; ".join(parts)
 
 

@@ -114,16 +114,10 @@ def test_csv_tracks_and_errors_that_name_the_field(tmp_path: Path) -> None:
     )
     with pytest.raises(ProfileError, match=r"vehicles\[0\]\.motion: .*nope\.csv"):
         build_fleet(missing, profile_path=tmp_path / "p.yaml")
-    bad_index = parse_profile(
-        base
-        | {
-            "vehicles": [
-                {"sysid": 9, "role": "tracker", "motion": {"kind": "chapter5", "scenario": 0, "index": 3}}
-            ]
-        }
-    )
-    with pytest.raises(ProfileError, match=r"vehicles\[0\]\.motion\.index: scenario has 3 trackers"):
-        build_fleet(bad_index)
+    # an index past the generated fleet is refused when the profile is read, naming the vehicle's motion
+    motion = {"kind": "chapter5", "scenario": 0, "index": 3}
+    with pytest.raises(ProfileError, match=r"vehicles\.0\.motion\.chapter5: index 3 is not below trackers"):
+        parse_profile(base | {"vehicles": [{"sysid": 9, "role": "tracker", "motion": motion}]})
 
 
 def test_signing_key_from_hex_or_passphrase() -> None:
