@@ -6,7 +6,8 @@ name                type    meaning (unit, limits)
 ``RLY_RANGE_M``     REAL32  radio range R of the link model and planner, metres (1 .. 1,000,000)
 ``RLY_MODE``        INT32   0 = single-hop (star through the relay), 1 = multi-hop
 ``RLY_ALGO``        INT32   planner: 0 center_of_mass, 1 single_hop, 2 nearest_point, 3 mid_point,
-                            4 hybrid, 5 lookahead
+                            4 hybrid, 5 lookahead; k relays: 6 joint, 7 independent, 8 kmeans (a name
+                            the mission cannot fly - one relay, k relays - is ignored and counted)
 ``RLY_HORIZON``     INT32   planning horizon F, steps of ``planner.step_s`` (0 .. 5; the profile's if more)
 ``RLY_GUIDE_EN``    INT32   1 = the companion guides the relay; 0 = paused (the operator hook)
 ``RLY_TASK_EN``     INT32   1 = the target-tasking ILP re-tasks the trackers (needs ``ilp.enabled``)
@@ -20,11 +21,12 @@ rate at the next setpoint.
 from __future__ import annotations
 
 from companion.component.params import INT32, REAL32, ParamSpec
+from companion.core.multirelay.planner import MULTI_PLANNERS
 from companion.core.planner import PLANNERS
 from companion.profiles import Profile
 
 MODES = ("single", "multi")
-ALGORITHMS = tuple(PLANNERS)
+ALGORITHMS = (*PLANNERS, *MULTI_PLANNERS)  # one-relay indices first, as before k relays
 HORIZON_MAX = 5
 
 

@@ -35,7 +35,7 @@ from companion.core.frames import LocalFrame, heading_to_yaw_enu
 from companion.core.multirelay.engine import MultiRelayEngine
 from companion.core.multirelay.network import connected_series_k
 from companion.core.multirelay.planner import MULTI_PLANNERS, MultiPlannerConfig, make_multi_planner
-from companion.core.planner import RelayState
+from companion.core.planner import PLANNERS, RelayState
 from companion.core.planner.scoring import connected_series
 from companion.errors import ParameterError
 from companion.service.drivers.guidance import PlannedPath
@@ -105,6 +105,9 @@ class Mission:
         if self.multi is not None:
             self._reconfigure_multi(changes)
         else:
+            if changes.get("algorithm") is not None and changes["algorithm"] not in PLANNERS:
+                self.counts["reconfigure_algorithm_ignored"] += 1  # a k-relay planner: not for one relay
+                del changes["algorithm"]
             self.engine.reconfigure(**changes)
         self.range_m = float(changes.get("range_m", self.range_m))
         self.mode = str(changes.get("mode", self.mode))
