@@ -21,7 +21,7 @@ TOPIC_SCHEMAS: dict[str, str] = {
     "vehicle/+/state": "vehicle_state.json",
     "network": "network.json",
     "relay/plan": "relay_plan.json",
-    "relay/+/plan": "relay_plan.json",  # several relays: each relay's plan
+    "relay/+/plan": "relay_sysid_plan.json",  # several relays: each relay's plan, engagement, guidance
     "ilp/assignment": "ilp_assignment.json",
 }
 

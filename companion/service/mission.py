@@ -23,7 +23,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,6 +41,8 @@ from companion.errors import ParameterError
 from companion.service.drivers.guidance import PlannedPath
 from companion.service.fleet import Fix, Fleet
 
+#: one relay's engagement for its plan payload (companion.service.drivers.multi.relay_engagement)
+Engagement = Callable[[int], Mapping[str, Any] | None]
 PLAN_TOLERANCE = 0.1  # a plan may start this fraction of a step early (to use the fix just in)
 
 
@@ -274,16 +276,39 @@ class Mission:
                     edges.append((nodes[a], nodes[b]))
         return NetworkState(t_s, conn, prob, nodes, tuple(edges))
 
-    def plan_payload(self) -> dict[str, Any] | None:
+    def plan_payload(self, engagement: Engagement | None = None) -> dict[str, Any] | None:
         """The ``relay/plan`` bus payload of the last plan (the first relay's; with several relays also
-        ``relay`` and ``relays`` {sysid: the same fields for each relay})."""
+        ``relay`` and ``relays`` {sysid: that relay's ``relay/<sysid>/plan``: the same fields and
+        ``sysid``, ``engagement`` (``engagement(sysid)``: its driver's state and counters, None without
+        one) and the next guidance point ``guidance_m`` [x, y] / ``guidance_deg`` [lat, lon]: what its
+        driver last commanded while it streams, null while it sends nothing (paused, waiting); with no
+        driver to ask, the planned point at the plan's time})."""
         plan, path = self.last_plan, self.path
         if plan is None or path is None:
             return None
         out = self._payload(plan, path)
         if self.multi is not None and self.relay_sysid is not None:
             out["relay"] = self.relay_sysid
-            out["relays"] = {str(sid): self._payload(self.plans[sid], self.paths[sid]) for sid in self.paths}
+            out["relays"] = {str(sid): self._relay_payload(sid, engagement) for sid in self.paths}
+        return out
+
+    def _relay_payload(self, sid: int, engagement: Engagement | None) -> dict[str, Any]:
+        plan, path = self.plans[sid], self.paths[sid]
+        out = {"sysid": sid, **self._payload(plan, path)}
+        info = engagement(sid) if engagement is not None else None
+        eng = None if info is None else dict(info)
+        if eng is None:  # no driver to ask: the planned point at the plan's time
+            x, y, _, _ = path.at(plan.t_s)
+            point: tuple[float, float] | None = (float(x), float(y))
+        else:
+            target = eng.pop("target_m", None)
+            point = None if target is None else (float(target[0]), float(target[1]))
+        out["engagement"] = eng
+        out["guidance_m"] = None if point is None else [round(point[0], 2), round(point[1], 2)]
+        out["guidance_deg"] = None
+        if point is not None:
+            lat, lon, _ = self.frame.to_geodetic(point[0], point[1], 0.0)
+            out["guidance_deg"] = [float(lat), float(lon)]
         return out
 
     def _payload(self, plan: RelayPlan, path: PlannedPath) -> dict[str, Any]:

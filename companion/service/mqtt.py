@@ -27,7 +27,15 @@ against a live run through a real broker in the tests::
     <prefix>/network                  t_s, mode, range_m, probability, connected, nodes [sysid],
                                       edges [[a, b]] (hard-range links between the estimates and the relay)
     <prefix>/relay/plan               t_s, algorithm, speed_mps, yaw_rad, probability, latency_ms,
-                                      path [[lat, lon]], path_m [[x, y]]
+                                      path [[lat, lon]], path_m [[x, y]] (one relay: its plan; several:
+                                      the first relay's, with relay (its sysid) and relays {sysid: the
+                                      payload of relay/<sysid>/plan})
+    <prefix>/relay/<sysid>/plan       several relays only, one per relay at every joint plan: the fields
+                                      of relay/plan for this relay and sysid, engagement {state, guidance,
+                                      mode, setpoints_sent, engagements, pauses, resumes, mode_lost} (its
+                                      own engagement machine), guidance_m [x, y] / guidance_deg [lat, lon]
+                                      (the next guidance point: the target its driver last commanded
+                                      while it streams, null while it sends nothing - paused, waiting)
     <prefix>/ilp/assignment           t_s, solve_s, status, covered_targets, waypoints {sysid: [lat, lon]},
                                       waypoints_m {sysid: [x, y]}
 

@@ -17,6 +17,7 @@ from companion.profiles import Profile
 from companion.service.bus import Bus
 from companion.service.component import ServiceComponent
 from companion.service.drivers.base import RelayDriver
+from companion.service.drivers.multi import relay_engagement
 from companion.service.fleet import Fleet, FleetEvent
 from companion.service.gcs import Announcer
 from companion.service.health import Health
@@ -104,7 +105,7 @@ class ServiceWatch:
     # --- planning ---------------------------------------------------------------------------------------
     def _publish_plan(self) -> None:
         if self.bus.wants("relay/plan"):
-            payload = self.mission.plan_payload()
+            payload = self.mission.plan_payload(lambda sid: relay_engagement(self.driver, sid))
             if payload is not None:
                 self.bus.publish("relay/plan", payload)
                 for sysid, one in (payload.get("relays") or {}).items():  # several relays: each its own

@@ -55,11 +55,14 @@ def content_policy(tile_url: str | None) -> str:
     from companion.web.tiles import tile_source
 
     return CSP.replace("img-src 'self' data:", f"img-src 'self' data: {tile_source(tile_url)}")
+
+
 SEND_TIMEOUT_S = 5.0
 STATIC_FILES = {
     "index.html": "text/html",
     "app.js": "text/javascript",
     "tiles.js": "text/javascript",
+    "relays.js": "text/javascript",
     "style.css": "text/css",
 }
 

@@ -8,7 +8,9 @@
                             planned path at ``t_s``; on a live run the relay driver's last commanded
                             target when it has one: what the relay is being steered to), ``plan_m``
                             [[x, y]] | None (the planned path in ENU m: the page does not subscribe to
-                            ``relay/plan``, whose geodetic path costs the flight loop ~2 ms a plan)
+                            ``relay/plan``, whose geodetic path costs the flight loop ~2 ms a plan);
+                            several relays: ``relays`` [each relay's position, plan, next guidance point
+                            and engagement] (:mod:`companion.web.relays`) and every relay's links
 ``service/health``          ``t_s``, ``loop_lag_ms`` (wall lateness of this publisher's wake-ups: the event
                             loop's load), ``plan_latency_ms`` {last, p50, p99} (of the last 200 plans),
                             ``fix_lag_s`` (median service time since the vehicles' last fixes),
@@ -21,7 +23,8 @@
                             someone subscribes (1.7 ms a tick for 20 vehicles: 14 % of a core at x80)
 ``truth/score``             ``t_s`` (service time of the truth step), ``connected`` (true positions, true
                             relay), ``ideal`` (some relay position connects them), ``connected_s``,
-                            ``ideal_s``, ``ratio`` = connected_s / ideal_s so far (bench rules)
+                            ``ideal_s``, ``ratio`` = connected_s / ideal_s so far (bench rules; several
+                            relays: the k-relay network and its ideal, as ``bench relay --relays K``)
 ==========================  ==================================================================================
 
 The sources are duck-typed (a live :class:`~companion.service.service.Service` or an offline replay both
@@ -43,8 +46,11 @@ import numpy as np
 
 from companion.core.ideal import ideal_series
 from companion.core.link import relay_link_vector, tracker_link_matrix
+from companion.core.multirelay.ideal import ideal_k_series
+from companion.core.multirelay.network import connected_series_k
 from companion.core.planner.scoring import connected_series
 from companion.service.telemetry import estimate_payloads
+from companion.web.relays import drivers_of, relays_payload
 
 Payload = dict[str, Any]
 MIN_LINK_P = 0.01
@@ -63,8 +69,9 @@ REJECTED_INGEST = (
 )
 
 
-def links_payload(mission: Any, t_s: float) -> Payload:
-    """``network/links`` from a :class:`~companion.service.mission.Mission` at service time ``t_s``."""
+def links_payload(mission: Any, t_s: float, drivers: Mapping[int, Any] | None = None) -> Payload:
+    """``network/links`` from a :class:`~companion.service.mission.Mission` at service time ``t_s``
+    (``drivers``: sysid -> relay driver, for each relay's engagement when there are several)."""
     out: Payload = {
         "t_s": t_s,
         "links": [],
@@ -81,6 +88,8 @@ def links_payload(mission: Any, t_s: float) -> Payload:
         x, y, _, _ = path.at(t_s)
         out["guidance_m"] = [round(float(x), 1), round(float(y), 1)]
         out["plan_m"] = np.asarray(path.points_m, dtype=float).round(1).tolist()
+    if len(mission.relay_sysids) > 1:
+        out["relays"] = relays_payload(mission, t_s, drivers or {})
     engine = mission.engine
     if len(engine.bank) == 0:
         return out
@@ -90,9 +99,11 @@ def links_payload(mission: Any, t_s: float) -> Payload:
     radius = np.asarray(view.radius_m, dtype=float)
     out["radius_m"] = {str(i): round(float(r), 1) for i, r in zip(ids, radius, strict=True)}
     links: list[list[Any]] = []
-    if relay is not None and mission.relay_sysid is not None:
-        p = relay_link_vector([[relay.x_m, relay.y_m]], pos, radius, mission.range_m)[0]
-        links.extend([int(mission.relay_sysid), i, round(float(pi), 4)] for i, pi in zip(ids, p, strict=True))
+    for sid in mission.relay_sysids:  # every relay's links (one relay: the one)
+        st = relay if sid == mission.relay_sysid else mission.relay_state(t_s, sid)
+        if st is not None:
+            p = relay_link_vector([[st.x_m, st.y_m]], pos, radius, mission.range_m)[0]
+            links.extend([int(sid), i, round(float(pi), 4)] for i, pi in zip(ids, p, strict=True))
     if mission.mode == "multi" and len(ids) > 1:
         m = tracker_link_matrix(pos, radius, mission.range_m)
         iu, ju = np.triu_indices(len(ids), k=1)
@@ -183,8 +194,11 @@ class TruthScorer:
     counts when the network is connected at its start). Feed steps in time order; a batch is scored in one
     vectorised pass (a 90x run brings ~20 steps per wall second)."""
 
-    def __init__(self, range_m: float, mode: str, trackers: list[int], relay: int | None) -> None:
+    def __init__(self, range_m: float, mode: str, trackers: list[int], relay: int | None,
+                 relays: Sequence[int] = ()) -> None:  # fmt: skip
+        """``relays`` (two or more): score the k-relay network against the k-relay ideal instead."""
         self.range_m, self.mode, self.trackers, self.relay = range_m, mode, trackers, relay
+        self.relays = list(relays) if len(relays) > 1 else ([] if relay is None else [relay])
         self.connected_s = 0.0
         self.ideal_s = 0.0
         self._prev: tuple[float, bool, bool] | None = None
@@ -196,18 +210,23 @@ class TruthScorer:
 
     def steps(self, batch: Sequence[tuple[float, Mapping[int, tuple[float, float]]]]) -> list[Payload]:
         """Several steps at once; the ``truth/score`` of every step closed by them (time order)."""
-        rel = self.relay
-        if not self.trackers or rel is None:
+        rels = self.relays
+        if not self.trackers or not rels:
             return []
-        need = [*self.trackers, rel]
+        need = [*self.trackers, *rels]
         rows = [(t, pos) for t, pos in batch if all(s in pos for s in need)]
         if not rows:
             return []
         t = np.array([r[0] for r in rows])
         pos = np.array([[r[1][s] for r in rows] for s in self.trackers], dtype=float)  # (N, T, 2)
-        relay = np.array([r[1][rel] for r in rows], dtype=float)  # (T, 2)
-        conn = connected_series(pos, relay, self.range_m, self.mode)  # type: ignore[arg-type]
-        ideal = ideal_series(pos, self.range_m, self.mode)  # type: ignore[arg-type]
+        relay = np.array([[r[1][s] for r in rows] for s in rels], dtype=float)  # (k, T, 2)
+        if len(rels) == 1:
+            conn = connected_series(pos, relay[0], self.range_m, self.mode)  # type: ignore[arg-type]
+            ideal = ideal_series(pos, self.range_m, self.mode)  # type: ignore[arg-type]
+        else:  # the bound's upper side, as the report's ratio (exact for k = 2)
+            conn = connected_series_k(pos, relay, self.range_m, self.mode)
+            ik = ideal_k_series(pos, [self.range_m], self.mode, len(rels))  # type: ignore[arg-type]
+            ideal = ik.ranges[0].upper
         out = []
         for k in range(t.size):
             prev, self._prev = self._prev, (float(t[k]), bool(conn[k]), bool(ideal[k]))
@@ -320,7 +339,7 @@ class ExtrasPublisher:
             self.ticks += 1
             return
         if bus.wants("network/links"):
-            links = links_payload(self.src.mission, now)
+            links = links_payload(self.src.mission, now, drivers_of(self.src))
             target = getattr(getattr(self.src, "driver", None), "last_target", None)
             if target is not None and hasattr(target, "x_m"):  # what the driver last commanded (fixed-wing:
                 links["guidance_m"] = [round(target.x_m, 1), round(target.y_m, 1)]  # the carrot ahead)

@@ -40,6 +40,7 @@ def page_info(svc: Any) -> dict[str, Any]:
         "range_m": p.radio.range_km * 1000.0,
         "origin": {"lat_deg": p.origin.lat_deg, "lon_deg": p.origin.lon_deg},
         "relay": svc.relay_sysid,
+        "relays": list(svc.mission.relay_sysids),
         "roles": {str(v.sysid): v.role for v in p.vehicles},
         "tile_url": p.web.tile_url,
     }
@@ -90,7 +91,8 @@ def make_web(svc: Any, address: str, *, fallback_port: bool = False) -> LiveWeb:
 
     extras = ExtrasPublisher(
         svc, svc.bus, svc.clock.now_s, truth=truth,
-        scorer=TruthScorer(p.radio.range_km * 1000.0, p.radio.mode, trackers, svc.relay_sysid),
+        scorer=TruthScorer(p.radio.range_km * 1000.0, p.radio.mode, trackers, svc.relay_sysid,
+                           svc.mission.relay_sysids),
         watched=lambda: web.page.clients > 0,  # the demo serves the page by default: free when unwatched
     )  # fmt: skip
     return LiveWeb(web, extras)

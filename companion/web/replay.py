@@ -28,9 +28,11 @@ from typing import Any
 
 from companion.errors import CompanionError, ParameterError
 from companion.service.bus import Bus
+from companion.service.drivers.multi import relay_engagement
 from companion.service.gcs import severity_name
 from companion.service.telemetry import estimate_payloads, network_payload, vehicle_state_payload
 from companion.web.extras import HealthTracker, TruthScorer, links_payload
+from companion.web.relays import drivers_of
 
 YIELD_WALL_S = 0.02
 #: ahead of the wall clock by less than this: go on (a log's records are ~1 ms of wall time apart at x60)
@@ -51,7 +53,8 @@ class PacedReplay:
         self._running.set()
         self.health = HealthTracker()
         trackers = [v.sysid for v in p.by_role("tracker")]
-        self.scorer = TruthScorer(p.radio.range_km * 1000.0, p.radio.mode, trackers, replay.relay_sysid)
+        self.scorer = TruthScorer(p.radio.range_km * 1000.0, p.radio.mode, trackers, replay.relay_sysid,
+                                  replay.mission.relay_sysids)  # fmt: skip
         self._truth_seen = 0
         self._events_seen = 0
         self._plans_seen = -1
@@ -116,10 +119,13 @@ class PacedReplay:
         plans = int(r.mission.counts.get("plans", 0))
         if plans != self._plans_seen:
             self._plans_seen = plans
-            payload = r.mission.plan_payload()
+            drivers = drivers_of(r)
+            payload = r.mission.plan_payload(lambda sid: relay_engagement(drivers.get(sid), sid))
             if payload is not None:
                 bus.publish("relay/plan", payload)
-        bus.publish("network/links", links_payload(r.mission, t_s))
+                for sysid, one in (payload.get("relays") or {}).items():  # several relays: each its own
+                    bus.publish(f"relay/{sysid}/plan", one)
+        bus.publish("network/links", links_payload(r.mission, t_s, drivers_of(r)))
         bus.publish("service/health", self.health.payload(r, t_s, loop_lag_ms))
         for ev in r.events[self._events_seen :]:
             sev = ev.get("severity")  # a tlog replay keeps the number
@@ -233,7 +239,8 @@ def replay_info(profile: Any, relay: int | None) -> dict[str, Any]:
     """The page's static facts for a replay of ``profile`` (as :func:`companion.web.live.page_info`)."""
     o = profile.origin
     return {"profile": profile.name, "mode": profile.radio.mode, "range_m": profile.radio.range_km * 1000.0,
-            "relay": relay, "origin": {"lat_deg": o.lat_deg, "lon_deg": o.lon_deg},
+            "relay": relay, "relays": [v.sysid for v in profile.by_role("relay")],
+            "origin": {"lat_deg": o.lat_deg, "lon_deg": o.lon_deg},
             "roles": {str(v.sysid): v.role for v in profile.vehicles},
             "tile_url": profile.web.tile_url}  # fmt: skip
 

@@ -12,6 +12,8 @@ host feeds each driver its own relay's fixes and path (:class:`~companion.servic
 * ``identity_changed_of(sysid)`` - one relay's route moved;
 * ``stats()`` - the sums (setpoints, engagements, ...) and, in ``relays``, each relay's own
   (:class:`MultiDriverStats`; ``as_dict()["relays"]`` is keyed by sysid).
+
+:func:`relay_engagement` is one relay's engagement as ``relay/<sysid>/plan`` (MQTT) and the page show it.
 """
 
 from __future__ import annotations
@@ -25,6 +27,9 @@ from companion.mavlink.dialect import MAVLinkMessage
 from companion.service.drivers.base import DriverContext, DriverStats, RelayDriver
 from companion.service.drivers.guidance import PlannedPath
 
+#: the engagement fields of ``relay/<sysid>/plan`` and the page (and the report's ``per_relay``)
+ENGAGEMENT_FIELDS = ("state", "guidance", "mode", "setpoints_sent", "engagements", "pauses", "resumes",
+                     "mode_lost")  # fmt: skip
 _SUMMED = ("setpoints_sent", "mode_requests", "mode_failures", "engagements", "mode_lost", "pauses",
            "resumes", "speed_commands")  # fmt: skip
 
@@ -119,4 +124,23 @@ def combined_stats(per: Mapping[int, DriverStats]) -> MultiDriverStats:
     for st in rows:
         lat.extend(st.latencies_s)
     out.latencies_s = lat
+    return out
+
+
+def relay_engagement(driver: Any, sysid: int) -> dict[str, Any] | None:
+    """Relay ``sysid``'s engagement (:data:`ENGAGEMENT_FIELDS`) and ``target_m`` [x, y] (ENU m): the
+    target its driver last commanded while it streams guidance, None while it sends nothing (paused,
+    waiting, stopped). None when ``driver`` (one relay's, or a :class:`MultiRelayDriver`) has no such
+    relay."""
+    d = driver.drivers.get(sysid) if isinstance(driver, MultiRelayDriver) else driver
+    if d is None:
+        return None
+    st = d.stats()
+    out: dict[str, Any] = {k: getattr(st, k) for k in ENGAGEMENT_FIELDS}
+    machine = getattr(d, "machine", None)
+    streaming = bool(machine.streaming) if machine is not None else st.state == "engaged"
+    target = getattr(d, "last_target", None)
+    out["target_m"] = None
+    if streaming and target is not None and hasattr(target, "x_m"):
+        out["target_m"] = [round(float(target.x_m), 1), round(float(target.y_m), 1)]
     return out

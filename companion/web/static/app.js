@@ -70,6 +70,7 @@ function points() {
     for (const p of v.trail) pts.push(p);
   }
   for (const p of planPath()) pts.push(p);
+  for (const p of relayPoints(relayRows(snap))) pts.push(p);
   if (snap.ilp && snap.ilp.waypoints_m) for (const p of Object.values(snap.ilp.waypoints_m)) pts.push(p);
   return pts;
 }
@@ -161,14 +162,16 @@ function drawMap() {
     v.trail.forEach((p, i) => (i ? ctx.lineTo(X(p[0]), Y(p[1])) : ctx.moveTo(X(p[0]), Y(p[1]))));
     ctx.stroke();
   }
-  // the relay's plan and next guidance point
-  const path = planPath();
+  // the relay's plan and next guidance point (several relays: each its own, relays.js)
+  const rows = relayRows(snap);
+  if (rows.length) drawRelays(ctx, X, Y, rows);
+  const path = rows.length ? [] : planPath();
   if (path.length) {
     ctx.strokeStyle = "#6b21a8"; ctx.lineWidth = 2; ctx.setLineDash([6, 4]); ctx.beginPath();
     path.forEach((p, i) => (i ? ctx.lineTo(X(p[0]), Y(p[1])) : ctx.moveTo(X(p[0]), Y(p[1]))));
     ctx.stroke(); ctx.setLineDash([]);
   }
-  if (links.guidance_m) {
+  if (links.guidance_m && !rows.length) {
     const [gx, gy] = links.guidance_m;
     ctx.strokeStyle = "#6b21a8"; ctx.lineWidth = 2;
     ctx.beginPath(); ctx.arc(X(gx), Y(gy), 7, 0, 2 * Math.PI); ctx.stroke();
@@ -323,6 +326,7 @@ function render() {
   renderBanner();
   drawMap();
   renderVehicles();
+  renderRelays(relayRows(snap));
   renderHealth();
   renderEvents();
   renderControls();
