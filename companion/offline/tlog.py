@@ -10,6 +10,12 @@ counts the guidance it would have sent. What the companion itself sent (its own 
 are compared with the replayed ones (``guidance_agreement``: distance between the recorded target and the
 replayed target nearest in time).
 
+Several relays (a k-relay profile, e.g. ``two_relays``): the mission plans them jointly as the live service
+did, each relay has its own dry driver and engagement machine (a recorded mode change pauses that relay
+only), its stream on its own timer; the recorded guidance is told apart by ``target_system`` and compared
+per relay (``guidance_agreement.relays``), and the report scores the k-relay network against the k-relay
+ideal, with ``per_relay`` engagement and guidance, as the live report does.
+
 Time: a tlog is stamped in wall time, the vehicles count vehicle time. A log this service recorded
 carries its own clock: with every heartbeat the companion sends SYSTEM_TIME (wall time and service time
 read together), so the replay runs on exactly the live service's time, ``service_ms / 1000 + (t_unix -
@@ -19,7 +25,7 @@ position reports (``Δtime_boot_ms / Δwall``, median over vehicles, "inferred")
 (``speedup``), and service time is ``(t_unix - t_first) * speedup``.
 
 Connectivity is scored on the *reported* positions (no truth in a log): the fixes of the trackers and of
-the relay, interpolated to a 2 s grid where all are known, with the bench's rules
+the relays, interpolated to a 2 s grid where all are known, with the bench's rules
 (:func:`companion.service.report.score_truth`); ``scored_on`` says so. A truncated last record (a crash
 mid-write) ends the log cleanly and is reported (``tlog.truncated``); a log with no usable record, or no
 position of the profile's vehicles, is an :class:`~companion.errors.InputError`.
@@ -28,11 +34,9 @@ position of the profile's vehicles, is an :class:`~companion.errors.InputError`.
 from __future__ import annotations
 
 import math
-import statistics
 import time
 from collections import Counter
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -48,70 +52,21 @@ from companion.mavlink.memory import MemoryEndpoint
 from companion.mavlink.router import Router
 from companion.mavlink.tlog import TlogReadStats, read_tlog
 from companion.offline.profile import finish, make_mission, run_settings
+from companion.offline.tlog_clock import LogClock, scan_clock
 from companion.profiles import Profile
 from companion.service.acks import CommandTracker
+from companion.service.drivers.multi import combined_stats
 from companion.service.drivers.replay import ReplayRelayDriver
 from companion.service.fleet import Fix, FleetEvent, FleetVehicle
 from companion.service.host import FlightHost, Schedule
 from companion.service.ingest import Ingest, IngestHooks
 from companion.service.links import Links
 from companion.service.report import Recorder, Truth, build_report, score_truth
-from companion.settings import driver_settings, radio_range_m
+from companion.settings import driver_settings, radio_range_m, relay_sysids
 
-_GPI = mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
-_SYSTIME = mav.MAVLINK_MSG_ID_SYSTEM_TIME
+__all__ = ["LogClock", "TlogReplay", "replay_tlog", "scan_clock"]
 MAVSDK_COMPONENT = 192
 SCORE_STEP_S = 2.0
-
-
-@dataclass(frozen=True, slots=True)
-class LogClock:
-    """What one pre-scan of a log says about its time: ``anchor`` = (unix s, service s) of the recording
-    service's first own SYSTEM_TIME (None if it sent none), ``own_speedup`` from its first to last one
-    (None under 0.2 s of wall time or 1 s of service time), ``vehicle_speedup`` = Δtime_boot_ms / Δwall of
-    GLOBAL_POSITION_INT, median over vehicles (None if too short); ``records`` read and the system ids that
-    sent GLOBAL_POSITION_INT (``positions_from``), whether it ends inside a record."""
-
-    anchor: tuple[float, float] | None
-    own_speedup: float | None
-    vehicle_speedup: float | None
-    records: int = 0
-    positions_from: frozenset[int] = frozenset()
-    truncated: bool = False
-
-
-def scan_clock(path: str | Path, own: tuple[int, int]) -> LogClock:
-    """One pass over the log for :class:`LogClock`."""
-    first: dict[int, tuple[float, float]] = {}
-    last: dict[int, tuple[float, float]] = {}
-    own_first: tuple[float, float] | None = None
-    own_last: tuple[float, float] | None = None
-    records = 0
-    reader = read_tlog(path)
-    for t_unix, msg in reader:
-        records += 1
-        mid = msg.get_msgId()
-        if mid == _GPI:
-            s = msg.get_srcSystem()
-            first.setdefault(s, (t_unix, msg.time_boot_ms / 1000.0))
-            last[s] = (t_unix, msg.time_boot_ms / 1000.0)
-        elif mid == _SYSTIME and (msg.get_srcSystem(), msg.get_srcComponent()) == own:
-            own_last = (msg.time_unix_usec / 1e6, msg.time_boot_ms / 1000.0)
-            own_first = own_first or own_last
-    ratios = []
-    for s, (w0, b0) in first.items():
-        w1, b1 = last[s]
-        if w1 - w0 > 0.2 and b1 - b0 > 1.0:
-            ratios.append((b1 - b0) / (w1 - w0))
-    own_rate = None
-    if own_first is not None and own_last is not None:
-        span = own_last[0] - own_first[0]
-        # SYSTEM_TIME carries both clocks to the microsecond and millisecond: a fifth of a wall second and
-        # a vehicle second of them give the speed-up well (a short test run has no more)
-        if span >= 0.2 and own_last[1] - own_first[1] >= 1.0:
-            own_rate = (own_last[1] - own_first[1]) / span
-    vehicle_rate = statistics.median(ratios) if ratios else None
-    return LogClock(own_first, own_rate, vehicle_rate, records, frozenset(first), reader.stats.truncated)
 
 
 class TlogReplay:
@@ -122,8 +77,8 @@ class TlogReplay:
         self.profile = p = profile
         self.path = Path(path)
         self.duration_s = duration_s
-        relay = p.relay
-        self.relay_sysid = relay.sysid if relay is not None else None
+        self.relay_sysids = relay_sysids(p)  # several relays: each replayed by its own driver
+        self.relay_sysid = self.relay_sysids[0] if self.relay_sysids else None
         self.own = (p.service.system_id or self.relay_sysid or 1, p.service.component_id)
         self.scan = clock = scan_clock(self.path, self.own)
         self.anchor = clock.anchor
@@ -147,18 +102,22 @@ class TlogReplay:
         self.events: list[dict[str, Any]] = []
         self.counts: Counter[str] = Counter()
         self.recorded: Counter[str] = Counter()
-        self.recorded_targets: list[tuple[float, float, float]] = []
+        self.recorded_targets: dict[int, list[tuple[float, float, float]]] = {}  # per relay (t, x_m, y_m)
+        self.recorded_targets.update((sid, []) for sid in self.relay_sysids)
         self.fixes: dict[int, list[tuple[float, float, float]]] = {}
         hooks = IngestHooks(self._on_event, self._on_fix, lambda _t, _m: None, self._on_text)
         self.ingest = Ingest(clock=self.clock, frame=self.frame, fleet=self.fleet, links=self.links,
                              acks=CommandTracker(self.links.send), hooks=hooks, own=self.own)  # fmt: skip
-        self.driver: ReplayRelayDriver | None = None
-        if self.relay_sysid is not None:
-            self.driver = ReplayRelayDriver(driver_settings(p), self.frame, self.fleet, self.relay_sysid,
-                                            None, self._event, keep_targets=True)  # fmt: skip
+        self.drivers = {
+            sid: ReplayRelayDriver(
+                driver_settings(p, sid), self.frame, self.fleet, sid, None, self._event, keep_targets=True
+            )
+            for sid in self.relay_sysids
+        }
+        self.driver: ReplayRelayDriver | None = next(iter(self.drivers.values()), None)
         self.host = FlightHost(self.mission, self.recorder, self.driver, self._event,
                                record_period_s=p.service.record_period_s,
-                               stale_after_s=p.estimator.stale_after_s)  # fmt: skip
+                               stale_after_s=p.estimator.stale_after_s, drivers=self.drivers)  # fmt: skip
         self.read_stats = TlogReadStats()
         self.wall_s = 0.0
 
@@ -192,10 +151,10 @@ class TlogReplay:
         elif (mid == mav.MAVLINK_MSG_ID_COMMAND_INT and msg.command == mav.MAV_CMD_DO_REPOSITION) or (
                 mid == mav.MAVLINK_MSG_ID_MISSION_ITEM_INT and msg.current == 2):  # fmt: skip
             lat, lon = msg.x / 1e7, msg.y / 1e7
-        if lat is not None and lon is not None and msg.target_system == self.relay_sysid:
+        if lat is not None and lon is not None and msg.target_system in self.recorded_targets:
             self.recorded["guidance_to_relay"] += 1
             e, n, _ = self.frame.to_enu(lat, lon, 0.0)
-            self.recorded_targets.append((t, float(e), float(n)))
+            self.recorded_targets[msg.target_system].append((t, float(e), float(n)))
 
     # --- the loop ---------------------------------------------------------------------------------------
     @property
@@ -217,7 +176,8 @@ class TlogReplay:
         sched.every(p.service.stale_check_period_s, self._stale, "supervisor")
         if self.driver is not None:
             sched.every(p.planner.step_s, self.host.plan, "planning")
-            sched.every(1.0 / driver_settings(p).stream_hz, self.driver.tick, "relay-stream")
+        for sid, drv in self.drivers.items():  # each relay's stream on its own timer, as the live drivers'
+            sched.every(1.0 / driver_settings(p, sid).stream_hz, drv.tick, f"relay-{sid}-stream")
         sched.start(0.0)
         reader = read_tlog(self.path)
         self.wall_s = 0.0
@@ -278,8 +238,10 @@ class TlogReplay:
             raise InputError(f"{self.path}: not a usable tlog: {why}")
         ids = sorted(v.sysid for v in self.profile.vehicles)
         if not any(self.fixes.get(s) for s in ids):
-            raise InputError(f"{self.path}: no usable GLOBAL_POSITION_INT from the profile's vehicles "
-                             f"(system ids {', '.join(map(str, ids))}; heard {self.fleet_ids() or 'none'})")
+            raise InputError(
+                f"{self.path}: no usable GLOBAL_POSITION_INT from the profile's vehicles "
+                f"(system ids {', '.join(map(str, ids))}; heard {self.fleet_ids() or 'none'})"
+            )
 
     def fleet_ids(self) -> str:
         return ", ".join(str(v.sysid) for v in self.fleet)
@@ -288,8 +250,8 @@ class TlogReplay:
     def reported_positions(self) -> Truth:
         """The fixes of every vehicle on a common 2 s grid (where all of the scored ones are known)."""
         roles: dict[int, str] = {v.sysid: v.role for v in self.profile.vehicles}
-        scored = [s for s in (*[v.sysid for v in self.profile.by_role("tracker")], self.relay_sysid)
-                  if s is not None and self.fixes.get(s)]  # fmt: skip
+        scored = [s for s in (*[v.sysid for v in self.profile.by_role("tracker")], *self.relay_sysids)
+                  if self.fixes.get(s)]  # fmt: skip
         if not scored:
             return Truth(np.zeros(0), {}, roles)
         lo = max(self.fixes[s][0][0] for s in scored)
@@ -302,43 +264,38 @@ class TlogReplay:
         return Truth(t, pos, roles)
 
     def agreement(self) -> dict[str, Any]:
-        """Distance from each recorded guidance target to the replayed target nearest in time (<= 1 s)."""
-        rec, rep = self.recorded_targets, self.driver.targets if self.driver is not None else []
-        if not rec or not rep:
-            return {"compared": 0}
-        rt = np.array([r[0] for r in rep])
-        d = []
-        for t, x, y in rec:
-            i = int(np.clip(np.searchsorted(rt, t), 1, len(rt) - 1)) if len(rt) > 1 else 0
-            j = i if len(rt) == 1 or abs(rt[i] - t) < abs(rt[i - 1] - t) else i - 1
-            if abs(rt[j] - t) <= 1.0:
-                d.append(math.hypot(rep[j][1] - x, rep[j][2] - y))
-        if not d:
-            return {"compared": 0}
-        a = np.asarray(d)
-        return {"compared": int(a.size), "median_m": float(np.median(a)),
-                "p95_m": float(np.percentile(a, 95)), "max_m": float(a.max())}  # fmt: skip
+        """Distance from each recorded guidance target to the replayed target nearest in time (<= 1 s), of
+        every relay pooled; several relays: each relay's in ``relays`` {sysid: the same fields}."""
+        per = {sid: _distances(self.recorded_targets[sid], drv.targets) for sid, drv in self.drivers.items()}
+        out = _summary(np.concatenate([*per.values(), np.zeros(0)]))
+        if len(per) > 1:
+            out["relays"] = {str(sid): _summary(d) for sid, d in per.items()}
+        return out
 
     def report(self, report_path: str | None = None, *, plots: bool = True) -> dict[str, Any]:
         p = self.profile
         truth = self.reported_positions()
         trackers = [v.sysid for v in p.by_role("tracker")]
         score = score_truth(truth, radio_range_m(p), p.radio.mode, trackers=trackers,
-                            relay=self.relay_sysid)  # fmt: skip
+                            relays=self.relay_sysids)  # fmt: skip
         d = self.driver.stats() if self.driver is not None else None
+        if len(self.drivers) > 1:  # the sums, and each relay's own (report per_relay)
+            d = combined_stats({sid: drv.stats() for sid, drv in self.drivers.items()})
+        would_send = sum((drv.would_send for drv in self.drivers.values()), Counter())
         rs = self.read_stats
         counters = {
             "ingest": dict(self.ingest.counts), "fleet": dict(self.fleet.counts),
             "mission": dict(self.mission.counts), "driver": d.as_dict() if d is not None else {},
-            "would_send": dict(self.driver.would_send) if self.driver is not None else {},
-            "recorded": dict(self.recorded), "events": self.events,
+            "would_send": dict(would_send), "recorded": dict(self.recorded), "events": self.events,
         }  # fmt: skip
+        if len(self.drivers) > 1:
+            counters["would_send_per_relay"] = {str(s): dict(v.would_send) for s, v in self.drivers.items()}
         settings = {**run_settings(p, p.seed, d.guidance if d else "-"), "run": "replay-tlog"}
         report = build_report(
             profile=p.name, settings=settings, duration_s=self.clock.t - self.t_first_s, wall_s=self.wall_s,
             recorder=self.recorder, setpoints_sent=d.setpoints_sent if d is not None else 0,
             messages_in=self.ingest.counts["messages_in"],
-            messages_out=self.driver.messages_out if self.driver is not None else 0, score=score,
+            messages_out=sum(drv.messages_out for drv in self.drivers.values()), score=score,
             counters=counters,
         )  # fmt: skip
         report["truth_known"] = False
@@ -350,6 +307,27 @@ class TlogReplay:
         replayed_s = self.clock.t - self.t_first_s
         report["vehicle_s_per_wall_s"] = replayed_s / self.wall_s if self.wall_s > 0 else None
         return finish(report, report_path, self.recorder, truth, plots=plots, profile=p)
+
+
+def _distances(rec: list[tuple[float, float, float]], rep: list[tuple[float, float, float]]) -> np.ndarray:
+    """Metres from each recorded (t, x, y) to the replayed target nearest in time, if within 1 s."""
+    if not rec or not rep:
+        return np.zeros(0)
+    rt = np.array([r[0] for r in rep])
+    d = []
+    for t, x, y in rec:
+        i = int(np.clip(np.searchsorted(rt, t), 1, len(rt) - 1)) if len(rt) > 1 else 0
+        j = i if len(rt) == 1 or abs(rt[i] - t) < abs(rt[i - 1] - t) else i - 1
+        if abs(rt[j] - t) <= 1.0:
+            d.append(math.hypot(rep[j][1] - x, rep[j][2] - y))
+    return np.asarray(d, dtype=float)
+
+
+def _summary(a: np.ndarray) -> dict[str, Any]:
+    if not a.size:
+        return {"compared": 0}
+    return {"compared": int(a.size), "median_m": float(np.median(a)),
+            "p95_m": float(np.percentile(a, 95)), "max_m": float(a.max())}  # fmt: skip
 
 
 def replay_tlog(profile: Profile, path: str | Path, *, speedup: float | None = None,
