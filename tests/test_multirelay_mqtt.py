@@ -27,8 +27,9 @@ from companion.schemas import schema_for
 pytestmark = pytest.mark.timeout(300)
 A, B = 1, 11
 LOITER = 12  # ArduPlane
-# x10, not the profile's x20: the sim's PX4 offboard-loss failsafe (COM_OF_LOSS_T 1 s of vehicle time) trips
-# by itself when the sim process is starved for that long (50 ms of wall time at x20; seen at load 7)
+# x10, not the profile's x20: PX4's offboard-loss failsafe (COM_OF_LOSS_T 1 s of vehicle time) trips when
+# relay 11's setpoints stop for that long - 50 ms of wall time at x20, less than a joint plan can block the
+# service's event loop on a loaded machine (tests/test_multirelay_live.py)
 SPEEDUP = 10.0
 
 
