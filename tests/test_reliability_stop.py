@@ -55,6 +55,12 @@ def test_a_sigterm_run_exits_with_a_complete_tlog_and_report(tmp_path: Path) -> 
     assert rep["ratio"] is not None and rep["truth_known"]  # scored against the sim's truth
     assert rep["duration_s"] > 60.0 and rep["estimator"].get("rmse_m") is not None
     assert rep["signal_to_report_s"] >= 0.0  # the stop's own time, measured by bench soak (no bound here)
+    phases = rep["stop_phases_s"]  # where that time went: every phase, in the order they ran
+    order = ["stopper_woke", "before_stop", "tasks_cancelled", "driver_stopped", "sim_stopped",
+             "links_closed", "tlog_closed", "scored", "report_built"]  # fmt: skip
+    assert list(phases) == order, phases
+    marks = [phases[k] for k in order]
+    assert marks == sorted(marks) and marks[0] >= 0.0 and marks[-1] <= rep["signal_to_report_s"]
     reader = read_tlog(tlog)
     own = (1, 191)
     received = 0

@@ -88,6 +88,9 @@ def _check_outputs(tlog: Path, report: Path) -> dict[str, Any]:
             ratio=rep.get("ratio"),
             vehicle_s=rep.get("duration_s"),
             signal_to_report_s=rep.get("signal_to_report_s"),  # the stop inside the service
+            stop_phases_s=rep.get("stop_phases_s"),  # where it went (cumulative s since the signal)
+            fell_behind=(rep.get("health") or {}).get("episode_count"),
+            vehicle_clock_rate=(rep.get("health") or {}).get("clock_rate_mismatch"),
         )
     except (OSError, ValueError) as exc:
         out.update(report_ok=False, report_error=str(exc))
@@ -192,6 +195,10 @@ def run(args: argparse.Namespace) -> int:
         f"SIGTERM -> exit {stop} (report written {res.get('signal_to_report_s')} s after it; rc {rc}); "
         f"tlog {res.get('tlog_records', 0)} records, truncated "
         f"{res.get('tlog_truncated')}; report ok {res.get('report_ok')}, ratio {res.get('ratio')}"
+    )
+    print(
+        f"stop phases (s since SIGTERM): {res.get('stop_phases_s')}; the service fell behind "
+        f"{res.get('fell_behind')} time(s), vehicle clock x{res.get('vehicle_clock_rate') or args.speedup:g}"
     )
     print(f"saved {args.json}" + (f" and {args.figure}" if samples else ""))
     if died is not None:

@@ -203,8 +203,16 @@ async def after_run(svc: RunHost) -> None:
         await svc.sim.stop()
 
 
-def make_report(svc: RunHost) -> dict[str, Any]:
-    """Score against the truth (when known), compute the estimator error, plot, write ``--report``."""
+def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> dict[str, Any]:
+    """Score against the truth (when known), compute the estimator error, plot, write ``--report``.
+    ``stop_phases``: after a signal, wall seconds from it to the end of each stop phase (it gets this
+    function's own phases too, and goes into the report as ``stop_phases_s``)."""
+    phases = stop_phases if stop_phases is not None else {}
+
+    def phase(name: str) -> None:
+        if svc.signalled_at is not None:
+            phases[name] = round(time.monotonic() - svc.signalled_at, 3)
+
     p = svc.profile
     truth: Truth | None = None
     score: dict[str, Any] | None = None
@@ -218,6 +226,7 @@ def make_report(svc: RunHost) -> dict[str, Any]:
             score = _scorer(svc)(truth)
             if svc.truth_offset_s is not None:
                 est = estimator_error(svc.recorder, truth)
+    phase("scored")
     d = svc.driver.stats()
     tot = svc.ingest.codec_totals()
     counters = {
@@ -279,6 +288,7 @@ def make_report(svc: RunHost) -> dict[str, Any]:
         files=files,
     )
     report["health"] = svc.health.as_dict()
+    phase("report_built")
     if svc.opt.report:
         out = Path(svc.opt.report)
         if svc.opt.plots and svc.stopped_by_signal:  # a signal asks for a stop within a second
@@ -300,6 +310,7 @@ def make_report(svc: RunHost) -> dict[str, Any]:
                 log.warning("plots not written: %s", exc)
         if svc.signalled_at is not None:  # how long the stop took in here (bench soak: to the exit)
             report["signal_to_report_s"] = round(time.monotonic() - svc.signalled_at, 3)
+            report["stop_phases_s"] = phases  # cumulative: where the stop spent that time
         write_report(report, out)
     return report
 

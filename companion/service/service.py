@@ -191,6 +191,7 @@ class Service(ServiceHooks, ServiceWatch):
         self.started = False
         self.stopped_by_signal = False  # SIGINT/SIGTERM: the report is written without its plots
         self.signalled_at: float | None = None  # time.monotonic() of the signal (the report says how long)
+        self._stop_phases: dict[str, float] = {}  # stop phase -> wall s since the signal (stop_phases_s)
 
     # --- small helpers ----------------------------------------------------------------------------------
     @property
@@ -201,6 +202,11 @@ class Service(ServiceHooks, ServiceWatch):
     @truth_offset_s.setter
     def truth_offset_s(self, value: float | None) -> None:
         self.host.truth_offset_s = value
+
+    def _phase(self, name: str) -> None:
+        """Mark the end of a stop phase (after a signal): the report says where the stop spent its time."""
+        if self.signalled_at is not None:
+            self._stop_phases[name] = round(time.monotonic() - self.signalled_at, 3)
 
     def boot_ms(self) -> int:
         return int(max(0.0, self.clock.now_s()) * 1000.0)
@@ -275,7 +281,9 @@ class Service(ServiceHooks, ServiceWatch):
                 w.cancel()
         self.stopping = True  # the flight is over: what the shutdown takes is neither flown nor "late"
         self.t_end_s = self.clock.now_s()
+        self._phase("stopper_woke")
         await runtime.before_stop(self)
+        self._phase("before_stop")
         raise _Stop
 
     def _signalled(self) -> None:
@@ -324,6 +332,7 @@ class Service(ServiceHooks, ServiceWatch):
                 pass
         finally:
             self._tg = None
+            self._phase("tasks_cancelled")
             if not self.stopping:
                 self.t_end_s = self.clock.now_s()
             self.wall_s = time.monotonic() - wall0
@@ -332,12 +341,16 @@ class Service(ServiceHooks, ServiceWatch):
                 loop.remove_signal_handler(sig)
             await self.driver.stop()
             self.acks.cancel_all()
+            self._phase("driver_stopped")
             await runtime.after_run(self)
+            self._phase("sim_stopped")
             self.bus.publish("service/status", self.status_payload("offline"), retain=True)
             await self.links.close()
             self.component.close()
+            self._phase("links_closed")
             if self.tlog is not None:
                 self.tlog.close()
-        report = runtime.make_report(self)
+            self._phase("tlog_closed")
+        report = runtime.make_report(self, stop_phases=self._stop_phases)
         self.bus.close()
         return report
