@@ -8,13 +8,11 @@ from __future__ import annotations
 
 import asyncio
 import gc
-import itertools
 import math
-import os
 import random
 import struct
 import time
-from collections.abc import Callable, Coroutine, Iterator
+from collections.abc import Callable, Coroutine, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -163,16 +161,19 @@ async def run_live(
     wrap: Callable[[Endpoint, Any], Endpoint] | None = None,
     attack: Attack | None = None,
     duration_s: float | None = None,
+    overrides: Sequence[str] = (),
 ) -> dict[str, Any]:
     """One ``companion run PROFILE --sim`` in this process; ``wrap`` wraps the fleet endpoint (faults),
     ``attack(svc, service_address, stats)`` runs beside it from the moment the endpoint is bound (and fills
-    ``stats``)."""
-    from companion.commands.options import RunOptions
+    ``stats``); ``overrides``: ``FIELD=VALUE`` profile overrides, as ``companion run --set``."""
+    import argparse
+
+    from companion.commands.options import RunOptions, apply_flags
     from companion.mavlink.endpoints import create_endpoint
     from companion.profiles import load_profile, resolve_profile_path
     from companion.service.service import Service
 
-    p = load_profile(profile)
+    p = apply_flags(load_profile(profile), argparse.Namespace(set=list(overrides)), "--set")
     inner = create_endpoint("udpin:127.0.0.1:0")
     holder: dict[str, Any] = {}
     ep = wrap(inner, holder) if wrap is not None else inner
@@ -254,99 +255,6 @@ def guidance_north(tlog: str, lat0_deg: float, own: tuple[int, int]) -> dict[str
         "guidance_targets": len(north),
         "guidance_max_north_km": max(north) / 1e3 if north else None,
         "guidance_beyond_100km": sum(1 for n in north if n > 100_000.0),
-    }
-
-
-# --- a garbage burst and the guidance stream ---------------------------------------------------------------
-_BURST = """
-import os, socket, sys, time
-host, port, total, size = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
-time.sleep(max(0.0, float(sys.argv[5]) - time.time()))
-s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-sent = 0
-while sent < total:
-    s.sendto(os.urandom(size), (host, port))
-    sent += size
-"""
-
-
-def burst_attack(mb: float, at_wall_s: float, datagram_bytes: int = 1400) -> Attack:
-    """At ``at_wall_s`` wall seconds, another process (started at once, so that no fork happens in the
-    measured window) sends ``mb`` MB of random datagrams as fast as it can; meanwhile a 5 ms ticker
-    measures how late the event loop runs (its longest stall)."""
-
-    async def attack(svc: Any, addr: tuple[str, int], stats: dict[str, Any]) -> None:
-        import sys
-
-        t0 = time.perf_counter()
-        burst_at = t0 + at_wall_s
-        lags: list[tuple[float, float]] = []
-        proc = None
-        # CPU time of the receive path per 50 ms of wall time: what the service itself spends (a stall
-        # the OS scheduler adds on a busy machine does not count)
-        ing = svc.ingest
-        buckets: dict[int, float] = {}
-        receive = ing.receive
-
-        def timed(endpoint: Any, data: bytes, peer: Any) -> None:
-            c = time.thread_time()
-            receive(endpoint, data, peer)
-            b = int((time.perf_counter() - t0) / 0.05)
-            buckets[b] = buckets.get(b, 0.0) + time.thread_time() - c
-
-        ing.receive = timed
-        start_unix = time.time() + at_wall_s
-        stats["burst_wall_unix_s"] = start_unix
-        proc = await asyncio.create_subprocess_exec(
-            sys.executable, "-c", _BURST, addr[0], str(addr[1]), str(int(mb * 1e6)), str(datagram_bytes),
-            repr(start_unix),
-        )  # fmt: skip
-        try:
-            while True:
-                t = time.perf_counter()
-                await asyncio.sleep(0.005)
-                lags.append((t - t0, time.perf_counter() - t - 0.005))
-                stats["loop_max_lag_s"] = max(lag for _, lag in lags)
-                if t >= burst_at:
-                    stats.setdefault("load_average_1min", os.getloadavg()[0])  # at the burst
-                    stats["loop_max_lag_burst_s"] = max(lag for tt, lag in lags if tt >= at_wall_s - 0.1)
-                    before = [lag for tt, lag in lags if tt < at_wall_s]
-                    stats["loop_max_lag_before_s"] = max(before, default=0.0)
-        finally:
-            ing.receive = receive
-            first = int(at_wall_s / 0.05)
-            stats["receive_cpu_max_per_50ms_burst_s"] = max(
-                (v for b, v in buckets.items() if b >= first), default=0.0
-            )
-            stats["receive_cpu_max_per_50ms_before_s"] = max(
-                (v for b, v in buckets.items() if b < first), default=0.0
-            )
-            if proc is not None and proc.returncode is None:
-                await asyncio.wait_for(proc.wait(), 30)
-
-    return attack
-
-
-def guidance_gaps(tlog: str, own: tuple[int, int], t_from: float, t_to: float) -> dict[str, Any]:
-    """Gaps (wall s, tlog stamps) between the companion's guidance messages within [t_from, t_to] unix s."""
-    from companion.mavlink.tlog import read_tlog
-
-    ts = [
-        t
-        for t, m in read_tlog(tlog)
-        if t_from <= t <= t_to
-        and m.get_srcSystem() == own[0]
-        and m.get_srcComponent() == own[1]
-        and m.get_type() in GUIDANCE_TYPES
-    ]
-    gaps = sorted(b - a for a, b in itertools.pairwise(ts))
-    if not gaps:
-        return {"guidance_in_window": len(ts)}
-    return {
-        "guidance_in_window": len(ts),
-        "gap_median_s": gaps[len(gaps) // 2],
-        "gap_max_s": gaps[-1],
-        "gap_excess_s": gaps[-1] - gaps[len(gaps) // 2],
     }
 
 
