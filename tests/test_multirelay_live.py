@@ -30,12 +30,12 @@ A, B = 1, 11  # relay 1: ArduPlane (LOITER = 12); relay 11: PX4 multicopter
 LOITER = 12
 GRACE_S = 1.0
 AFTER_S = 120.0  # relay seconds watched after the takeover
-# x10, not the profile's x20: PX4's offboard-loss failsafe (COM_OF_LOSS_T = 1 s of vehicle time) is 50 ms of
+# x5, not the profile's x20: PX4's offboard-loss failsafe (COM_OF_LOSS_T = 1 s of vehicle time) is 50 ms of
 # wall time at x20, and a joint plan blocks the service's event loop (and so relay 11's setpoint stream):
 # measured at load 6 on 2 cores, p99 19 ms / max 99 ms of wall time here (50 km), p99 154 / max 606 ms at
-# 3 km. At x20 the sim's PX4 relay then falls back to HOLD and relay 11 is paused by the rules; x10 needs a
-# 100 ms stall for that
-SPEEDUP = 10.0
+# 3 km. At x20 the sim's PX4 relay then falls back to HOLD and relay 11 is paused by the rules; x5 needs a
+# 200 ms stall for that
+SPEEDUP = 5.0
 # The run ends soon after the watched window (engaged at ~2 s, taken at ~40 s, watched to ~160 s of service
 # time): the report's per-relay counters then cover what the GCS link watched; a longer run only adds
 # exposure to the offboard-loss failsafe above.

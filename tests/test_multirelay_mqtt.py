@@ -27,10 +27,10 @@ from companion.schemas import schema_for
 pytestmark = pytest.mark.timeout(300)
 A, B = 1, 11
 LOITER = 12  # ArduPlane
-# x10, not the profile's x20: PX4's offboard-loss failsafe (COM_OF_LOSS_T 1 s of vehicle time) trips when
+# x5, not the profile's x20: PX4's offboard-loss failsafe (COM_OF_LOSS_T 1 s of vehicle time) trips when
 # relay 11's setpoints stop for that long - 50 ms of wall time at x20, less than a joint plan can block the
 # service's event loop on a loaded machine (tests/test_multirelay_live.py)
-SPEEDUP = 10.0
+SPEEDUP = 5.0
 
 
 class _Gcs(threading.Thread):
