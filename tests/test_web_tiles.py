@@ -63,7 +63,8 @@ def test_profile_key_and_content_policy(tmp_path: Path, capsys: pytest.CaptureFi
     from companion.web.live import page_info
     from companion.web.replay import replay_info
 
-    assert page_info(SimpleNamespace(profile=p, relay_sysid=1))["tile_url"] == url
+    fake = SimpleNamespace(profile=p, relay_sysid=1, mission=SimpleNamespace(relay_sysids=(1,)))
+    assert page_info(fake)["tile_url"] == url
     assert replay_info(p, 1)["tile_url"] == url and replay_info(parse_profile(base), 1)["tile_url"] is None
     with pytest.raises(ProfileError, match=r"web\.tile_url: .*lacks \{x\}"):
         parse_profile({**base, "web": {"tile_url": "http://h/{z}/{y}.png"}}, "bad.yaml")
