@@ -21,10 +21,7 @@ PACKAGES = ("companion", "sim_vehicles")
 MAX_LINES = 400
 SIZE_CHECKED = ("companion", "tests")
 #: Files allowed over MAX_LINES for now. Empty this list; never add a file to it to make a change pass.
-OVER_LIMIT_ALLOWED = {
-    # owned by issue 12/14 work, being split
-    "companion/core/multirelay/planner.py",
-}
+OVER_LIMIT_ALLOWED: set[str] = set()
 
 
 def _modules() -> dict[str, Path]:

@@ -17,10 +17,11 @@ from companion.core.kinematics import ControlSet
 from companion.core.multirelay.exact2 import closest_pair, two_relays_feasible, two_relays_placement
 from companion.core.multirelay.ideal import ideal_k_series, needed_lower_bound
 from companion.core.multirelay.network import connected_series_k, needed_range_k
-from companion.core.multirelay.placement import search_placement
+from companion.core.multirelay.placement import evaluate, feasible, search_placement
 from companion.core.multirelay.planner import MultiPlannerConfig, make_multi_planner
-from companion.core.multirelay.probability import JointContext, augmented_view, joint_single_stage
+from companion.core.multirelay.probability import CycleShare, JointContext, augmented_view, joint_single_stage
 from companion.core.planner import Mode, PlannerConfig, RelayState, TrackerView
+from companion.core.planner.network import tracker_links_many
 from companion.core.planner.objectives import single_hop_stage
 from companion.core.planner.scoring import connected_series
 from companion.core.planner.tree import PlanningTree
@@ -41,7 +42,7 @@ def grid_min_need(points: np.ndarray, mode: str, k: int, cells: int) -> tuple[fl
     best = math.inf
     idx = np.array(list(itertools.combinations_with_replacement(range(grid.shape[0]), k)))
     for s in range(0, idx.shape[0], 20000):
-        conf = grid[idx[s:s + 20000]]
+        conf = grid[idx[s : s + 20000]]
         best = min(best, float(needed_range_k(points, conf, mode).min()))
     return best, h
 
@@ -198,6 +199,43 @@ def test_multi_planners_plan_k_relays(name: str) -> None:
     for bad in (0, 4):
         with pytest.raises(ParameterError, match="relays"):
             MultiPlannerConfig(cfg.planner, bad)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_feasible_is_the_needed_range_test(mode: str) -> None:
+    rng = np.random.default_rng(11)
+    for k in (1, 2, 3):
+        pts = rng.uniform(-40e3, 40e3, (8, 2))
+        cfg = rng.uniform(-40e3, 40e3, (60, k, 2))
+        need = evaluate(pts, cfg, mode)
+        for r in (*np.quantile(need, [0.0, 0.3, 0.7, 1.0]), float(need[5]), 0.0, -1.0):
+            np.testing.assert_array_equal(feasible(pts, cfg, mode, float(r)), need <= r)
+
+
+def test_cycle_share_gives_the_same_link_matrix() -> None:
+    rng = np.random.default_rng(6)
+    tree = PlanningTree(ControlSet(), 3)
+    relay = RelayState(0.0, 0.0, 0.3, 30.0)
+    for j in (0, 1, 2):
+        pos = rng.uniform(-20e3, 20e3, (7, 2))
+        view = _view(pos, rng.uniform(-30, 30, (7, 2)), rng.uniform(0.0, 900.0, 7))
+        others_now = rng.uniform(-20e3, 20e3, (j, 2))
+        others = others_now[None] + rng.uniform(-200.0, 200.0, (3, j, 2))
+        aug = augmented_view(view, others_now)
+        shared = JointContext(tree, relay, aug, 7, others, CycleShare(view, 3, tree.control_set.step_s))
+        alone = JointContext(tree, relay, aug, 7, others)
+        np.testing.assert_array_equal(shared.trackers_all(), alone.trackers_all())
+        want = tracker_links_many(alone.trackers_all(), aug.radius_m, 12e3)
+        assert np.any((want > 0.0) & (want < 1.0))  # some links fractional
+        np.testing.assert_array_equal(shared.joint_links(12e3), want)  # bit for bit
+        assert shared.cache.get(("P_tt", 12e3)) is not None
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_placement_with_trackers_together(mode: str) -> None:
+    pts = np.array([[0.0, 0.0]] * 4 + [[5e3, 0.0]] * 2)  # fewer distinct positions than relays
+    x, need = search_placement(pts, mode, 3)
+    assert x.shape == (3, 2) and need == pytest.approx(float(needed_range_k(pts, x, mode)[0]))
 
 
 def _one_line_error(capsys: pytest.CaptureFixture[str], argv: list[str], needle: str) -> None:

@@ -21,41 +21,103 @@ from collections.abc import Generator, Sequence
 
 import numpy as np
 
-from companion.core.multirelay.network import FloatArray
+from companion.core.multirelay.network import BoolArray, FloatArray
 from companion.core.planner.margin import tracker_mst_edges
 
 _DIRS = np.array([[math.cos(a), math.sin(a)] for a in np.arange(8) * (math.pi / 4)])
 
 
-def _edges(points: FloatArray, mode: str, k: int) -> FloatArray:
-    """Per configuration (M, N + k, 2) (trackers first), the lengths (M, E) that set R* (max = R*)."""
-    n = points.shape[1] - k
+def tracker_distances(points: FloatArray) -> FloatArray:
+    """Distances (N, N) between the trackers ``points`` (N, 2): the block every configuration shares."""
+    x, y = points[:, 0], points[:, 1]
+    dx = x[:, None] - x[None, :]
+    dy = y[:, None] - y[None, :]
+    out: FloatArray = np.sqrt(dx**2 + dy**2)
+    return out
+
+
+def _distances(points: FloatArray, dtt: FloatArray, configs: FloatArray) -> FloatArray:
+    """Distance matrices (M, N + k, N + k) of trackers (N, 2) + each relay configuration (M, k, 2), the
+    trackers' block ``dtt`` (:func:`tracker_distances`) copied, only the relay rows computed. The values
+    are the same, bit for bit, as from the full difference array (same operands, same operations)."""
+    m, k, n = configs.shape[0], configs.shape[1], points.shape[0]
+    cx, cy = configs[..., 0], configs[..., 1]  # (M, k)
+    d = np.empty((m, n + k, n + k))
+    d[:, :n, :n] = dtt
+    allx = np.concatenate([np.broadcast_to(points[:, 0], (m, n)), cx], axis=1)
+    ally = np.concatenate([np.broadcast_to(points[:, 1], (m, n)), cy], axis=1)
+    dx = cx[:, :, None] - allx[:, None, :]
+    dy = cy[:, :, None] - ally[:, None, :]
+    rows = np.sqrt(dx**2 + dy**2)  # (M, k, N + k): relay r to every node
+    d[:, n:, :] = rows
+    d[:, :n, n:] = rows[:, :, :n].transpose(0, 2, 1)
+    return d
+
+
+def _config_edges(points: FloatArray, dtt: FloatArray, configs: FloatArray, mode: str) -> FloatArray:
+    """Per relay configuration (M, k, 2), the lengths (M, E) that set R* (max = R*), for trackers
+    ``points`` (N, 2) whose distances ``dtt`` (:func:`tracker_distances`) are computed once per search."""
+    k = configs.shape[1]
     if mode == "single":
-        diff = points[:, :n, None, :] - points[:, None, n:, :]
-        cover = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2).min(axis=2)  # (M, N)
+        dx = points[None, :, None, 0] - configs[:, None, :, 0]
+        dy = points[None, :, None, 1] - configs[:, None, :, 1]
+        cover = np.sqrt(dx**2 + dy**2).min(axis=2)  # (M, N)
         if k == 1:
             out: FloatArray = cover
             return out
-        return np.concatenate([cover, _prim_edges(points[:, n:])], axis=1)
-    return _prim_edges(points)
+        return np.concatenate([cover, _prim_edges(configs)], axis=1)
+    return _prim_on(_distances(points, dtt, configs))
+
+
+def feasible(points: FloatArray, configs: FloatArray, mode: str, range_m: float) -> BoolArray:
+    """``evaluate(points, configs, mode) <= range_m`` (M,), exactly, without the spanning trees: R* <= R
+    iff the graph of the links within R is connected (single-hop: every tracker within R of some relay
+    and the relays' graph connected), tested by squaring its reachability matrix. Same distances, same
+    comparisons, so the same answer bit for bit; a few matrix products instead of N + k Prim steps."""
+    m, n = configs.shape[0], points.shape[0]
+    if not range_m >= 0.0:
+        return np.zeros(m, dtype=bool)
+    d = _distances(points, tracker_distances(points), configs)
+    if mode == "single":
+        ok: BoolArray = np.all(np.min(d[:, :n, n:], axis=2, initial=np.inf) <= range_m, axis=1)
+        d = d[:, n:, n:]
+    else:
+        ok = np.ones(m, dtype=bool)
+    a = (d <= range_m).astype(np.float64)  # the diagonal (0 <= R) is 1: paths of every shorter length
+    for _ in range(max(1, (a.shape[1] - 1).bit_length())):
+        a = np.minimum(a @ a, 1.0)
+    out: BoolArray = ok & np.all(a[:, 0, :] > 0.0, axis=1)
+    return out
 
 
 def _prim_edges(points: FloatArray) -> FloatArray:
     """MST edge lengths (M, n - 1) of each point set (M, n, 2)."""
-    m, n = points.shape[0], points.shape[1]
-    diff = points[:, :, None, :] - points[:, None, :, :]
-    d = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
+    x, y = points[..., 0], points[..., 1]
+    dx = x[:, :, None] - x[:, None, :]
+    dy = y[:, :, None] - y[:, None, :]
+    return _prim_on(np.sqrt(dx**2 + dy**2))
+
+
+def _prim_on(d: FloatArray) -> FloatArray:
+    """MST edge lengths (M, n - 1), in Prim's order from vertex 0, of distance matrices ``d`` (M, n, n).
+
+    Vertices already in the tree hold +inf in ``best``, so each step is an argmin, a gather of the
+    chosen rows and a minimum (no masked copy of the whole array per step)."""
+    m, n = d.shape[0], d.shape[1]
+    flat = d.reshape(m * n, n)
     best = d[:, 0, :].copy()
     done = np.zeros((m, n), dtype=bool)
     done[:, 0] = True
+    best[:, 0] = np.inf
+    base = np.arange(m) * n
     rows = np.arange(m)
     out = np.empty((m, n - 1))
     for e in range(n - 1):
-        cand = np.where(done, np.inf, best)
-        j = np.argmin(cand, axis=1)
-        out[:, e] = cand[rows, j]
+        j = best.argmin(axis=1)
+        out[:, e] = best[rows, j]
         done[rows, j] = True
-        np.minimum(best, d[rows, j, :], out=best)
+        np.minimum(best, flat[base + j], out=best)
+        np.copyto(best, np.inf, where=done)
     return out
 
 
@@ -98,7 +160,8 @@ def _kcentre(points: FloatArray, k: int) -> FloatArray:
     out = c.copy()
     for j in range(k):
         mem = points[lab == j]
-        out[j] = 0.5 * (mem.min(axis=0) + mem.max(axis=0))
+        if mem.size:  # empty when fewer than k distinct positions (trackers together at the start)
+            out[j] = 0.5 * (mem.min(axis=0) + mem.max(axis=0))
     return out
 
 
@@ -147,9 +210,7 @@ def initial_placements(points: FloatArray, mode: str, k: int) -> list[FloatArray
 
 def evaluate(points: FloatArray, configs: FloatArray, mode: str) -> FloatArray:
     """Exact R* (M,) of configurations (M, k, 2) for trackers (N, 2)."""
-    k = configs.shape[1]
-    allp = np.concatenate([np.broadcast_to(points, (configs.shape[0], *points.shape)), configs], axis=1)
-    out: FloatArray = _edges(allp, mode, k).max(axis=1)
+    out: FloatArray = _config_edges(points, tracker_distances(points), configs, mode).max(axis=1)
     return out
 
 
@@ -200,8 +261,9 @@ def local_steps(
     """:func:`local_search` as a generator yielding every ``chunk`` iterations."""
     k = start.shape[0]
     basis = _basis(k)  # row 0 = stay
+    dtt = tracker_distances(points)
     x = start.copy()
-    best_x, best = x.copy(), float(evaluate(points, x[None], mode)[0])
+    best_x, best = x.copy(), float(_config_edges(points, dtt, x[None], mode).max(axis=1)[0])
     step = step_m
     for it in range(max_iter):
         if step < tol_m:
@@ -209,8 +271,7 @@ def local_steps(
         if it and it % chunk == 0:
             yield
         cand = x[None] + step * basis
-        allp = np.concatenate([np.broadcast_to(points, (cand.shape[0], *points.shape)), cand], axis=1)
-        exact, soft = _score(_edges(allp, mode, k), tau=0.25 * step)
+        exact, soft = _score(_config_edges(points, dtt, cand, mode), tau=0.25 * step)
         i = int(np.argmin(soft))
         j = int(np.argmin(exact))
         if exact[j] < best:
@@ -234,12 +295,12 @@ def grid_moves(
     grid = np.stack([gx.ravel(), gy.ravel()], axis=1)
     x = start.copy()
     scale = float(np.max(hi - lo)) / (cells - 1) + 1.0
+    dtt = tracker_distances(points)
     for _ in range(rounds):
         for r in range(k):
             cand = np.repeat(x[None], grid.shape[0] + 1, axis=0)
             cand[1:, r] = grid
-            allp = np.concatenate([np.broadcast_to(points, (cand.shape[0], *points.shape)), cand], axis=1)
-            _, soft = _score(_edges(allp, mode, k), tau=0.25 * scale)
+            _, soft = _score(_config_edges(points, dtt, cand, mode), tau=0.25 * scale)
             x = cand[int(np.argmin(soft))]
     return x
 

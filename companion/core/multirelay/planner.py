@@ -7,22 +7,10 @@ mission: they carry state between cycles (targets, clusters, the single-relay pl
 
 ``joint`` (:class:`JointPlanner`), decomposed so a cycle stays within a few tree searches:
 
-* Strategic level (the long-horizon programme over the joint problem), refreshed like the single-relay
-  lookahead (estimate ``version`` changed, at most every ``min_resolve_s``, at least every ``recompute_s``)
-  and computed over the next cycles (``steps_per_cycle`` stages per cycle, 1 when 0; a stage is one start
-  or refinement of the placement search, or one lead; the previous targets serve meanwhile). Forward:
-  for the trackers predicted at every coarse step of ``lookahead_s``, the k-relay placement that needs
-  the least range (:func:`~companion.core.multirelay.placement.search_placement` at lead 0, warm-started
-  local searches along the leads). Backward, from the last lead (anchored on the relays' positions now)
-  to lead 0: each lead's target is the configuration on the segment from that lead's best placement to
-  the next lead's target that is nearest the latter while still needing at most ``R - u_j - m R`` (u_j
-  the lookahead's uncertainty, growing with lead time; m the ``target_margin``; :func:`pull_toward`).
-  With two relays, a lead whose searched placement misses ``R - u_j`` takes the exact test's witness
-  when there is one (:func:`~companion.core.multirelay.exact2.two_relays_placement`). So the relays are
-  pre-positioned where later leads need them, as long as every lead keeps its margin, and do not chase
-  the least-range placement when the network does not need it. Roles: each lead's placement points are
-  assigned to the relays by the permutation with the least total squared distance to the next target
-  (to the relays themselves at the last lead), so each relay follows one target trajectory.
+* Strategic level (the long-horizon programme over the joint problem, :mod:`.strategic`): target
+  trajectories for the k relays over ``lookahead_s``, refreshed like the single-relay lookahead (estimate
+  ``version`` changed, at most every ``min_resolve_s``, at least every ``recompute_s``) and computed over
+  the next cycles (``steps_per_cycle`` stages per cycle, 1 when 0; the previous targets serve meanwhile).
 * Tactical level, every cycle, relay after relay (Gauss-Seidel): relay r's F-step control tree
   maximises the sum over its levels of the JOINT connection probability of trackers + all k relays
   (:mod:`~companion.core.multirelay.probability`; the relays already planned this cycle on their new
@@ -38,7 +26,6 @@ k-means clustering of the trackers and ignoring the other relays; ``kmeans`` - r
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass
@@ -47,16 +34,17 @@ from typing import Protocol
 import numpy as np
 
 from companion.core.multirelay import MAX_RELAYS
-from companion.core.multirelay.exact2 import two_relays_placement
 from companion.core.multirelay.network import FloatArray
-from companion.core.multirelay.placement import evaluate, kmeans_centres, local_steps, placement_steps
+from companion.core.multirelay.placement import kmeans_centres
 from companion.core.multirelay.probability import (
+    CycleShare,
     FallbackCounter,
     JointContext,
     augmented_view,
     joint_multi_stage,
     joint_single_stage,
 )
+from companion.core.multirelay.strategic import Targets, best_assignment, solve_targets
 from companion.core.planner.base import Decision, PlannerConfig, RelayState, TrackerView
 from companion.core.planner.lookahead import LookaheadPlanner
 from companion.core.planner.thesis import CenterOfMassPlanner, loiter_decision
@@ -97,48 +85,6 @@ def _check(config: MultiPlannerConfig, relays: Sequence[RelayState]) -> None:
         raise ParameterError("relays", f"the planner is set up for {config.relays} relays, got {len(relays)}")
 
 
-def best_assignment(points: FloatArray, anchors: FloatArray) -> tuple[int, ...]:
-    """The permutation ``perm`` (point perm[r] to anchor r) with the least total squared distance."""
-    k = anchors.shape[0]
-    best, best_cost = tuple(range(k)), math.inf
-    for perm in itertools.permutations(range(k)):
-        cost = float(np.sum((points[list(perm)] - anchors) ** 2))
-        if cost < best_cost - 1e-9:
-            best, best_cost = perm, cost
-    return best
-
-
-@dataclass(frozen=True)
-class Targets:
-    """Target placements ``points_m[j, r]`` for relay r at ``t0_s + j * step_s``."""
-
-    t0_s: float
-    step_s: float
-    points_m: FloatArray
-
-    def at(self, t_s: float) -> FloatArray:
-        """Targets (k, 2) at ``t_s``, linearly interpolated between leads (clamped to the span)."""
-        f = min(max((t_s - self.t0_s) / self.step_s, 0.0), self.points_m.shape[0] - 1.0)
-        j = min(int(f), self.points_m.shape[0] - 2) if self.points_m.shape[0] > 1 else 0
-        if self.points_m.shape[0] == 1:
-            only: FloatArray = self.points_m[0]
-            return only
-        a = f - j
-        out: FloatArray = (1.0 - a) * self.points_m[j] + a * self.points_m[j + 1]
-        return out
-
-    def intercept(self, r: int, xy: FloatArray, t_s: float, speed_mps: float) -> FloatArray:
-        """The point of relay r's target trajectory it can reach soonest from ``xy`` at ``speed_mps``."""
-        n = self.points_m.shape[0]
-        for j in range(n):
-            lead = self.t0_s + j * self.step_s - t_s
-            p: FloatArray = self.points_m[j, r]
-            if lead >= 0 and math.hypot(p[0] - xy[0], p[1] - xy[1]) <= speed_mps * lead:
-                return p
-        out: FloatArray = self.points_m[-1, r]
-        return out
-
-
 class JointPlanner:
     """Strategic joint placement + Gauss-Seidel tactical trees (module docstring)."""
 
@@ -166,47 +112,6 @@ class JointPlanner:
         if view.version != self._version:
             return age >= s.min_resolve_s - 1e-9
         return age >= s.recompute_s - 1e-9
-
-    def _solve(self, view: TrackerView, relays_xy: FloatArray) -> Generator[None, None, Targets]:
-        pc = self.config.planner
-        s = pc.lookahead
-        k = self.config.relays
-        n_steps = max(1, math.ceil(s.lookahead_s / s.coarse_step_s - 1e-9))
-        warm = () if self.targets is None else (self.targets.at(view.t_s),)
-        x, v = yield from placement_steps(view.at(0.0), pc.mode, k, warm)
-        best = [self._exact_two(view.at(0.0), x, v, self._goal(0.0), pc.mode)]
-        speed = float(np.max(np.hypot(view.vel_mps[:, 0], view.vel_mps[:, 1]))) if view.n else 0.0
-        for j in range(1, n_steps + 1):  # forward: the least-range placement at every lead
-            yield
-            lead = j * s.coarse_step_s
-            pts = view.at(lead)
-            y, w = yield from local_steps(pts, best[-1], pc.mode, speed * s.coarse_step_s + 100.0, 150.0, 24)
-            best.append(self._exact_two(pts, y, w, self._goal(lead), pc.mode))
-        yield
-        anchor = relays_xy
-        out: list[FloatArray] = []
-        for j in range(n_steps, -1, -1):  # backward: as close to what later leads need as lead j allows
-            lead = j * s.coarse_step_s
-            goal = self._goal(lead) - self.config.target_margin * pc.range_m
-            xj = best[j][list(best_assignment(best[j], anchor))]
-            anchor = pull_toward(view.at(lead), xj, anchor, goal, pc.mode)
-            out.append(anchor)
-        return Targets(view.t_s, s.coarse_step_s, np.array(out[::-1]))
-
-    def _goal(self, lead_s: float) -> float:
-        """The range a lead's target may need: R less the lookahead's uncertainty at that lead."""
-        s = self.config.planner.lookahead
-        return self.config.planner.range_m - (s.margin0_m + s.margin_rate_mps * lead_s)
-
-    def _exact_two(
-        self, pts: FloatArray, x: FloatArray, need_m: float, goal_m: float, mode: str
-    ) -> FloatArray:
-        """For two relays, when the search's placement misses ``goal_m``: the exact test's witness if some
-        placement meets it (:func:`~companion.core.multirelay.exact2.two_relays_placement`)."""
-        if self.config.relays != 2 or need_m <= goal_m or goal_m <= 0:
-            return x
-        witness = two_relays_placement(pts, goal_m, mode)
-        return x if witness is None else witness
 
     def _advance(self) -> None:
         job = self._job
@@ -253,7 +158,7 @@ class JointPlanner:
         pc = cfg.planner
         xy = np.array([r.xy for r in relays])
         if self._job is None and self._due(view):  # a solve under way finishes first
-            self._job = self._solve(view, xy)
+            self._job = solve_targets(view, xy, pc, cfg.target_margin, self.targets)
             self.solves += 1
             self._checked_s, self._version, self._ids = view.t_s, view.version, tuple(view.ids)
         self._advance()
@@ -268,6 +173,7 @@ class JointPlanner:
             else joint_multi_stage(pc.range_m, self.fallbacks)
         )
         v_max = pc.control_set.max_speed_mps
+        share = CycleShare(view, self.tree.depth, pc.step_s)
         out: list[Decision] = []
         for r, rel in enumerate(relays):
             others_idx = [j for j in range(cfg.relays) if j != r]
@@ -277,7 +183,7 @@ class JointPlanner:
                 else np.empty((self.tree.depth, 0, 2))
             )
             aug = augmented_view(view, xy[others_idx])
-            ctx = JointContext(self.tree, rel, aug, view.n, others)
+            ctx = JointContext(self.tree, rel, aug, view.n, others, share)
             goal = self.targets.intercept(r, rel.xy, view.t_s, v_max)
             result = search(ctx, stage, _pull(goal, pc.eps_per_m))
             dec = decision(ctx, result, result.first_stage)
@@ -291,18 +197,6 @@ def tactical_depth(depth: int, relays: int) -> int:
     """The joint planner's tree depth: the configured one, but at most 3 for 3 relays (3 trees of 9^3
     leaves a cycle cost less than one of 9^4; the strategic targets carry the long horizon)."""
     return min(depth, 3) if relays >= 3 else depth
-
-
-def pull_toward(
-    points: FloatArray, best: FloatArray, anchor: FloatArray, goal_m: float, mode: str, steps: int = 16
-) -> FloatArray:
-    """The configuration on the segment from ``best`` (k, 2) to ``anchor`` (k, 2) nearest the anchor that
-    still needs at most ``goal_m`` (``best`` itself when even it does not)."""
-    lam = np.linspace(0.0, 1.0, steps + 1)
-    cand = best[None] + lam[:, None, None] * (anchor - best)[None]
-    ok = np.flatnonzero(evaluate(points, cand, mode) <= goal_m)
-    out: FloatArray = cand[int(ok[-1])] if ok.size else best
-    return out
 
 
 def _pull(goal: FloatArray, eps_per_m: float) -> Callable[[TreeContext], FloatArray]:

@@ -21,36 +21,119 @@ from __future__ import annotations
 import numpy as np
 
 from companion.core.kinematics import ControlSet
-from companion.core.link import relay_link_probability
+from companion.core.link import relay_link_probability, tracker_link_probability
 from companion.core.multirelay.network import FloatArray
 from companion.core.planner.base import RelayState, TrackerView
+from companion.core.planner.network import tracker_links_many
 from companion.core.planner.objectives import multi_hop_stage
 from companion.core.planner.tree import PlanningTree, Stage, TreeContext
 from companion.errors import ParameterError
 
 
+class CycleShare:
+    """What the k searches of one planning cycle have in common: the trackers' predicted positions at the
+    tree's levels 1..D, (D, N, 2), and per range their link matrix (D, N, N)
+    (:func:`~companion.core.planner.network.tracker_links_many`, computed on first use, once a cycle
+    instead of once a relay). The searches differ only in the other relays' rows."""
+
+    def __init__(self, view: TrackerView, depth: int, step_s: float) -> None:
+        lead = step_s * np.arange(1, depth + 1, dtype=np.float64)
+        self.trackers_m: FloatArray = view.pos_m[None] + view.vel_mps[None] * lead[:, None, None]
+        self.radius_m = view.radius_m
+        self._links: dict[float, FloatArray] = {}
+
+    def links(self, range_m: float) -> FloatArray:
+        got = self._links.get(range_m)
+        if got is None:
+            got = tracker_links_many(self.trackers_m, self.radius_m, range_m)
+            self._links[range_m] = got
+        return got
+
+
+class _JointCache(dict[object, object]):
+    """A search's cache whose ``("P_tt", R)`` entry (the link matrix over trackers + the other relays that
+    :func:`~companion.core.planner.objectives.multi_hop_stage` reads) is assembled on first read from
+    the cycle's shared trackers' block (:meth:`JointContext.joint_links`), so it is still only computed
+    when a level needs it."""
+
+    def __init__(self, ctx: JointContext) -> None:
+        super().__init__()
+        self._ctx = ctx
+
+    def get(self, key: object, default: object = None) -> object:
+        if key not in self and isinstance(key, tuple) and len(key) == 2 and key[0] == "P_tt":
+            self[key] = self._ctx.joint_links(float(key[1]))
+        return super().get(key, default)
+
+
 class JointContext(TreeContext):
     """A search for one relay with the other relays on known paths ``others_m`` (D, k - 1, 2), appended
-    after the trackers as nodes of zero uncertainty (the view's ``radius_m`` carries zeros for them)."""
+    after the trackers as nodes of zero uncertainty (the view's ``radius_m`` carries zeros for them).
+    With ``share`` (the cycle's :class:`CycleShare`) the trackers' predictions and link block come from
+    it, the same values bit for bit."""
 
     def __init__(
-        self, tree: PlanningTree, relay: RelayState, view: TrackerView, n_trackers: int, others_m: FloatArray
+        self,
+        tree: PlanningTree,
+        relay: RelayState,
+        view: TrackerView,
+        n_trackers: int,
+        others_m: FloatArray,
+        share: CycleShare | None = None,
     ) -> None:
         super().__init__(tree, relay, view)
         self.n_trackers = n_trackers
         self.others_m = others_m
+        self.share = share
+        if share is not None:
+            self.cache = _JointCache(self)
 
     def trackers_all(self) -> FloatArray:
         p = self._trackers
         if p is None:
             v = self.view
             n = self.n_trackers
-            lead = self.step_s * np.arange(1, self.depth + 1, dtype=np.float64)
             p = np.empty((self.depth, v.pos_m.shape[0], 2))
-            p[:, :n] = v.pos_m[None, :n] + v.vel_mps[None, :n] * lead[:, None, None]
+            if self.share is not None:
+                p[:, :n] = self.share.trackers_m
+            else:
+                lead = self.step_s * np.arange(1, self.depth + 1, dtype=np.float64)
+                p[:, :n] = v.pos_m[None, :n] + v.vel_mps[None, :n] * lead[:, None, None]
             p[:, n:] = self.others_m
             self._trackers = p
         return p
+
+    def joint_links(self, range_m: float) -> FloatArray:
+        """Link probabilities (D, N + j, N + j) over trackers + the j other relays: what
+        :func:`~companion.core.planner.network.tracker_links_many` gives for :meth:`trackers_all`, with
+        the trackers' block from the cycle's share and only the relays' pairs computed here (by the same
+        formulas, so the same values: a relay's radius is 0, ``r_i + 0 = r_i``)."""
+        assert self.share is not None
+        n = self.n_trackers
+        p = self.trackers_all()
+        depth, j = p.shape[0], p.shape[1] - n
+        out = np.empty((depth, n + j, n + j))
+        out[:, :n, :n] = self.share.links(range_m)
+        if j == 0:
+            return out
+        t, q = p[:, :n], p[:, n:]
+        d = np.hypot(t[:, :, None, 0] - q[:, None, :, 0], t[:, :, None, 1] - q[:, None, :, 1])  # (D, N, j)
+        r = np.broadcast_to(self.view.radius_m[:n][None, :, None], d.shape)
+        one = d + r <= range_m
+        e = one.astype(np.float64)
+        frac = ~one & (d < range_m + r)
+        if frac.any():
+            e[frac] = tracker_link_probability(d[frac], range_m, r[frac], np.zeros(int(frac.sum())))
+        out[:, :n, n:] = e
+        out[:, n:, :n] = e.transpose(0, 2, 1)
+        ia, ib = np.triu_indices(j, k=1)
+        dq = np.hypot(q[:, ia, 0] - q[:, ib, 0], q[:, ia, 1] - q[:, ib, 1])  # (D, pairs)
+        rr = np.zeros((depth, j, j))
+        rr[:, ia, ib] = (dq <= range_m).astype(np.float64)
+        rr[:, ib, ia] = rr[:, ia, ib]
+        rr[:, np.arange(j), np.arange(j)] = 1.0
+        out[:, n:, n:] = rr
+        return out
 
 
 def augmented_view(view: TrackerView, others_now_m: FloatArray) -> TrackerView:
