@@ -99,5 +99,30 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+#: commands whose process ends right after the command: no interpreter teardown (see :func:`entry`)
+FAST_EXIT = frozenset({"run", "sim", "demo"})
+
+
+def entry() -> None:
+    """The process entry point (the ``companion`` script, ``python -m companion``).
+
+    After ``run`` / ``sim`` / ``demo`` the process exits without the interpreter's teardown: freeing a long
+    run's heap object by object and finalising ~1,100 modules took 0.2-1.2 s of wall time on a loaded
+    2-core machine, in the service and again in its sim child (the service waits for it), while a SIGTERM
+    must end a run within a second. Everything those commands write (tlog, report, truth CSV) is closed
+    before they return; the log handlers and stdio are flushed here."""
+    import logging
+    import os
+
+    argv = sys.argv[1:]
+    rc = main(argv)
+    if argv and argv[0] in FAST_EXIT:
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    sys.exit(rc)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    entry()
