@@ -27,4 +27,4 @@ python3 -m venv .venv
 
 .venv/bin/ruff check .
 .venv/bin/mypy
-.venv/bin/pytest -q "$@"
+.venv/bin/pytest -q --durations=25 "$@"
