@@ -7,7 +7,7 @@ from itertools import combinations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
 
@@ -151,6 +151,7 @@ def test_sec_radius_3_batch_matches_brute_force() -> None:
 
 
 @given(st.lists(st.tuples(coord, coord), min_size=1, max_size=9))
+@example([(0.0, 0.0), (0.0, 1.0), (20203.541059014446, 0.0), (0.0005, 46380.0)])  # tied triples, found in CI
 @settings(max_examples=150, deadline=None)
 def test_sec_encloses_and_is_minimal(pts: list[tuple[float, float]]) -> None:
     p = np.asarray(pts, dtype=float)

@@ -227,9 +227,19 @@ def smallest_enclosing_circle(points: ArrayLike) -> tuple[FloatArray, float]:
         raise ParameterError("points", f"expected shape (N, 2) with N >= 1, got {pts.shape}")
     if not np.all(np.isfinite(pts)):
         raise ParameterError("points", "must be finite")
-    if pts.shape[0] <= 30:
+    if pts.shape[0] <= 2:
         centre, radius = sec_batch(pts)
         return centre, float(radius)
+    if pts.shape[0] <= 30:
+        # The support triple has the largest SEC radius, but on a nearly right triangle two triples tie
+        # to rounding with centres up to ~1e-8 R apart: of the tied ones, the centre whose farthest point
+        # is nearest is the SEC's (the radius returned encloses every point).
+        centres, radii = sec_3(pts[_triples(pts.shape[0])])
+        near = np.flatnonzero(radii >= radii.max() * (1.0 - 1e-9))
+        d = pts[None, :, :] - centres[near][:, None, :]
+        far = np.sqrt((d * d).sum(-1)).max(-1)
+        j = int(np.argmin(far))
+        return centres[near[j]].copy(), float(max(radii[near[j]], far[j]))
     pts = pts[np.random.default_rng(0).permutation(pts.shape[0])]
     c: FloatArray = pts[0].copy()
     r = 0.0
