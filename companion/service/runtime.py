@@ -203,6 +203,13 @@ async def after_run(svc: RunHost) -> None:
         await svc.sim.stop()
 
 
+def mark_stop_phase(phases: dict[str, float], signalled_at: float | None, name: str) -> None:
+    """After a signal (``signalled_at``: its time.monotonic()), the end of stop phase ``name``: wall seconds
+    since the signal, for the report's ``stop_phases_s``; nothing without a signal."""
+    if signalled_at is not None:
+        phases[name] = round(time.monotonic() - signalled_at, 3)
+
+
 def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> dict[str, Any]:
     """Score against the truth (when known), compute the estimator error, plot, write ``--report``.
     ``stop_phases``: after a signal, wall seconds from it to the end of each stop phase (it gets this
@@ -210,8 +217,7 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
     phases = stop_phases if stop_phases is not None else {}
 
     def phase(name: str) -> None:
-        if svc.signalled_at is not None:
-            phases[name] = round(time.monotonic() - svc.signalled_at, 3)
+        mark_stop_phase(phases, svc.signalled_at, name)
 
     p = svc.profile
     truth: Truth | None = None

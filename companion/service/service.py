@@ -205,8 +205,9 @@ class Service(ServiceHooks, ServiceWatch):
 
     def _phase(self, name: str) -> None:
         """Mark the end of a stop phase (after a signal): the report says where the stop spent its time."""
-        if self.signalled_at is not None:
-            self._stop_phases[name] = round(time.monotonic() - self.signalled_at, 3)
+        from companion.service import runtime  # imported where used, as _stopper and run() do
+
+        runtime.mark_stop_phase(self._stop_phases, self.signalled_at, name)
 
     def boot_ms(self) -> int:
         return int(max(0.0, self.clock.now_s()) * 1000.0)
