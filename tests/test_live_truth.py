@@ -142,10 +142,10 @@ def test_estimates_recorded_after_the_truth_was_written_are_compared_too(tmp_pat
     rec = Recorder()
     live = LiveTruth(path, score=lambda t: score_truth(t, 3000.0, "multi", trackers=[2, 3, 4], relay=1),
                      key=lambda: 0, recorder=rec, chunk_steps=8)  # fmt: skip
-    every = full.estimates.rows
+    every = list(full.estimates.rows())
     for i in range(0, len(every), 37):  # the recorder catches up in bits, a poll after each
         for t, vid, x, y in every[i : i + 37]:
-            rec.estimates.add((t, vid, x, y))
+            rec.estimates.add_keyed(t, vid, x, y)
         live.poll()
     got = live.finish()
     assert got is not None

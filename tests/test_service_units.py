@@ -225,7 +225,7 @@ def test_recorder_memory_is_bounded() -> None:
     rec = Recorder(max_samples=100)
     for k in range(10_000):
         rec.sample(float(k), (0.0, 0.0), {2: (1.0, 1.0)}, True, 0.9, 1.0)
-    assert len(rec.samples.rows) < 100 and rec.samples.stride > 1
+    assert len(rec.samples) < 100 and rec.samples.stride > 1
     assert rec.connected_est_s == 10_000.0
 
 

@@ -132,7 +132,7 @@ async def _step(
         m1, c1, w1 = svc.ingest.counts["messages_in"], time.process_time(), time.perf_counter()
         plans = svc.mission.counts["plans"] - plans0
         lat = np.array(list(svc.driver.stats().latencies_s)[lat0:]) * 1e3
-        plan_lat = np.array([r[0] for r in svc.recorder.latencies_s.rows[-max(plans, 1) :]]) * 1e3
+        plan_lat = svc.recorder.latencies_s.array[-max(plans, 1) :, 0] * 1e3
         pushed = page.sent - sent0 if page is not None else None
     finally:
         if viewer is not None:

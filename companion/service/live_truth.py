@@ -100,8 +100,8 @@ class LiveTruth:
 
     def _latest_estimate(self) -> float:
         """Truth time of the recorder's latest estimate: every earlier one is recorded (in time order)."""
-        rows = self.recorder.estimates.rows
-        return float(rows[-1][0]) if rows else -math.inf
+        t = self.recorder.estimates.times_s()
+        return float(t[-1]) if t.size else -math.inf
 
     # --- reading ----------------------------------------------------------------------------------------
     def poll(self) -> int:
@@ -193,22 +193,22 @@ class LiveTruth:
         if len(steps) < 2:
             return
         t1 = min(until_s, steps[-1][0])
-        rows = self.recorder.estimates.rows
-        lo = bisect.bisect_left(rows, self._est_t, key=lambda r: float(r[0]))
-        hi = bisect.bisect_left(rows, t1, key=lambda r: float(r[0]))
+        est = self.recorder.estimates
+        times = est.times_s()
+        lo = int(np.searchsorted(times, self._est_t, side="left"))
+        hi = int(np.searchsorted(times, t1, side="left"))
         if hi > lo:
             ts = np.array([s[0] for s in steps])
-            by: dict[str, list[tuple[float, float, float]]] = {}
-            for t, vid, x, y in rows[lo:hi]:
-                if ts[0] <= t and str(vid).isdigit() and int(vid) in (self._vehicles or ()):
-                    by.setdefault(str(vid), []).append((float(t), float(x), float(y)))
-            for vid, got in by.items():
-                a = np.array(got)
+            for key, txy in est.by_key(lo, hi).items():
+                vid = str(key)
+                a = txy[ts[0] <= txy[:, 0]]
+                if not (vid.isdigit() and int(vid) in (self._vehicles or ())) or not len(a):
+                    continue
                 xy = np.array([s[1][int(vid)] for s in steps], dtype=float)
                 ex = a[:, 1] - np.interp(a[:, 0], ts, xy[:, 0])
                 ey = a[:, 2] - np.interp(a[:, 0], ts, xy[:, 1])
                 self.sq_m2[vid] = self.sq_m2.get(vid, 0.0) + float(np.sum(ex * ex + ey * ey))
-                self.n[vid] = self.n.get(vid, 0) + len(got)
+                self.n[vid] = self.n.get(vid, 0) + len(a)
         self._est_t = max(self._est_t, t1)
         keep = bisect.bisect_right([s[0] for s in steps], self._est_t) - 1  # the step at or before it
         if keep > 0:
@@ -241,16 +241,16 @@ class LiveTruth:
         if not steps:
             return
         t_end = steps[-1][0]
-        rows = self.recorder.estimates.rows
-        lo = bisect.bisect_left(rows, t_end, key=lambda r: float(r[0]))
-        hi = bisect.bisect_right(rows, t_end, key=lambda r: float(r[0]))
-        for _t, vid, x, y in rows[lo:hi]:
-            if str(vid).isdigit() and int(vid) in steps[-1][1]:
+        est = self.recorder.estimates
+        times = est.times_s()
+        lo = int(np.searchsorted(times, t_end, side="left"))
+        hi = int(np.searchsorted(times, t_end, side="right"))
+        for _t, key, x, y in est.rows(lo, hi):
+            vid = str(key)
+            if vid.isdigit() and int(vid) in steps[-1][1]:
                 tx, ty = steps[-1][1][int(vid)]
-                self.sq_m2[str(vid)] = (
-                    self.sq_m2.get(str(vid), 0.0) + (float(x) - tx) ** 2 + (float(y) - ty) ** 2
-                )
-                self.n[str(vid)] = self.n.get(str(vid), 0) + 1
+                self.sq_m2[vid] = self.sq_m2.get(vid, 0.0) + (x - tx) ** 2 + (y - ty) ** 2
+                self.n[vid] = self.n.get(vid, 0) + 1
 
     def score(self) -> dict[str, Any]:
         out: dict[str, Any] = {"connected_s": None, "ideal_s": None, "ratio": None, "scored_steps": 0}

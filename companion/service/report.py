@@ -3,8 +3,9 @@
 Pieces (use them in this order):
 
 * :class:`Recorder` - bounded time series of what the service believed during the run (relay position,
-  tracker estimates, estimated connected flag, connection probability) plus plan latencies. Memory is
-  bounded: past ``max_samples`` the series is thinned by two and the sampling stride doubles.
+  tracker estimates, estimated connected flag, connection probability) plus plan latencies, in
+  preallocated arrays (:mod:`companion.service.series`): past ``max_samples`` a series is thinned by two
+  and its sampling stride doubles.
 * :func:`load_truth` / :func:`score_truth` / :func:`estimator_error` - scoring on TRUE positions, exactly
   as ``companion bench relay`` scores, one relay or k (:mod:`companion.service.truth_score`, re-exported).
 * :func:`build_report` -> a JSON-ready dict with at least ``connected_s``, ``ideal_s``, ``ratio`` (None
@@ -24,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from companion.errors import InputError
+from companion.service.series import KeyedSeries, Series
 from companion.service.truth_score import Truth, estimator_error, load_truth, score_k, score_truth
 
 __all__ = [
@@ -32,41 +34,22 @@ __all__ = [
 ]  # fmt: skip
 
 
-class _Series:
-    """Append-only samples with a bounded length (thinned by two when full)."""
-
-    def __init__(self, max_samples: int) -> None:
-        self.max_samples = max(16, int(max_samples))
-        self.rows: list[tuple[Any, ...]] = []
-        self.stride = 1
-        self._calls = 0
-
-    def add(self, row: tuple[Any, ...]) -> None:
-        self._calls += 1
-        if (self._calls - 1) % self.stride:
-            return
-        self.rows.append(row)
-        if len(self.rows) >= self.max_samples:
-            self.rows = self.rows[::2]
-            self.stride *= 2
-
-
 @dataclass
 class Recorder:
     """What the service believed, sampled every ``record_period_s`` (see the module docstring)."""
 
     max_samples: int = 20_000
-    samples: _Series = field(init=False)
-    estimates: _Series = field(init=False)
-    latencies_s: _Series = field(init=False)
+    samples: Series = field(init=False)  # t_s, relay x_m, y_m, connected (1/0/nan), probability
+    estimates: KeyedSeries = field(init=False)  # t_s (truth clock), vehicle id, x_m, y_m
+    latencies_s: Series = field(init=False)
     connected_est_s: float = 0.0
     recorded_s: float = 0.0
     plans: int = 0
 
     def __post_init__(self) -> None:
-        self.samples = _Series(self.max_samples)
-        self.estimates = _Series(self.max_samples * 4)
-        self.latencies_s = _Series(self.max_samples)
+        self.samples = Series(self.max_samples, 5)
+        self.estimates = KeyedSeries(self.max_samples * 4)
+        self.latencies_s = Series(self.max_samples, 1)
 
     def sample(
         self,
@@ -80,10 +63,11 @@ class Recorder:
     ) -> None:
         """One sample at service time ``t_s`` (``t_truth_s``: the same instant on the truth's clock)."""
         rx, ry = relay_xy if relay_xy is not None else (math.nan, math.nan)
-        self.samples.add((t_s, rx, ry, connected_est, probability))
+        conn = math.nan if connected_est is None else float(connected_est)
+        self.samples.add(t_s, rx, ry, conn, probability)
         tt = t_s if t_truth_s is None else t_truth_s
         for vid, (x, y) in estimates.items():
-            self.estimates.add((tt, vid, x, y))
+            self.estimates.add_keyed(tt, vid, x, y)
         if connected_est is not None:
             self.recorded_s += dt_s
             if connected_est:
@@ -91,10 +75,10 @@ class Recorder:
 
     def plan(self, latency_s: float) -> None:
         self.plans += 1
-        self.latencies_s.add((latency_s,))
+        self.latencies_s.add(latency_s)
 
     def latency_ms(self) -> dict[str, float | None]:
-        lat = np.array([r[0] for r in self.latencies_s.rows], dtype=float) * 1e3
+        lat = self.latencies_s.array[:, 0] * 1e3
         if lat.size == 0:
             return {"p50": None, "p99": None, "max": None}
         return {"p50": float(np.median(lat)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
@@ -209,16 +193,12 @@ def save_plots(
             ax.plot(xy[:, 0] / 1e3, xy[:, 1] / 1e3, style, color=c, lw=1.6 if role == "relay" else 1.0,
                     label=label)  # fmt: skip
             ax.plot(xy[-1, 0] / 1e3, xy[-1, 1] / 1e3, "o", color=c, ms=4)
-    est: dict[Any, list[tuple[float, float]]] = {}
-    for _, vid, x, y in recorder.estimates.rows:
-        est.setdefault(vid, []).append((x, y))
-    for k, (vid, pts) in enumerate(est.items()):
-        a = np.array(pts)
+    for k, (vid, txy) in enumerate(recorder.estimates.by_key().items()):
+        a = txy[:, 1:]
         ax.plot(a[::5, 0] / 1e3, a[::5, 1] / 1e3, "+", color=col(vid), ms=3, alpha=0.5,
                 label="service estimates (+)" if k == 0 else None)  # fmt: skip
-    rows = recorder.samples.rows
-    if rows and (truth is None or not truth.with_role("relay")):
-        a = np.array([(r[1], r[2]) for r in rows], dtype=float)
+    if len(recorder.samples) and (truth is None or not truth.with_role("relay")):
+        a = recorder.samples.array[:, 1:3]
         ax.plot(a[:, 0] / 1e3, a[:, 1] / 1e3, "k-", lw=1.5, label="relay (reported)")
     ax.set_xlabel("east of the origin (km)")
     ax.set_ylabel("north of the origin (km)")
@@ -231,11 +211,12 @@ def save_plots(
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     out.append(str(path))
-    if rows:
+    if len(recorder.samples):
+        rows = recorder.samples.array
         fig, ax = plt.subplots(figsize=(12, 4.2))
-        t = np.array([r[0] for r in rows]) / 60.0
-        ax.plot(t, [r[4] for r in rows], lw=0.8, color="tab:blue", label="connection probability (planner)")
-        ax.step(t, [0.95 if r[3] else 0.0 for r in rows], where="post", lw=0.8, color="tab:green",
+        t = rows[:, 0] / 60.0
+        ax.plot(t, rows[:, 4], lw=0.8, color="tab:blue", label="connection probability (planner)")
+        ax.step(t, np.where(rows[:, 3] == 1.0, 0.95, 0.0), where="post", lw=0.8, color="tab:green",
                 alpha=0.7, label="connected (estimated)")  # fmt: skip
         trk = truth.with_role("tracker") if truth is not None else []
         rel = truth.with_role("relay") if truth is not None else []

@@ -31,7 +31,7 @@ from companion.errors import InputError
 
 class Recorded(Protocol):
     """What :func:`estimator_error` reads of a :class:`companion.service.report.Recorder`: its estimate
-    samples (``estimates.rows`` of ``(t_s, vid, x_m, y_m)``)."""
+    samples (a :class:`companion.service.series.KeyedSeries` of ``(t_s, vid, x_m, y_m)``)."""
 
     estimates: Any
 
@@ -155,20 +155,15 @@ _K_CACHE: list[tuple[Any, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
 
 def estimator_error(recorder: Recorded, truth: Truth) -> dict[str, Any]:
     """Position RMSE (m) of the recorded estimates against the interpolated truth, per vehicle and overall."""
-    by_vid: dict[str, list[tuple[float, float, float]]] = {}
+    by_vid: dict[str, np.ndarray] = {}
     if truth.t_s.size >= 2:
         t0, t1 = truth.t_s[0], truth.t_s[-1]
-        for t, vid, x, y in recorder.estimates.rows:
-            if (
-                isinstance(vid, int | str)
-                and str(vid).isdigit()
-                and int(vid) in truth.pos_m
-                and t0 <= t <= t1
-            ):
-                by_vid.setdefault(str(vid), []).append((t, x, y))
+        for vid, txy in recorder.estimates.by_key().items():
+            if isinstance(vid, int | str) and str(vid).isdigit() and int(vid) in truth.pos_m:
+                sel = txy[(t0 <= txy[:, 0]) & (txy[:, 0] <= t1)]
+                by_vid[str(vid)] = np.vstack([by_vid[str(vid)], sel]) if str(vid) in by_vid else sel
     per: dict[str, np.ndarray] = {}
-    for vid, rows in by_vid.items():  # one vectorised interpolation per vehicle
-        a = np.array(rows)
+    for vid, a in by_vid.items():  # one vectorised interpolation per vehicle
         tr = truth.pos_m[int(vid)]
         tx, ty = np.interp(a[:, 0], truth.t_s, tr[:, 0]), np.interp(a[:, 0], truth.t_s, tr[:, 1])
         per[vid] = (a[:, 1] - tx) ** 2 + (a[:, 2] - ty) ** 2

@@ -131,7 +131,7 @@ class HealthTracker:
 
     def payload(self, src: Any, t_s: float, loop_lag_ms: float | None) -> Payload:
         mission, fleet = src.mission, src.fleet
-        lat = [r[0] * 1e3 for r in src.recorder.latencies_s.rows[-200:]]
+        lat = (src.recorder.latencies_s.array[-200:, 0] * 1e3).tolist()
         last = mission.last_plan
         ages: dict[str, float] = {}
         lags: list[float] = []
