@@ -12,7 +12,8 @@ ingest, periodic tasks on a :class:`~companion.clock.ScaledClock`), the profile 
 * :meth:`FlightHost.on_fleet_event` - discovered / stale / back / reboot, announced; a reboot resets the
   vehicle's estimate;
 * :meth:`FlightHost.plan` - the planning slot on the ``planner.step_s`` grid (a relay fix usually comes
-  first); a new path goes to the driver and ``on_plan``;
+  first): the snapshot is taken here, the planner runs on the host's runner (in line in the replays, on a
+  worker thread in the live service), and the new paths go to the drivers and ``on_plan`` when it is done;
 * :meth:`FlightHost.record` - one report sample (estimates, relay, estimated connectivity; the truth time
   when the sim runs in-process).
 
@@ -24,6 +25,7 @@ stop the others.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from collections import Counter
@@ -35,7 +37,8 @@ from companion.clock import Clock
 from companion.mavlink.dialect import mavlink as mav
 from companion.service.drivers.guidance import PlannedPath
 from companion.service.fleet import Fix, FleetEvent, FleetVehicle
-from companion.service.mission import Mission
+from companion.service.mission import Mission, PlanRequest
+from companion.service.plan_runner import PlanCancelled, PlanOutcome, PlanRunner, SyncPlanRunner
 from companion.service.report import Recorder
 
 log = logging.getLogger("companion.service")
@@ -52,12 +55,14 @@ class GuidedRelay(Protocol):
 
 class FlightHost:
     """See the module docstring. ``driver`` None: no relay (estimates only); ``drivers``: one per relay
-    (sysid -> driver; default: ``driver`` for the mission's one relay)."""
+    (sysid -> driver; default: ``driver`` for the mission's one relay); ``runner``: where a plan is computed
+    (default in line; the live service's is a worker thread, :mod:`companion.service.plan_runner`)."""
 
     def __init__(self, mission: Mission, recorder: Recorder, driver: GuidedRelay | None,
                  announce: Announce, *, record_period_s: float, stale_after_s: float,
                  on_plan: Callable[[], None] | None = None,
-                 drivers: Mapping[int, GuidedRelay] | None = None) -> None:  # fmt: skip
+                 drivers: Mapping[int, GuidedRelay] | None = None,
+                 runner: PlanRunner | None = None) -> None:  # fmt: skip
         self.mission = mission
         self.recorder = recorder
         self.driver = driver
@@ -71,6 +76,7 @@ class FlightHost:
         self.record_period_s = record_period_s
         self.stale_after_s = stale_after_s
         self.on_plan = on_plan
+        self.runner: PlanRunner = runner if runner is not None else SyncPlanRunner()
         self.relay_sysid = mission.relay_sysid
         self.truth_offset_s: float | None = None  # sim clock - service clock (in-process sim only)
         self.counts: Counter[str] = Counter()
@@ -104,18 +110,42 @@ class FlightHost:
 
     # --- slots ------------------------------------------------------------------------------------------
     def plan(self, t_s: float) -> None:
-        paths = self.mission.plan_if_due(t_s)
-        if paths is None:
+        """A planning chance at ``t_s``: when due, the snapshot here and the planner's part on the runner
+        (in line, or a worker thread: then a slot due while one is in flight is only counted)."""
+        m = self.mission
+        if self.runner.busy:
+            m.skip_busy(t_s)
             return
+        req = m.begin_plan(t_s)
+        if req is not None:
+            self.runner.submit(
+                req.t_s, functools.partial(m.compute, req), functools.partial(self._apply, req)
+            )
+
+    def _apply(self, req: PlanRequest, out: PlanOutcome) -> None:
+        """A computed plan, on the host's thread: kept, each path to its driver, the latency recorded."""
+        if out.error is not None:
+            self._plan_failed(out.error)
+            return
+        paths = self.mission.finish_plan(req, out.plans)
         plan = self.mission.last_plan
         assert plan is not None
         self.recorder.plan(plan.latency_s)  # one joint cycle, one latency
         for sysid, path in paths.items():
             drv = self.drivers.get(sysid)
             if drv is not None:
-                drv.update_plan(path, t_s)
+                drv.update_plan(path, out.t_s)
         if self.on_plan is not None:
             self.on_plan()
+
+    def _plan_failed(self, error: BaseException) -> None:
+        """A plan from the worker that failed (counted, logged once) or was interrupted by a stop."""
+        if isinstance(error, PlanCancelled):
+            self.counts["plan_cancelled"] += 1
+            return
+        self.counts["plan_errors"] += 1
+        if self.counts["plan_errors"] == 1:
+            log.error("planning failed (counted in plan_errors from now on)", exc_info=error)
 
     def record(self, t_s: float) -> None:
         m = self.mission

@@ -8,6 +8,11 @@
   same fixes): a plan is due at ``next_plan_s``; it is made at the first relay fix at or after
   ``next_plan_s - tolerance`` (so the relay state is fresh, and guidance leaves within one event-loop pass
   of that fix) or by the service's planning timer if no fix comes. Missed slots are skipped, not made up.
+  A slot is split in three (:mod:`companion.service.plan_runner` decides where the middle runs):
+  ``begin_plan`` (the snapshot: slot accounting, relay states, a copy of the tracker view), ``compute``
+  (the planner alone; the live service runs it on a worker thread) and ``finish_plan`` (keep the plan,
+  make the paths). A slot due while a plan is in flight is skipped (``plan_slots_busy``, and like every
+  slot without a plan in ``plan_slots_missed``).
 * The relay state is its last fix extrapolated to the plan time: position + velocity * age, yaw = the
   course over ground (the thesis kinematics' yaw) or the reported heading below 1 m/s.
 * Several relays (k = 2..3, a :class:`~companion.core.multirelay.engine.MultiRelayEngine`): one joint
@@ -22,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -35,7 +41,7 @@ from companion.core.frames import LocalFrame, heading_to_yaw_enu
 from companion.core.multirelay.engine import MultiRelayEngine
 from companion.core.multirelay.network import connected_series_k
 from companion.core.multirelay.planner import MULTI_PLANNERS, MultiPlannerConfig, make_multi_planner
-from companion.core.planner import PLANNERS, RelayState
+from companion.core.planner import PLANNERS, RelayState, TrackerView
 from companion.core.planner.scoring import connected_series
 from companion.errors import ParameterError
 from companion.service.drivers.guidance import PlannedPath
@@ -44,6 +50,24 @@ from companion.service.fleet import Fix, Fleet
 #: one relay's engagement for its plan payload (companion.service.drivers.multi.relay_engagement)
 Engagement = Callable[[int], Mapping[str, Any] | None]
 PLAN_TOLERANCE = 0.1  # a plan may start this fraction of a step early (to use the fix just in)
+
+
+@dataclass(frozen=True, slots=True)
+class PlanRequest:
+    """One plan slot's snapshot (:meth:`Mission.begin_plan`): plan time (s), the trackers as the planner
+    sees them (arrays of its own), the relays' states in ``relay_sysids`` order, the view's wall time (s)."""
+
+    t_s: float
+    view: TrackerView
+    relays: tuple[RelayState, ...]
+    view_s: float
+
+
+def _own_copy(view: TrackerView) -> TrackerView:
+    """The view with arrays of its own: a plan on another thread shares nothing with the engine's anchor
+    (which later views of the loop extrapolate from)."""
+    return TrackerView(view.t_s, view.ids, view.pos_m.copy(), view.vel_mps.copy(), view.radius_m.copy(),
+                       view.version)  # fmt: skip
 
 
 @dataclass(frozen=True, slots=True)
@@ -203,9 +227,10 @@ class Mission:
             states.append(st)
         return states
 
-    def plan_if_due(self, t_s: float) -> dict[int, PlannedPath] | None:
-        """Plan when due (module docstring); the new path of every relay (sysid -> path), or None (not due
-        / cannot plan, counted)."""
+    def begin_plan(self, t_s: float) -> PlanRequest | None:
+        """A due slot's snapshot, taken on the caller's thread (module docstring): the pending parameter
+        changes applied, the slot accounted, every relay's state and a copy of the tracker view; None (not
+        due / cannot plan, counted). :meth:`compute` plans from it alone, :meth:`finish_plan` keeps it."""
         if not self.plan_due(t_s):
             return None
         if self._pending:
@@ -223,19 +248,47 @@ class Mission:
         if missed > 0:
             self.counts["plan_slots_missed"] += missed
         self.next_plan_s += (max(missed, 0) + 1) * self.step_s
+        t0 = time.perf_counter()
+        view = _own_copy(self.multi.view(t_s) if self.multi is not None else self.engine.view(t_s))
+        return PlanRequest(float(t_s), view, tuple(relays), time.perf_counter() - t0)
+
+    def compute(self, req: PlanRequest) -> tuple[RelayPlan, ...]:
+        """The planner's part of a slot (what a worker thread may run): the snapshot and the planner's own
+        state only; ``latency_s`` is the view's time + the planner's (prediction + planning, as before)."""
         if self.multi is None:
-            plans: tuple[RelayPlan, ...] = (self.engine.plan(t_s, relays[0]),)
+            plans: tuple[RelayPlan, ...] = (self.engine.plan_view(req.view, req.relays[0]),)
         else:
-            plans = self.multi.plan(t_s, relays)
+            plans = self.multi.plan_view(req.view, req.relays)
+        return tuple(dataclasses.replace(p, latency_s=p.latency_s + req.view_s) for p in plans)
+
+    def finish_plan(self, req: PlanRequest, plans: Sequence[RelayPlan]) -> dict[int, PlannedPath]:
+        """Keep a computed plan (on the caller's thread): every relay's new path (sysid -> path)."""
         self.counts["plans"] += 1
         self.plans, self.paths = {}, {}
-        for sid, relay, plan in zip(self.relay_sysids, relays, plans, strict=True):
+        for sid, relay, plan in zip(self.relay_sysids, req.relays, plans, strict=True):
             self.plans[sid] = plan
             self.paths[sid] = PlannedPath.from_plan(
-                t_s, (relay.x_m, relay.y_m), plan.times_s, plan.positions_m, self.altitude_m
+                req.t_s, (relay.x_m, relay.y_m), plan.times_s, plan.positions_m, self.altitude_m
             )
         self.last_plan, self.path = plans[0], self.paths[self.relay_sysids[0]]
         return dict(self.paths)
+
+    def skip_busy(self, t_s: float) -> int:
+        """A slot due while the previous plan is still being computed: skipped, not queued; counted in
+        ``plan_slots_busy`` and, as every slot without a plan, in ``plan_slots_missed``. The slots passed."""
+        if self.next_plan_s is None or not self.plan_due(t_s):
+            return 0
+        n = max(math.floor((t_s - self.next_plan_s) / self.step_s + PLAN_TOLERANCE), 0) + 1
+        self.next_plan_s += n * self.step_s
+        self.counts["plan_slots_busy"] += n
+        self.counts["plan_slots_missed"] += n
+        return n
+
+    def plan_if_due(self, t_s: float) -> dict[int, PlannedPath] | None:
+        """Plan when due, in line (:meth:`begin_plan`, :meth:`compute`, :meth:`finish_plan`); the new path
+        of every relay (sysid -> path), or None (not due / cannot plan, counted)."""
+        req = self.begin_plan(t_s)
+        return None if req is None else self.finish_plan(req, self.compute(req))
 
     # --- state ------------------------------------------------------------------------------------------
     def estimates(self, t_s: float) -> dict[int, tuple[float, float, float, float]]:

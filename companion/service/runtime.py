@@ -254,7 +254,7 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
         "acks": {f"{c}:{r}": n for (c, r), n in svc.acks.results.items()},
         "tasking": dict(svc.tasking.counts) if svc.tasking is not None else {},
         "events": svc.announcer.events,
-        "service": dict(svc.counts + svc.schedule.counts + svc.host.counts),
+        "service": dict(svc.counts + svc.schedule.counts + svc.host.counts + svc.host.runner.counts),
         **svc.component.counters(),
     }
     if svc.sim is not None:
