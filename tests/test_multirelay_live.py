@@ -31,10 +31,12 @@ LOITER = 12
 GRACE_S = 1.0
 AFTER_S = 120.0  # relay seconds watched after the takeover
 # x5, not the profile's x20: PX4's offboard-loss failsafe (COM_OF_LOSS_T = 1 s of vehicle time) is 50 ms of
-# wall time at x20, and a joint plan blocks the service's event loop (and so relay 11's setpoint stream):
-# measured at load 6 on 2 cores, p99 19 ms / max 99 ms of wall time here (50 km), p99 154 / max 606 ms at
-# 3 km. At x20 the sim's PX4 relay then falls back to HOLD and relay 11 is paused by the rules; x5 needs a
-# 200 ms stall for that
+# wall time at x20. A joint plan no longer holds the service's event loop (companion.service.plan_runner
+# computes it on a worker thread while the setpoint streams go on: tests/test_plan_runner.py), but any other
+# stall of the service or the sim child over 50 ms of wall time (scheduling on a loaded 2-core machine)
+# would still make the sim's PX4 relay fall back to HOLD and relay 11 be paused by the rules; x5 needs a
+# 200 ms stall for that. Not yet tried at x20 on an idle machine (the shared one was saturated when the
+# worker thread came in, 2026-12-23)
 SPEEDUP = 5.0
 # The run ends soon after the watched window (engaged at ~2 s, taken at ~40 s, watched to ~160 s of service
 # time): the report's per-relay counters then cover what the GCS link watched; a longer run only adds

@@ -153,6 +153,7 @@ async def test_the_host_applies_a_plan_computed_on_the_worker_and_counts_a_busy_
         assert not _busy(runner) and m.counts["plans"] == 1 and host.recorder.plans == 1 and published == [1]
         path, t_given = drv.updates[0]
         assert t_given == 2.6  # the driver hears of the plan when it arrives, on the loop
+        assert list(host.arrival_s) == [2.6]
         assert m.path is path and m.last_plan is not None and m.last_plan.t_s == 0.0
         assert host.recorder.plans == 1 and m.last_plan.latency_s > 0.0
         host.plan(3.9)  # the next slot (4 s, early by the tolerance) plans again
@@ -223,6 +224,7 @@ def test_in_line_the_host_plans_exactly_what_the_engine_plans() -> None:
     host, drv, published = _host(a)
     host.plan(0.0)
     assert len(drv.updates) == 1 and drv.updates[0][1] == 0.0 and published == [1]
+    assert list(host.arrival_s) == [0.0]  # in line: applied at its slot
     relay = b.relay_state(0.0)
     assert relay is not None
     ref = b.engine.plan(0.0, relay)
@@ -318,6 +320,7 @@ async def test_over_loopback_guidance_keeps_streaming_while_a_slow_plan_is_in_fl
     assert len(windows) >= 3, (len(sent), slow.windows)
     during = [sum(1 for t in sent if a < t < b) for a, b in windows]
     assert min(during) >= 3, during  # ~12 per 0.6 s window at 20 Hz; on the loop: 0
+    assert report["plan_arrival_s"]["max"] > 0.0  # applied when it came back, after its slot
     svc_counts = report["counters"]["service"]
     mission = report["counters"]["mission"]
     assert mission["plans"] >= 4 and mission["plan_slots_busy"] >= 1, mission

@@ -28,7 +28,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Hashable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -80,6 +80,7 @@ class FlightHost:
         self.relay_sysid = mission.relay_sysid
         self.truth_offset_s: float | None = None  # sim clock - service clock (in-process sim only)
         self.counts: Counter[str] = Counter()
+        self.arrival_s: deque[float] = deque(maxlen=100_000)  # per plan: its arrival - its slot (vehicle s)
 
     # --- inputs -----------------------------------------------------------------------------------------
     def on_fix(self, v: FleetVehicle, fix: Fix, t_s: float, t_in_perf: float | None = None) -> None:
@@ -128,6 +129,7 @@ class FlightHost:
             self._plan_failed(out.error)
             return
         paths = self.mission.finish_plan(req, out.plans)
+        self.arrival_s.append(out.t_s - req.t_s)
         plan = self.mission.last_plan
         assert plan is not None
         self.recorder.plan(plan.latency_s)  # one joint cycle, one latency

@@ -18,10 +18,12 @@ import multiprocessing
 import signal
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from companion.errors import EndpointError, ParameterError
 from companion.service.console import run_console
@@ -294,6 +296,7 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
         files=files,
     )
     report["health"] = svc.health.as_dict()
+    report["plan_arrival_s"] = _arrival(svc.host.arrival_s)
     phase("report_built")
     if svc.opt.report:
         out = Path(svc.opt.report)
@@ -319,6 +322,15 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
             report["stop_phases_s"] = phases  # cumulative: where the stop spent that time
         write_report(report, out)
     return report
+
+
+def _arrival(ages_s: Sequence[float]) -> dict[str, float | None]:
+    """How late plans reached the drivers (vehicle s after their slot: 0 in line; the worker's latency x the
+    speed-up live): p50 / p99 / max."""
+    if not ages_s:
+        return {"p50": None, "p99": None, "max": None}
+    a = np.asarray(ages_s, dtype=float)
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
 def _scorer(svc: RunHost) -> Callable[[Truth], dict[str, Any]]:
