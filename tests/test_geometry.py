@@ -166,6 +166,26 @@ def test_sec_encloses_and_is_minimal(pts: list[tuple[float, float]]) -> None:
     assert r == pytest.approx(_brute_sec_radius(p), rel=1e-7, abs=1e-7 * scale)
 
 
+# sets of k points each (k drawn once per batch), so sec_batch sees several sets in one call
+sec_sets = st.integers(1, 9).flatmap(
+    lambda k: st.lists(st.lists(st.tuples(coord, coord), min_size=k, max_size=k), min_size=1, max_size=4)
+)
+TIED = [(0.0, 0.0), (0.0, 1.0), (20203.541059014446, 0.0), (0.0005, 46380.0)]  # triples tied to rounding
+
+
+@given(sec_sets)
+@example([TIED, [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)]])  # the tie beside a set without one
+@settings(max_examples=150, deadline=None)
+def test_sec_batch_encloses_and_matches_the_scalar_sec(sets: list[list[tuple[float, float]]]) -> None:
+    p = np.asarray(sets, dtype=float)  # (B, k, 2)
+    centres, radii = sec_batch(p)
+    assert centres.shape == (p.shape[0], 2) and radii.shape == (p.shape[0],)
+    for q, c, r in zip(p, centres, radii, strict=True):
+        scale = 1.0 + float(np.abs(q).max())
+        assert np.all(np.hypot(*(q - c).T) <= r + 1e-9 * scale)
+        assert float(r) == pytest.approx(smallest_enclosing_circle(q)[1], rel=1e-12, abs=1e-12 * scale)
+
+
 def test_welzl_path_matches_triple_search() -> None:
     rng = np.random.default_rng(11)
     for n in (31, 45, 80):

@@ -168,8 +168,9 @@ def sec_batch(p: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Exact smallest enclosing circles of batches of k points, ``p`` shaped (..., k, 2), k >= 1.
 
     Returns ``(centre (..., 2), radius (...))``. k = 1: the point; k = 2: the midpoint; k >= 3: the circle
-    of the triple with the largest SEC radius (support-set property, see the module docstring). Cost is
-    C(k, 3) closed-form evaluations per set, meant for small k (<= ~30).
+    of the triple with the largest SEC radius (support-set property, see the module docstring), near-ties
+    broken by the farthest point, with a radius that encloses every point. Cost is C(k, 3) closed-form
+    evaluations per set, meant for small k (<= ~30).
     """
     pts = np.asarray(p, dtype=np.float64)
     if pts.ndim < 2 or pts.shape[-1] != 2 or pts.shape[-2] < 1:
@@ -180,11 +181,33 @@ def sec_batch(p: ArrayLike) -> tuple[FloatArray, FloatArray]:
     if k == 2:
         diff = pts[..., 0, :] - pts[..., 1, :]
         return 0.5 * (pts[..., 0, :] + pts[..., 1, :]), 0.5 * np.hypot(diff[..., 0], diff[..., 1])
-    tri = _triples(k)
-    centres, radii = sec_3(pts[..., tri, :])  # (..., C, 2), (..., C)
-    best = np.argmax(radii, axis=-1)
-    centre = np.take_along_axis(centres, best[..., None, None].repeat(2, -1), axis=-2)[..., 0, :]
-    return centre, np.take_along_axis(radii, best[..., None], axis=-1)[..., 0]
+    batch = pts.shape[:-2]
+    flat = pts.reshape(-1, k, 2)
+    centres, radii = sec_3(flat[:, _triples(k), :])  # (B, C, 2), (B, C)
+    rows = np.arange(flat.shape[0])
+    j = np.argmax(radii, axis=-1)
+    # The support triple has the largest SEC radius, but on a nearly right triangle two triples tie to
+    # rounding with centres up to ~1e-8 R apart: of the tied ones, the centre whose farthest point is
+    # nearest is the SEC's (the first such), and the radius returned encloses every point. Tied triples
+    # mostly share the argmax's centre bitwise (k - 2 of them when two points are a diameter, all when
+    # the points coincide), so only the others measure their own farthest point.
+    centre = centres[rows, j]
+    d = flat - centre[:, None, :]
+    far = np.sqrt((d * d).sum(-1)).max(-1)  # (B,)
+    near = radii >= (radii[rows, j] * (1.0 - 1e-9))[:, None]  # all False for a NaN set: keeps argmax
+    j = np.where(near.any(-1), np.argmax(near, axis=-1), j)  # the first tied one (same centre)
+    other = near & ((centres[..., 0] != centre[:, None, 0]) | (centres[..., 1] != centre[:, None, 1]))
+    multi = np.flatnonzero(other.any(-1))
+    if multi.size:
+        far_c = np.where(near[multi], far[multi, None], np.inf)  # (M, C)
+        si, ci = np.nonzero(other[multi])
+        d = flat[multi[si]] - centres[multi[si], ci][:, None, :]
+        far_c[si, ci] = np.sqrt((d * d).sum(-1)).max(-1)
+        j[multi] = np.argmin(far_c, axis=-1)
+        far[multi] = far_c[np.arange(multi.size), j[multi]]
+        centre[multi] = centres[multi, j[multi]]
+    radius = np.maximum(radii[rows, j], far)
+    return centre.reshape(*batch, 2), radius.reshape(batch)
 
 
 def _circle_two(p: FloatArray, q: FloatArray) -> tuple[FloatArray, float]:
