@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import os
 import random
+import time
 from collections import Counter
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
@@ -84,6 +85,52 @@ def test_no_rates_no_limit() -> None:
     b.rates = None
     assert all(b.take((1, "a"), 0.0, 10**9, True) == "" for _ in range(100))
     assert counts["rate_limited"] == 0
+
+
+# --- the garbage charge (one parse; the budget's own clock is perf_counter) ------------------------------
+def test_parse_charged_charges_garbage_but_not_whole_frames() -> None:
+    b, _ = _budget()
+    tx = MavCodec(2, 1)
+    frames = _hb(tx) + _hb(tx)
+    for datagram in (True, False):  # a fresh codec for each parse: nothing carries over
+        t0 = time.perf_counter() - 1.0  # a second ago: a charge would be >= 1 s
+        msgs, t_done = b.parse_charged(MavCodec(1, 1), frames, t0, datagram=datagram)
+        assert len(msgs) == 2 and t_done >= t0 + 1.0 and b.spent_s == 0.0
+        junk = random.Random(1).randbytes(300)
+        msgs, t_done = b.parse_charged(MavCodec(1, 1), junk, t0, datagram=datagram)
+        assert msgs == [] and b.spent_s == t_done - t0
+        msgs, _ = b.parse_charged(MavCodec(1, 1), b"\x00" * 20 + frames, t_done, datagram=datagram)
+        assert len(msgs) == 2 and b.spent_s > t_done - t0  # messages, but bad data on the way: charged
+        b.spent_s = 0.0
+
+
+def test_parse_charged_decodes_a_datagram_alone_and_a_stream_piece_in_sequence() -> None:
+    b, _ = _budget()
+    frame = _hb(MavCodec(2, 1))
+    half = len(frame) // 2
+    for datagram, want in ((True, 0), (False, 1)):  # a frame never spans datagrams
+        rx = MavCodec(1, 1)
+        assert b.parse_charged(rx, frame[:half], time.perf_counter(), datagram=datagram)[0] == []
+        assert len(b.parse_charged(rx, frame[half:], time.perf_counter(), datagram=datagram)[0]) == want
+
+
+def test_ingest_charges_a_strangers_garbage_datagram_then_sheds_once_spent() -> None:
+    svc = Service(RunOptions(profile=_profile(), mavlink=[], console=False))
+    ing, budget = svc.ingest, svc.ingest.budget
+    budget.rates = None  # the parsing budget alone
+    budget.window_s = 1e9  # one window for the whole test: nothing resets what was spent
+    udp = create_endpoint("udpin:127.0.0.1:0")
+    stranger, c = ("127.0.0.1", 9), MavCodec(77, 1)
+    ing.receive(udp, _hb(c, mav.MAV_TYPE_QUADROTOR) * 2, stranger)  # whole frames: parsed, not charged
+    assert ing.by_type["HEARTBEAT"] == 2 and budget.spent_s == 0.0
+    garbage = random.Random(2).randbytes(1400)
+    ing.receive(udp, garbage, stranger)
+    assert budget.spent_s > 0.0 and ing.counts["shed_datagrams"] == 0
+    budget.budget_s = budget.spent_s  # spent: the next garbage is shed unparsed, whole frames still parsed
+    ing.receive(udp, garbage, stranger)
+    assert ing.counts["shed_datagrams"] == 1 and ing.counts["shed_bytes"] == 1400
+    ing.receive(udp, _hb(c, mav.MAV_TYPE_QUADROTOR) * 2, stranger)
+    assert ing.by_type["HEARTBEAT"] == 4
 
 
 # --- the service over loopback -----------------------------------------------------------------------------

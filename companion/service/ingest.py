@@ -177,13 +177,13 @@ class Ingest:
         datagram = endpoint.spec.kind in _DATAGRAM_KINDS
         if datagram and not one_frame(data):  # the byte-stream parser (several frames, or garbage)
             trusted = trusted or whole_frames(data)
-            if not trusted and not budget.admit(t_in, len(data)):
+            if trusted:
+                msgs = codec.decode_datagram(data)
+            elif budget.admit(t_in, len(data)):
+                msgs = budget.parse_charged(codec, data, t_in, datagram=True)[0]
+            else:
                 budget.shed(len(data))
                 return
-            bad = codec.stats.bad_data
-            msgs = codec.decode_datagram(data)
-            if not trusted and (not msgs or codec.stats.bad_data != bad):  # garbage: charged to the budget
-                budget.charge(time.perf_counter() - t_in)
         elif datagram:  # a frame never spans datagrams: a truncated one must not swallow the next datagram
             msgs = codec.decode_datagram(data)
         elif trusted or whole_frames(data):

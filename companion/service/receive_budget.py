@@ -123,9 +123,19 @@ class ReceiveBudget:
             "shed_datagrams", "receive budget spent: dropped a %d-byte %s (not whole frames)", size, what
         )
 
-    def charge(self, spent_s: float) -> None:
-        """Parsing that turned out to be garbage took ``spent_s`` of wall time."""
-        self.spent_s += spent_s
+    def parse_charged(
+        self, codec: MavCodec, data: bytes, t_start: float, *, datagram: bool
+    ) -> tuple[list[MAVLinkMessage], float]:
+        """Parse admitted untrusted ``data`` (``codec.decode_datagram`` for a datagram, else the stream's
+        ``codec.decode``); if it proves garbage (no message, or the codec counted bad data) the wall time
+        since ``t_start`` (perf_counter s) is charged to the budget. Returns the messages and the
+        perf_counter s when parsing ended."""
+        bad = codec.stats.bad_data
+        msgs = codec.decode_datagram(data) if datagram else codec.decode(data)
+        t_done = time.perf_counter()
+        if not msgs or codec.stats.bad_data != bad:
+            self.spent_s += t_done - t_start
+        return msgs, t_done
 
     def parse_stream(self, codec: MavCodec, data: bytes, t_in: float) -> list[MAVLinkMessage]:
         """Parse an untrusted stream chunk (not whole frames) ``STREAM_PIECE_BYTES`` at a time while the
@@ -137,13 +147,8 @@ class ReceiveBudget:
             if not self.admit(t, len(piece)):
                 self.shed(len(data) - i, "stream chunk")
                 break
-            bad = codec.stats.bad_data
-            got = codec.decode(piece)
-            t_done = time.perf_counter()
-            if not got or codec.stats.bad_data != bad:  # garbage: charged to the budget
-                self.charge(t_done - t)
+            got, t = self.parse_charged(codec, piece, t, datagram=False)
             msgs.extend(got)
-            t = t_done
         return msgs
 
     # --- the per-source rate budget -----------------------------------------------------------------------
