@@ -60,3 +60,20 @@ def test_recorder_series_keep_the_run() -> None:
     assert rec.recorded_s == 99.0 and rec.connected_est_s == 33.0
     lat = rec.latency_ms()
     assert lat["max"] is not None and 90.0 <= lat["max"] <= 99.0
+
+
+def test_thinning_allocates_no_temporary() -> None:
+    """Thinning in one overlapping assignment made numpy copy half the array each time (RSS steps)."""
+    import tracemalloc
+
+    s = Series(20_000, 4)
+    for i in range(s.max_samples - 1):
+        s.add(i, i, i, i)
+    tracemalloc.start()
+    try:
+        s.add(0, 0, 0, 0)  # fills it: thinned
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert s.stride == 2 and len(s) == 10_000
+    assert peak < 10_000  # bytes; the one-go copy of half the array would be 320,000

@@ -37,11 +37,22 @@ class Series:
         self._a[self._n] = values
         self._n += 1
         if self._n >= self.max_samples:
-            kept = (self._n + 1) // 2
-            self._a[:kept] = self._a[: self._n : 2]  # row i <- row 2i: never reads a row already written
-            self._a[kept:] = np.nan
-            self._n = kept
-            self.stride *= 2
+            self._thin()
+
+    def _thin(self) -> None:
+        """Keep rows 0, 2, 4, ... in place. ``a[:k] = a[::2]`` in one go would make numpy copy the source
+        first (the two overlap): a temporary of half the array at every thinning, which left the heap one
+        step higher each time (an hour-long soak's RSS rose at 15, 30 and 60 min). Row i <- row 2i in
+        chunks [lo, 2 lo): each chunk's source lies past it and past every row written before: no overlap."""
+        kept = (self._n + 1) // 2
+        lo = 1
+        while lo < kept:
+            hi = min(2 * lo, kept)
+            self._a[lo:hi] = self._a[2 * lo : 2 * hi : 2]
+            lo = hi
+        self._a[kept:] = np.nan
+        self._n = kept
+        self.stride *= 2
 
     @property
     def array(self) -> np.ndarray:
