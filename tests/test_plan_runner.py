@@ -140,6 +140,8 @@ async def test_the_host_applies_a_plan_computed_on_the_worker_and_counts_a_busy_
     now = [0.0]
     runner = ThreadPlanRunner(lambda: now[0])
     host, drv, published = _host(m, runner)
+    host.plan(0.0)  # before the runner's task runs: the loop never plans
+    assert not runner.ready and m.next_plan_s is None and m.counts["plans"] == 0
     async with _running(runner):
         host.plan(0.0)
         assert _busy(runner) and not drv.updates and m.counts["plans"] == 0  # in flight, nothing applied
@@ -197,7 +199,7 @@ async def test_a_stop_interrupts_a_plan_in_flight_and_the_worker_ends_with_its_t
     assert runner.counts["plan_interrupted"] == 1 and runner.counts["plan_thread_left_running"] == 0
     assert host.counts["plan_cancelled"] == 1 and not drv.updates and m.counts["plans"] == 0
     host.plan(2.0)  # a fix while the service closes: the interrupted planner is not used again
-    assert runner.counts["plans_after_stop"] == 1 and gated.started == 1 and not drv.updates
+    assert not runner.ready and gated.started == 1 and not drv.updates and m.counts["plans"] == 0
 
 
 def test_the_snapshot_shares_no_array_with_the_estimates_the_loop_keeps_updating() -> None:

@@ -114,6 +114,8 @@ class FlightHost:
         """A planning chance at ``t_s``: when due, the snapshot here and the planner's part on the runner
         (in line, or a worker thread: then a slot due while one is in flight is only counted)."""
         m = self.mission
+        if not self.runner.ready:  # the live runner before its task runs / after the stop
+            return
         if self.runner.busy:
             m.skip_busy(t_s)
             return

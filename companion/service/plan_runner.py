@@ -15,8 +15,9 @@ applies what comes back on the calling thread. The runner is the only difference
   task of the service's TaskGroup: when the group is cancelled, a plan still in flight is interrupted
   (:class:`PlanCancelled` raised in the worker thread at its next bytecode) and the thread joined within
   ``stop_wall_s`` of wall time, so a stop never waits for a plan and the thread does not outlive the
-  group. Before the task runs, plans are made in line; after it stopped, none are made (counted in
-  ``plans_after_stop``: the fixes that still come in while the service closes).
+  group. The loop itself never plans: before the task runs (the sim starting) and after it stopped (an
+  interrupted plan may have left the planner half-way) the runner is not ``ready`` and the host makes no
+  plan (before the first plan there is no slot to miss; after the stop the flight is over).
 """
 
 from __future__ import annotations
@@ -63,6 +64,9 @@ class PlanRunner(Protocol):
     def busy(self) -> bool: ...
 
     @property
+    def ready(self) -> bool: ...
+
+    @property
     def counts(self) -> Counter[str]: ...
 
     def submit(self, t_s: float, job: Job, done: Done) -> None: ...
@@ -72,6 +76,7 @@ class SyncPlanRunner:
     """In line: ``done`` is called before :meth:`submit` returns; a failing job raises to the caller."""
 
     busy = False
+    ready = True
 
     def __init__(self) -> None:
         self.counts: Counter[str] = Counter()  # nothing to count in line
@@ -104,16 +109,15 @@ class ThreadPlanRunner:
         return self._inflight is not None
 
     @property
-    def running(self) -> bool:
-        """True while :meth:`run` owns a worker (plans go to it); else they are made in line."""
+    def ready(self) -> bool:
+        """True while :meth:`run` owns a worker: plans are made only then, never on the loop."""
         return self._pool is not None
 
+    running = ready
+
     def submit(self, t_s: float, job: Job, done: Done) -> None:
-        if self._stopped:  # the flight is over, and an interrupted plan may have left the planner half-way
-            self.counts["plans_after_stop"] += 1
-            return
-        if self._pool is None or self._loop is None:
-            done(PlanOutcome(job(), None, t_s))
+        if self._pool is None or self._loop is None:  # the host asks ready first; after a stop the
+            self.counts["plans_refused"] += 1  # planner may be half-way through an interrupted plan
             return
         assert self._inflight is None, "one plan in flight at most (the host checks busy first)"
         fut = self._loop.run_in_executor(self._pool, self._work, job)
