@@ -39,9 +39,10 @@ ORIGIN = {"lat_deg": 47.397742, "lon_deg": 8.545594, "alt_m": 488.0}
 PLANNER_THREAD = "companion-plan"
 
 
-def _profile() -> Any:
+def _profile(plan_worker: str = "loop") -> Any:
     return parse_profile({
         "name": "plan_runner",
+        "service": {"plan_worker": plan_worker},
         "origin": ORIGIN,
         "vehicles": [{"sysid": 1, "role": "relay"}, {"sysid": 2, "role": "tracker"},
                      {"sysid": 3, "role": "tracker"}],
@@ -290,7 +291,8 @@ async def test_over_loopback_guidance_keeps_streaming_while_a_slow_plan_is_in_fl
     step, so slots come while it is in flight). The relay's guidance (4 Hz of vehicle time, 20 per wall
     second) keeps arriving during every plan; planned on the loop, none would arrive until it ended."""
     port = free_udp_port()
-    opts = RunOptions(profile=_profile(), mavlink=[f"udpin:127.0.0.1:{port}"], speedup=SPEEDUP, console=False)
+    opts = RunOptions(profile=_profile("thread"), mavlink=[f"udpin:127.0.0.1:{port}"], speedup=SPEEDUP,
+                      console=False)  # fmt: skip
     svc = Service(opts)
     slow = _Gated(svc.engine.planner, slow_s=0.6)
     svc.engine.planner = slow  # type: ignore[assignment]

@@ -41,6 +41,8 @@ from companion.service.mission import Mission, PlanRequest
 from companion.service.plan_runner import PlanCancelled, PlanOutcome, PlanRunner, SyncPlanRunner
 from companion.service.report import Recorder
 
+STALE_NOTICE_EVERY_S = 10.0  # wall s between two stale notices of one vehicle (live service)
+
 log = logging.getLogger("companion.service")
 Announce = Callable[[str, int], None]  # (text, MAV_SEVERITY)
 
@@ -62,7 +64,8 @@ class FlightHost:
                  announce: Announce, *, record_period_s: float, stale_after_s: float,
                  on_plan: Callable[[], None] | None = None,
                  drivers: Mapping[int, GuidedRelay] | None = None,
-                 runner: PlanRunner | None = None) -> None:  # fmt: skip
+                 runner: PlanRunner | None = None,
+                 wall_s: Callable[[], float] | None = None) -> None:  # fmt: skip
         self.mission = mission
         self.recorder = recorder
         self.driver = driver
@@ -77,6 +80,10 @@ class FlightHost:
         self.stale_after_s = stale_after_s
         self.on_plan = on_plan
         self.runner: PlanRunner = runner if runner is not None else SyncPlanRunner()
+        # live only (a wall clock): a vehicle's stale / back notices at most once per STALE_NOTICE_EVERY_S
+        self._wall_s = wall_s
+        self._stale_said: dict[int, float] = {}  # sysid -> wall time of its last stale notice
+        self._stale_quiet: dict[int, FleetVehicle] = {}  # stale, not announced yet (nor its "back")
         self.relay_sysid = mission.relay_sysid
         self.truth_offset_s: float | None = None  # sim clock - service clock (in-process sim only)
         self.counts: Counter[str] = Counter()
@@ -101,13 +108,43 @@ class FlightHost:
         if ev.kind == "discovered":
             self.announce(f"{label} discovered: {v.family} {v.vehicle_class}", mav.MAV_SEVERITY_INFO)
         elif ev.kind == "stale":
-            self.announce(f"{label} stale: silent {self.stale_after_s:g}s, estimate coasts",
-                          mav.MAV_SEVERITY_WARNING)  # fmt: skip
+            if self._stale_throttled(v.sysid):
+                self.counts["fleet_stale_held"] += 1
+                self._stale_quiet[v.sysid] = v
+                return
+            self._say_stale(v)
         elif ev.kind == "back":
+            if self._stale_quiet.pop(v.sysid, None) is not None:
+                return
             self.announce(f"{label} back", mav.MAV_SEVERITY_INFO)
         elif ev.kind == "reboot":
             self.mission.reset_vehicle(v.sysid)
             self.announce(f"{label} rebooted: estimate re-initialised", mav.MAV_SEVERITY_WARNING)
+
+    def _say_stale(self, v: FleetVehicle) -> None:
+        text = f"{v.role.capitalize()} {v.sysid} stale: silent {self.stale_after_s:g}s, estimate coasts"
+        self.announce(text, mav.MAV_SEVERITY_WARNING)
+
+    def _stale_throttled(self, sysid: int) -> bool:
+        """A starved service sees every vehicle go stale and come back again and again: after one notice,
+        the next ones within STALE_NOTICE_EVERY_S of wall time are only counted (and their "back" too)."""
+        if self._wall_s is None:
+            return False
+        wall = self._wall_s()
+        if wall - self._stale_said.get(sysid, -math.inf) < STALE_NOTICE_EVERY_S:
+            return True
+        self._stale_said[sysid] = wall
+        return False
+
+    def _late_stale_notices(self) -> None:
+        """A vehicle whose stale notice was held back and that is still stale once the interval has passed
+        is announced then: a real loss after a flap is never hidden for longer than the interval."""
+        for sysid, v in list(self._stale_quiet.items()):
+            if not v.stale:
+                del self._stale_quiet[sysid]
+            elif not self._stale_throttled(sysid):
+                del self._stale_quiet[sysid]
+                self._say_stale(v)
 
     # --- slots ------------------------------------------------------------------------------------------
     def plan(self, t_s: float) -> None:
@@ -152,6 +189,8 @@ class FlightHost:
             log.error("planning failed (counted in plan_errors from now on)", exc_info=error)
 
     def record(self, t_s: float) -> None:
+        if self._stale_quiet:
+            self._late_stale_notices()
         m = self.mission
         est = m.estimates(t_s)
         relay = m.relay_state(t_s)

@@ -8,7 +8,7 @@ heartbeat           the companion's HEARTBEAT every ``service.heartbeat_period_s
 status              NAMED_VALUE_FLOATs, ``network`` / estimates / ``service/status`` on the bus
 supervisor          stale checks, codec error log lines, every ``service.stale_check_period_s``
 planning timer      plans every ``planner.step_s`` when no relay fix triggered one (mission.py)
-planner             owns the worker thread the plans are computed on (plan_runner.py); one in flight
+planner             `service.plan_worker: thread` only: owns the plans' worker thread (plan_runner.py)
 recorder            report samples every ``service.record_period_s``
 relay driver        its own tasks via ``ctx.spawn`` (engagement, setpoint stream)
 tasking             the ILP every ``ilp.update_period_s`` (when ``ilp.enabled``)
@@ -60,7 +60,7 @@ from companion.service.ingest import Ingest, IngestHooks
 from companion.service.links import Links
 from companion.service.live_truth import LiveTruth
 from companion.service.mission import Mission, NetworkState
-from companion.service.plan_runner import ThreadPlanRunner
+from companion.service.plan_runner import PlanRunner, SyncPlanRunner, ThreadPlanRunner
 from companion.service.report import Recorder
 from companion.service.telemetry import (
     VehicleStates,
@@ -161,11 +161,14 @@ class Service(ServiceHooks, ServiceWatch):
         self.driver: RelayDriver = make_relay_driver(options.relay_driver or p.relay_driver.kind,
                                                      self.relay_sysids, relay_guidance(p))  # fmt: skip
         self.relay_drivers = relay_drivers(self.driver, self.relay_sysids)
-        self.plan_runner = ThreadPlanRunner(self.clock.now_s)  # plans off the loop while its task runs
+        self.plan_runner: PlanRunner = (  # `thread`: plans off the loop while the runner's task runs
+            ThreadPlanRunner(self.clock.now_s) if s.plan_worker == "thread" else SyncPlanRunner()
+        )
         self.host = FlightHost(
             self.mission, self.recorder, self.driver if self.relay_sysid is not None else None,
             self.announcer.event, record_period_s=s.record_period_s, stale_after_s=self.fleet.stale_after_s,
             on_plan=self._publish_plan, drivers=self.relay_drivers, runner=self.plan_runner,
+            wall_s=time.monotonic,
         )  # fmt: skip
         self.schedule = self._schedule()
         self.health = Health(options.speedup, self._say, shed=self._shed)
@@ -325,7 +328,8 @@ class Service(ServiceHooks, ServiceWatch):
             try:
                 async with asyncio.TaskGroup() as tg:
                     self._tg = tg
-                    tg.create_task(self.plan_runner.run(), name="planner")
+                    if isinstance(self.plan_runner, ThreadPlanRunner):
+                        tg.create_task(self.plan_runner.run(), name="planner")
                     tg.create_task(self.schedule.run(self.clock), name="schedule")
                     if self.relay_sysid is not None:
                         ctx = self._driver_context()
