@@ -1,4 +1,5 @@
-"""Where a plan is computed: in line (the replays, the bench) or on one worker thread (the live service).
+"""Where a plan is computed: in line (the replays, the bench, the live service by default) or on one worker
+thread (the live service with ``service.plan_worker: thread``).
 
 :meth:`FlightHost.plan <companion.service.host.FlightHost.plan>` takes the plan slot's snapshot on the
 calling thread (:meth:`Mission.begin_plan <companion.service.mission.Mission.begin_plan>`: the slot
@@ -7,11 +8,12 @@ applies what comes back on the calling thread. The runner is the only difference
 
 * :class:`SyncPlanRunner` computes and hands back at once, at the slot's own time: the profile and tlog
   replays stay synchronous and deterministic, and an exception goes up to the caller as before.
-* :class:`ThreadPlanRunner` (the live service) computes on one worker thread while the event loop keeps
-  streaming guidance (numpy and the interpreter's 5 ms switch interval give the loop the GIL often
-  enough); the result comes back on the loop (an asyncio future's callback) stamped with the service
-  time it arrived. At most one plan is in flight (``busy``): the host counts a slot that comes meanwhile
-  (``plan_slots_busy``) instead of queueing it. The worker is owned by :meth:`ThreadPlanRunner.run`, a
+* :class:`ThreadPlanRunner` (``service.plan_worker: thread``) computes on one worker thread while the
+  event loop keeps turning; but the planner thread holds the interpreter lock most of the time, so the
+  loop runs slower meanwhile (3000 datagrams took 2.8-4.1 s to receive beside it, 0.8-1.1 s alone), and
+  PX4's offboard stream at x10-x20 was not kept alive by it. The result comes back on the loop (an
+  asyncio future's callback) stamped with the service time it arrived. At most one plan is in flight
+  (``busy``): the host counts a slot that comes meanwhile (``plan_slots_busy``) instead of queueing it. The worker is owned by :meth:`ThreadPlanRunner.run`, a
   task of the service's TaskGroup: when the group is cancelled, a plan still in flight is interrupted
   (:class:`PlanCancelled` raised in the worker thread at its next bytecode) and the thread joined within
   ``stop_wall_s`` of wall time, so a stop never waits for a plan and the thread does not outlive the
