@@ -8,17 +8,17 @@ applies what comes back on the calling thread. The runner is the only difference
 
 * :class:`SyncPlanRunner` computes and hands back at once, at the slot's own time: the profile and tlog
   replays stay synchronous and deterministic, and an exception goes up to the caller as before.
-* :class:`ThreadPlanRunner` (``service.plan_worker: thread``) computes on one worker thread while the
-  event loop keeps turning; but the planner thread holds the interpreter lock most of the time, so the
-  loop runs slower meanwhile (3000 datagrams took 2.8-4.1 s to receive beside it, 0.8-1.1 s alone), and
-  PX4's offboard stream at x10-x20 was not kept alive by it. The result comes back on the loop (an
-  asyncio future's callback) stamped with the service time it arrived. At most one plan is in flight
-  (``busy``): the host counts a slot that comes meanwhile (``plan_slots_busy``) instead of queueing it. The worker is owned by :meth:`ThreadPlanRunner.run`, a
-  task of the service's TaskGroup: when the group is cancelled, a plan still in flight is interrupted
-  (:class:`PlanCancelled` raised in the worker thread at its next bytecode) and the thread joined within
-  ``stop_wall_s`` of wall time, so a stop never waits for a plan and the thread does not outlive the
-  group. The loop itself never plans: before the task runs (the sim starting) and after it stopped (an
-  interrupted plan may have left the planner half-way) the runner is not ``ready`` and the host makes no
+* :class:`ThreadPlanRunner` (``service.plan_worker: thread``) computes on one worker thread while the event
+  loop keeps turning; but the planner thread holds the interpreter lock most of the time, so the loop runs
+  slower meanwhile (3000 datagrams took 2.8-4.1 s to receive beside it, 0.8-1.1 s alone), and PX4's offboard
+  stream at x10-x20 was not kept alive by it. The result comes back on the loop (an asyncio future's callback)
+  stamped with the service time it arrived. At most one plan is in flight (``busy``): the host counts a slot
+  that comes meanwhile (``plan_slots_busy``) instead of queueing it. The worker is owned by
+  :meth:`ThreadPlanRunner.run`, a task of the service's TaskGroup: when the group is cancelled, a plan still
+  in flight is interrupted (:class:`PlanCancelled` raised in the worker thread at its next bytecode) and the
+  thread joined within ``stop_wall_s`` of wall time, so a stop never waits for a plan and the thread does not
+  outlive the group. The loop itself never plans: before the task runs (the sim starting) and after it stopped
+  (an interrupted plan may have left the planner half-way) the runner is not ``ready`` and the host makes no
   plan (before the first plan there is no slot to miss; after the stop the flight is over).
 """
 
