@@ -115,5 +115,10 @@ def names(msgs: Iterable[MAVLinkMessage]) -> set[str]:
     return {m.get_type() for m in msgs}
 
 
+# `companion run PROFILE --sim` in a test: the fleet endpoint on a port of its own (the sim follows it),
+# not the profile's 14540, which a companion the user runs on this machine may hold
+OWN_PORT = ("--mavlink", "udpin:127.0.0.1:0")
+
 #: the shared helpers (free ports, polling) live in conftest.py and are re-exported here
-__all__ = ["FakeVehicle", "UdpPeer", "free_udp_port", "names", "open_peer", "options", "wait_for"]
+
+__all__ = ["OWN_PORT", "FakeVehicle", "UdpPeer", "free_udp_port", "names", "open_peer", "options", "wait_for"]

@@ -21,7 +21,7 @@ from typing import Any
 
 import pytest
 from pymavlink import mavutil
-from service_support import free_udp_port
+from service_support import OWN_PORT, free_udp_port
 
 from companion.mavlink.dialect import mavlink as mav
 
@@ -109,7 +109,7 @@ def test_two_sim_relays_both_guided_and_an_operator_takes_one(tmp_path: Path) ->
     tlog, report = tmp_path / "run.tlog", tmp_path / "report.json"
     cmd = [sys.executable, "-m", "companion", "run", "two_relays", "--sim", "--speedup", str(SPEEDUP),
            "--duration", str(DURATION_S), "--gcs", f"udpout:127.0.0.1:{port}", "--tlog", str(tlog),
-           "--no-console", "--report", str(report)]  # fmt: skip
+           "--no-console", "--report", str(report), *OWN_PORT]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     watch = Watch()
     try:

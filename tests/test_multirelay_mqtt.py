@@ -19,7 +19,7 @@ import jsonschema
 import pytest
 from conftest_mqtt import Broker, mosquitto_fixture  # noqa: F401
 from pymavlink import mavutil
-from service_support import free_udp_port
+from service_support import OWN_PORT, free_udp_port
 
 from companion.mavlink.dialect import mavlink as mav
 from companion.schemas import schema_for
@@ -86,7 +86,7 @@ async def test_each_relay_has_its_plan_engagement_and_guidance(mosquitto: Broker
     proc = await asyncio.create_subprocess_exec(
         sys.executable, "-m", "companion", "run", "two_relays", "--sim", "--duration", "300",
         "--speedup", str(SPEEDUP), "--mqtt", mosquitto.url + "/k2", "--gcs", f"udpout:127.0.0.1:{gcs_port}",
-        "--no-console", "--report", str(tmp_path / "r.json"),
+        "--no-console", "--report", str(tmp_path / "r.json"), *OWN_PORT,
         stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE)  # fmt: skip
     err = b""
     try:

@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 import pytest
+from service_support import OWN_PORT
 
 from companion.cli import main
 
@@ -23,7 +24,7 @@ MAX_SPEED_MPS = 40.0  # the profile's relays
 def test_a_two_relay_tlog_replays_both_relays_and_the_k_relay_score(tmp_path: Path) -> None:
     log, live_json, out = tmp_path / "live.tlog", tmp_path / "live.json", tmp_path / "replay.json"
     assert main(["run", "two_relays", "--sim", "--duration", "300", "--speedup", "10", *RANGE,
-                 "--tlog", str(log), "--report", str(live_json), "--no-console"]) == 0  # fmt: skip
+                 "--tlog", str(log), "--report", str(live_json), "--no-console", *OWN_PORT]) == 0  # fmt: skip
     assert main(["replay", "two_relays", *RANGE, "--tlog", str(log), "--report", str(out), "--no-plots"]) == 0
     live, rep = json.loads(live_json.read_text()), json.loads(out.read_text())
     assert rep["tlog"]["speedup_source"] == "companion" and rep["messages_in"] == live["messages_in"]
