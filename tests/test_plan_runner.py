@@ -156,7 +156,7 @@ async def test_the_host_applies_a_plan_computed_on_the_worker_and_counts_a_busy_
         assert not _busy(runner) and m.counts["plans"] == 1 and host.recorder.plans == 1 and published == [1]
         path, t_given = drv.updates[0]
         assert t_given == 2.6  # the driver hears of the plan when it arrives, on the loop
-        assert list(host.arrival_s) == [2.6]
+        assert host.arrival_s.array[:, 0].tolist() == [2.6]
         assert m.path is path and m.last_plan is not None and m.last_plan.t_s == 0.0
         assert host.recorder.plans == 1 and m.last_plan.latency_s > 0.0
         host.plan(3.9)  # the next slot (4 s, early by the tolerance) plans again
@@ -227,7 +227,7 @@ def test_in_line_the_host_plans_exactly_what_the_engine_plans() -> None:
     host, drv, published = _host(a)
     host.plan(0.0)
     assert len(drv.updates) == 1 and drv.updates[0][1] == 0.0 and published == [1]
-    assert list(host.arrival_s) == [0.0]  # in line: applied at its slot
+    assert host.arrival_s.array[:, 0].tolist() == [0.0]  # in line: applied at its slot
     relay = b.relay_state(0.0)
     assert relay is not None
     ref = b.engine.plan(0.0, relay)

@@ -29,7 +29,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Callable, Hashable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -41,6 +41,7 @@ from companion.service.fleet import Fix, FleetEvent, FleetVehicle
 from companion.service.mission import Mission, PlanRequest
 from companion.service.plan_runner import PlanCancelled, PlanOutcome, PlanRunner, SyncPlanRunner
 from companion.service.report import Recorder
+from companion.service.series import Series
 
 STALE_NOTICE_EVERY_S = 10.0  # wall s between two stale notices of one vehicle (live service)
 
@@ -90,7 +91,8 @@ class FlightHost:
         self.relay_sysid = mission.relay_sysid
         self.truth_offset_s: float | None = None  # sim clock - service clock (in-process sim only)
         self.counts: Counter[str] = Counter()
-        self.arrival_s: deque[float] = deque(maxlen=100_000)  # per plan: its arrival - its slot (vehicle s)
+        # per plan: its arrival - its slot (vehicle s); preallocated, so a long run's memory stays flat
+        self.arrival_s = Series(20_000, 1)
 
     # --- inputs -----------------------------------------------------------------------------------------
     def on_fix(self, v: FleetVehicle, fix: Fix, t_s: float, t_in_perf: float | None = None) -> None:
@@ -171,7 +173,7 @@ class FlightHost:
             self._plan_failed(out.error)
             return
         paths = self.mission.finish_plan(req, out.plans)
-        self.arrival_s.append(out.t_s - req.t_s)
+        self.arrival_s.add(out.t_s - req.t_s)
         plan = self.mission.last_plan
         assert plan is not None
         self.recorder.plan(plan.latency_s)  # one joint cycle, one latency

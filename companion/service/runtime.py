@@ -18,7 +18,7 @@ import multiprocessing
 import signal
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -296,7 +296,7 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
         files=files,
     )
     report["health"] = svc.health.as_dict()
-    report["plan_arrival_s"] = _arrival(svc.host.arrival_s)
+    report["plan_arrival_s"] = _arrival(svc.host.arrival_s.array[:, 0])
     phase("report_built")
     if svc.opt.report:
         out = Path(svc.opt.report)
@@ -324,10 +324,10 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
     return report
 
 
-def _arrival(ages_s: Sequence[float]) -> dict[str, float | None]:
+def _arrival(ages_s: np.ndarray) -> dict[str, float | None]:
     """How late plans reached the drivers (vehicle s after their slot: 0 in line; the worker's latency x the
     speed-up live): p50 / p99 / max."""
-    if not ages_s:
+    if not ages_s.size:
         return {"p50": None, "p99": None, "max": None}
     a = np.asarray(ages_s, dtype=float)
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
