@@ -305,7 +305,9 @@ async def test_over_loopback_guidance_keeps_streaming_while_a_slow_plan_is_in_fl
     stop = asyncio.Event()
     fly = asyncio.create_task(_vehicles(("127.0.0.1", port), stop, peers))
     try:
-        await until(lambda: len(slow.windows) >= 4, 60.0, what="four slow plans finished")
+        # three slow plans after the relay was engaged and guided (engagement takes longer on a busy machine)
+        await until(lambda: len(_applied_windows(slow.windows, _guidance(peers[1]))) >= 3, 90.0,
+                    what="three slow plans finished while the relay was guided")  # fmt: skip
         slow.slow_s = 60.0  # the next plan would outlast the test: the stop must not wait for it
         await until(lambda: slow.started > len(slow.windows) >= 4, 10.0, what="a plan running on the worker")
         finished = len(slow.windows)
@@ -319,7 +321,7 @@ async def test_over_loopback_guidance_keeps_streaming_while_a_slow_plan_is_in_fl
         if not run.done():
             svc.stop()
     assert not _planner_threads() and len(slow.windows) == finished  # interrupted, not waited for
-    sent = [t for t, m in peers[1].arrivals if m.get_type() in GUIDANCE and m.get_srcComponent() == 191]
+    sent = _guidance(peers[1])
     windows = _applied_windows(slow.windows, sent)
     assert len(windows) >= 3, (len(sent), slow.windows)
     during = [sum(1 for t in sent if a < t < b) for a, b in windows]
@@ -331,6 +333,11 @@ async def test_over_loopback_guidance_keeps_streaming_while_a_slow_plan_is_in_fl
     assert mission["plan_slots_missed"] >= mission["plan_slots_busy"]
     assert svc_counts["plans_threaded"] >= 4 and svc_counts["plan_interrupted"] == 1, svc_counts
     assert svc_counts["plan_cancelled"] == 1 and "plan_errors" not in svc_counts, svc_counts
+
+
+def _guidance(peer: Any) -> list[float]:
+    """Arrival times of the companion's guidance at the relay's peer."""
+    return [t for t, m in peer.arrivals if m.get_type() in GUIDANCE and m.get_srcComponent() == 191]
 
 
 def _applied_windows(
