@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from companion.errors import InputError
-from companion.service.series import KeyedSeries, Series
+from companion.service.series import KeyedSeries, Series, p50_p99_max
 from companion.service.truth_score import Truth, estimator_error, load_truth, score_k, score_truth
 
 __all__ = [
@@ -78,10 +78,7 @@ class Recorder:
         self.latencies_s.add(latency_s)
 
     def latency_ms(self) -> dict[str, float | None]:
-        lat = self.latencies_s.array[:, 0] * 1e3
-        if lat.size == 0:
-            return {"p50": None, "p99": None, "max": None}
-        return {"p50": float(np.median(lat)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
+        return p50_p99_max(self.latencies_s.array[:, 0] * 1e3)
 
 
 def build_report(

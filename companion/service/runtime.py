@@ -23,8 +23,6 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from companion.errors import EndpointError, ParameterError
 from companion.service.console import run_console
 from companion.service.live_truth import LiveTruth
@@ -38,6 +36,7 @@ from companion.service.report import (
     score_truth,
     write_report,
 )
+from companion.service.series import p50_p99_max
 
 log = logging.getLogger("companion.service")
 
@@ -296,7 +295,9 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
         files=files,
     )
     report["health"] = svc.health.as_dict()
-    report["plan_arrival_s"] = _arrival(svc.host.arrival_s.array[:, 0])
+    # how late plans reached the drivers (vehicle s after their slot: 0 in line, the worker's latency x the
+    # speed-up with service.plan_worker: thread)
+    report["plan_arrival_s"] = p50_p99_max(svc.host.arrival_s.array[:, 0])
     phase("report_built")
     if svc.opt.report:
         out = Path(svc.opt.report)
@@ -322,15 +323,6 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
             report["stop_phases_s"] = phases  # cumulative: where the stop spent that time
         write_report(report, out)
     return report
-
-
-def _arrival(ages_s: np.ndarray) -> dict[str, float | None]:
-    """How late plans reached the drivers (vehicle s after their slot: 0 in line; the worker's latency x the
-    speed-up live): p50 / p99 / max."""
-    if not ages_s.size:
-        return {"p50": None, "p99": None, "max": None}
-    a = np.asarray(ages_s, dtype=float)
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
 def _scorer(svc: RunHost) -> Callable[[Truth], dict[str, Any]]:

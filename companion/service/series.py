@@ -13,7 +13,15 @@ from collections.abc import Hashable, Iterator
 
 import numpy as np
 
-__all__ = ["KeyedSeries", "Series"]
+__all__ = ["KeyedSeries", "Series", "p50_p99_max"]
+
+
+def p50_p99_max(values: np.ndarray) -> dict[str, float | None]:
+    """``{"p50", "p99", "max"}`` of ``values`` (all None when empty): the report's summary of a series."""
+    if values.size == 0:
+        return {"p50": None, "p99": None, "max": None}
+    p50, p99 = np.percentile(values, (50, 99))
+    return {"p50": float(p50), "p99": float(p99), "max": float(values.max())}
 
 
 class Series:
