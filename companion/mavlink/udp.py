@@ -84,6 +84,11 @@ class _UdpBase:
         self._txq_bytes = 0
         self._sink_logged = False
         self.local_address: tuple[str, int] | None = None
+        # one receive buffer per endpoint, each datagram copied out at its own size: ``recv(65535)`` would
+        # malloc 64 KiB per datagram and shrink it in place, and the small survivors (frames kept by the
+        # tlog and the fleet for a while) fragmented the heap - the hour-long soak's RSS creep
+        self._rx_buf = bytearray(MAX_DATAGRAM_BYTES)
+        self._rx_view = memoryview(self._rx_buf)
 
     @property
     def spec(self) -> EndpointSpec:
@@ -233,7 +238,7 @@ class UdpInEndpoint(_UdpBase):
         sock = self._sock
         if sock is None:
             return
-        recvfrom, sink, st = sock.recvfrom, self._sink, self._stats
+        recvfrom, sink, st, buf = sock.recvfrom_into, self._sink, self._stats, self._rx_view
         heard, now = self._heard, time.monotonic()
         deadline = time.perf_counter() + self._max_wake_s
         for i in range(self._max_batch):
@@ -241,12 +246,13 @@ class UdpInEndpoint(_UdpBase):
                 st.wake_bounded += 1
                 return  # the rest on the next loop pass, after the timers due
             try:
-                data, addr = recvfrom(MAX_DATAGRAM_BYTES)
+                n, addr = recvfrom(buf)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError as exc:
                 self._os_error(exc)
                 return
+            data = buf[:n].tobytes()
             st.rx_datagrams += 1
             st.rx_bytes += len(data)
             peer: Address = addr if len(addr) == 2 else normalize_address(addr)
@@ -313,19 +319,20 @@ class UdpOutEndpoint(_UdpBase):
         remote = self.remote
         if sock is None or remote is None:
             return
-        recv, sink, st = sock.recv, self._sink, self._stats
+        recv, sink, st, buf = sock.recv_into, self._sink, self._stats, self._rx_view
         deadline = time.perf_counter() + self._max_wake_s
         for i in range(self._max_batch):
             if i % WAKE_CHECK_EVERY == WAKE_CHECK_EVERY - 1 and time.perf_counter() > deadline:
                 st.wake_bounded += 1
                 return
             try:
-                data = recv(MAX_DATAGRAM_BYTES)
+                n = recv(buf)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError as exc:  # ConnectionRefusedError: ICMP port unreachable from the remote
                 self._os_error(exc)
                 return
+            data = buf[:n].tobytes()
             st.rx_datagrams += 1
             st.rx_bytes += len(data)
             try:
