@@ -117,6 +117,33 @@ async def test_udpin_udpout_both_ways() -> None:
     assert client.stats.tx_dropped == 1
 
 
+async def test_udp_receive_buffer_reuse_keeps_each_datagram_whole_and_its_own() -> None:
+    """Both endpoints receive into one buffer: each datagram comes out at its own size (a short one
+    after a long one has none of the long one's tail), as an independent bytes object the sink may keep,
+    up to the largest UDP payload."""
+    got_in, sink_in = collector()
+    got_out, sink_out = collector()
+    server = await open_endpoint("udpin:127.0.0.1:0", sink_in)
+    assert server.local_address is not None
+    client = await open_endpoint(f"udpout:127.0.0.1:{server.local_address[1]}", sink_out)
+    sizes = [280, 3, 65_000, 1, 17, 400]
+    payloads = [bytes((i * 37 + k) % 256 for k in range(n)) for i, n in enumerate(sizes)]
+    try:
+        for p in payloads:
+            assert client.send(p)
+        await wait_for(lambda: len(got_in) == len(payloads))
+        for p in payloads:
+            assert server.send(p)
+        await wait_for(lambda: len(got_out) == len(payloads))
+    finally:
+        await client.close()
+        await server.close()
+    assert [d for d, _ in got_in] == payloads
+    assert [d for d, _ in got_out] == payloads
+    assert all(type(d) is bytes for d, _ in got_in + got_out)
+    assert server.stats.rx_bytes == sum(sizes)
+
+
 async def test_udpin_sends_to_the_peer_asked_for_only() -> None:
     got_in, sink_in = collector()
     server = await open_endpoint("udpin:127.0.0.1:0", sink_in)
