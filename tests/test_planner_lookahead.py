@@ -150,3 +150,46 @@ def test_robust_weight_applies_while_the_weakest_link_is_at_risk() -> None:
     assert robust_weight_for(p, closing, edges, 50_000.0, always) == 4.0
     with pytest.raises(ParameterError, match="safe_robust_weight"):
         LookaheadSettings(safe_robust_weight=-1.0)
+
+
+def test_network_runs_out_when_no_relay_position_will_connect_it() -> None:
+    """Two trackers 100 km apart, R = 60 km multi-hop: a relay between them connects them while they are
+    within 2 R = 120 km. Parting at 20 m/s they pass it after 1000 s; closing, never; already beyond it,
+    there is no slack left to run out of (nothing connects them now)."""
+    from companion.core.planner.margin import network_runs_out
+
+    p = np.array([[0.0, 0.0], [100_000.0, 0.0]])
+    parting = np.array([[-10.0, 0.0], [10.0, 0.0]])
+    assert network_runs_out(p, parting, 60_000.0, "multi", 1800.0)
+    assert not network_runs_out(p, parting, 60_000.0, "multi", 900.0)
+    assert not network_runs_out(p, -parting, 60_000.0, "multi", 1800.0)
+    assert not network_runs_out(p * 1.3, -parting, 60_000.0, "multi", 1800.0)  # 130 km: unconnectable now
+    assert not network_runs_out(p, parting, 60_000.0, "multi", 0.0)
+    assert not network_runs_out(p[:1], parting[:1], 60_000.0, "multi", 1800.0)  # one tracker: nothing to lose
+    # single-hop: the star needs the SEC radius (50 km now, 60 km after 1000 s)
+    assert network_runs_out(p, parting, 60_000.0, "single", 1800.0)
+    assert not network_runs_out(p, parting, 60_000.0, "single", 900.0)
+
+
+def test_endgame_drops_the_weakest_link_hedge_on_both_levels() -> None:
+    """Trackers whose weakest link is at risk get the robust weight; once the whole network is predicted
+    to become unconnectable within ``risk_horizon_s`` the planner flags the end game and both levels use
+    the safe weight; ``endgame=False`` keeps the hedge."""
+    from companion.core.planner.margin import tracker_mst_edges
+    from companion.core.planner.strategic import robust_weight_for
+
+    pos = [[0.0, 0.0], [40_000.0, 0.0], [20_000.0, 60_000.0]]
+    vel = [[-12.0, 0.0], [12.0, 0.0], [0.0, 20.0]]
+    s = LookaheadSettings(robust_weight=4.0, safe_robust_weight=0.05, risk_horizon_s=1800.0)
+    p = np.array(pos)
+    edges = tracker_mst_edges(p)
+    assert robust_weight_for(p, np.array(vel), edges, 50_000.0, s) == 4.0
+    assert robust_weight_for(p, np.array(vel), edges, 50_000.0, s, endgame=True) == 0.05
+    for endgame, expect in ((True, True), (False, False)):
+        cfg = PlannerConfig(range_m=50_000.0, mode="multi", lookahead=LookaheadSettings(endgame=endgame))
+        planner = LookaheadPlanner(cfg)
+        planner.plan(view(pos, vel), RelayState(20_000.0, 20_000.0, 0.0))
+        assert planner.endgame is expect
+    still = LookaheadPlanner(PlannerConfig(range_m=50_000.0, mode="multi"))
+    still.plan(view(pos, [[0.0, 0.0]] * 3), RelayState(20_000.0, 20_000.0, 0.0))
+    assert still.endgame is False  # the same trackers holding still never run out

@@ -30,8 +30,11 @@ the value-to-go after it comes from the grid), and the tie-break
 should the trackers' weakest link fail (multi-hop), or where it is not connected the distance still to
 cover to reach every component. It keeps a relay whose trackers are connected on their own near the
 position that bridges their next break (the trackers' SEC centre when a star is possible) instead of
-idling beside one tracker, and gives a relay far from any feasible region a direction. ``dt_coarse / step``
-expresses V (counted in coarse steps) in planning steps, the unit of the rho sum.
+idling beside one tracker, and gives a relay far from any feasible region a direction. In the *end
+game* (``endgame``: the whole network predicted to become unconnectable within ``risk_horizon_s``,
+checked at each refresh) the weakest-link hedge is dropped from both levels: it held the relay on one
+side of a shrinking region, where the network ends up to a minute sooner than at its centre.
+``dt_coarse / step`` expresses V (counted in coarse steps) in planning steps, the unit of the rho sum.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ from companion.core.planner.base import Decision, FloatArray, PlannerConfig, Rel
 from companion.core.planner.margin import (
     needed_range_from_distances,
     needed_ranges,
+    network_runs_out,
     single_hop_possible,
     tracker_mst_edges,
 )
@@ -78,6 +82,7 @@ class LookaheadPlanner:
         self._ids: tuple[object, ...] = ()
         self._job: Generator[None, None, ValueGrid] | None = None
         self.solves = 0
+        self.endgame = False
         self.skips = 0
         #: shed load: while True, no strategic solve starts or advances (the last value grid stays in use);
         #: the tactical tree search goes on every cycle
@@ -126,9 +131,12 @@ class LookaheadPlanner:
     def _refresh(self, view: TrackerView, relay: RelayState) -> None:
         cfg = self.config
         self.window = self.triage(view, relay)
+        s = cfg.lookahead
+        self.endgame = s.endgame and cfg.mode == "multi" and network_runs_out(
+            view.pos_m, view.vel_mps, cfg.range_m, cfg.mode, s.risk_horizon_s)
         if self.window == "solve":
             self._job = solve_steps(view, relay.xy, cfg.range_m, cfg.mode, cfg.control_set.max_speed_mps,
-                                    cfg.lookahead)
+                                    cfg.lookahead, self.endgame)
             self.solves += 1
         else:
             self.grid = None
@@ -163,7 +171,7 @@ class LookaheadPlanner:
             p = c.trackers(depth)
             edges = tracker_mst_edges(p) if cfg.mode == "multi" else []
             star_ok = cfg.mode == "multi" and single_hop_possible(p, cfg.range_m)
-            lam = (robust_weight_for(p, c.view.vel_mps, edges, cfg.range_m, cfg.lookahead)
+            lam = (robust_weight_for(p, c.view.vel_mps, edges, cfg.range_m, cfg.lookahead, self.endgame)
                    if cfg.mode == "multi" else 0.0)
             need, robust, guide = needed_ranges(c.distances(depth, p), edges, cfg.mode, cfg.range_m,
                                                 star_robust=star_ok)

@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from companion.core.geometry import smallest_enclosing_circle
+from companion.core.ideal import ideal_feasible
 from companion.core.planner.base import FloatArray, Mode
 
 
@@ -174,3 +175,17 @@ def needed_range_m(trackers: FloatArray, candidates: FloatArray, mode: Mode) -> 
                     candidates[None, :, 1] - trackers[:, None, 1])
     edges = tracker_mst_edges(trackers) if mode == "multi" else []
     return needed_range_from_distances(dist, edges, mode)
+
+
+def network_runs_out(pos_m: FloatArray, vel_mps: FloatArray, range_m: float, mode: Mode,
+                     horizon_s: float, step_s: float = 150.0) -> bool:
+    """Whether the whole network runs out of slack within ``horizon_s``: some relay position connects the
+    trackers at ``pos_m`` (N, 2) now (:func:`~companion.core.ideal.ideal_feasible`), but on their
+    constant-velocity predictions (``vel_mps`` (N, 2)), checked every ``step_s``, none does at some lead.
+    Then hedging against one tracker link breaking cannot help any more: what is left to gain is the
+    network's own margin, to its end."""
+    if pos_m.shape[0] < 2 or horizon_s <= 0 or not ideal_feasible(pos_m, range_m, mode):
+        return False
+    n = max(1, math.ceil(horizon_s / step_s - 1e-9))
+    return any(not ideal_feasible(pos_m + vel_mps * (k * horizon_s / n), range_m, mode)
+               for k in range(1, n + 1))
