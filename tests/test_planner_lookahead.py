@@ -190,6 +190,8 @@ def test_endgame_drops_the_weakest_link_hedge_on_both_levels() -> None:
         planner = LookaheadPlanner(cfg)
         planner.plan(view(pos, vel), RelayState(20_000.0, 20_000.0, 0.0))
         assert planner.endgame is expect
-    still = LookaheadPlanner(PlannerConfig(range_m=50_000.0, mode="multi"))
+    assert LookaheadSettings().endgame is False  # opt-in (README: it costs thesis scenario 15 at 150 km)
+    on = LookaheadSettings(endgame=True)
+    still = LookaheadPlanner(PlannerConfig(range_m=50_000.0, mode="multi", lookahead=on))
     still.plan(view(pos, [[0.0, 0.0]] * 3), RelayState(20_000.0, 20_000.0, 0.0))
     assert still.endgame is False  # the same trackers holding still never run out

@@ -39,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="tactical horizon of the lookahead planner (default 4)")
     parser.add_argument("--lookahead-s", metavar="S", type=float, default=600.0,
                         help="how far the lookahead planner looks ahead, seconds (default 600)")
+    parser.add_argument("--lookahead-endgame", action="store_true",
+                        help="the lookahead's opt-in end game (multi-hop: drop the weakest-link hedge once "
+                             "the whole network is predicted to run out; see LookaheadSettings.endgame)")
     parser.add_argument("--speeds", metavar="MPS", default="20,30,40",
                         help="relay speeds per step, m/s (default 20,30,40)")
     parser.add_argument("--heading-changes", metavar="DEG", default="-30,0,30",
@@ -222,7 +225,8 @@ def _execute(args: argparse.Namespace, console: Any, settings: BenchSettings, sc
     saved: dict[str, Any] = {
         "scenarios": scenarios, "ranges_km": ranges, "modes": modes, "algorithms": algorithms,
         "horizons": horizons, "lookahead_horizon": settings.lookahead_horizon,
-        "lookahead_s": settings.lookahead.lookahead_s, "update_period_s": settings.update_period_s,
+        "lookahead_s": settings.lookahead.lookahead_s, "lookahead_endgame": settings.lookahead.endgame,
+        "update_period_s": settings.update_period_s,
         "speeds_mps": list(settings.control_set.speeds_mps),
         "heading_changes_deg": [math.degrees(a) for a in settings.control_set.yaw_changes_rad],
         "step_s": settings.control_set.step_s, "tracks": settings.tracks_path,

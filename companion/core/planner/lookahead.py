@@ -30,10 +30,10 @@ the value-to-go after it comes from the grid), and the tie-break
 should the trackers' weakest link fail (multi-hop), or where it is not connected the distance still to
 cover to reach every component. It keeps a relay whose trackers are connected on their own near the
 position that bridges their next break (the trackers' SEC centre when a star is possible) instead of
-idling beside one tracker, and gives a relay far from any feasible region a direction. In the *end
-game* (``endgame``: the whole network predicted to become unconnectable within ``risk_horizon_s``,
-checked at each refresh) the weakest-link hedge is dropped from both levels: it held the relay on one
-side of a shrinking region, where the network ends up to a minute sooner than at its centre.
+idling beside one tracker, and gives a relay far from any feasible region a direction. With the
+opt-in ``endgame`` setting, once the whole network is predicted to become unconnectable within
+``risk_horizon_s`` (checked at each refresh) the weakest-link hedge is dropped from both levels: it
+holds the relay on one side of a shrinking region, where the network ends sooner than at its centre.
 ``dt_coarse / step`` expresses V (counted in coarse steps) in planning steps, the unit of the rho sum.
 """
 
