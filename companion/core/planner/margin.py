@@ -181,9 +181,8 @@ def network_runs_out(pos_m: FloatArray, vel_mps: FloatArray, range_m: float, mod
                      horizon_s: float, step_s: float = 150.0) -> bool:
     """Whether the whole network runs out of slack within ``horizon_s``: some relay position connects the
     trackers at ``pos_m`` (N, 2) now (:func:`~companion.core.ideal.ideal_feasible`), but on their
-    constant-velocity predictions (``vel_mps`` (N, 2)), checked every ``step_s``, none does at some lead.
-    Then hedging against one tracker link breaking cannot help any more: what is left to gain is the
-    network's own margin, to its end."""
+    constant-velocity predictions (``vel_mps`` (N, 2)), checked every ``step_s``, none does at some lead
+    (the lookahead's opt-in end game: what is left to gain then is mostly the network's own margin)."""
     if pos_m.shape[0] < 2 or horizon_s <= 0 or not ideal_feasible(pos_m, range_m, mode):
         return False
     n = max(1, math.ceil(horizon_s / step_s - 1e-9))
