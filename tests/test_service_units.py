@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -261,6 +262,42 @@ def test_console_renders_every_vehicle_and_the_status_line() -> None:
     text = con.export_text()
     assert "GUIDED" in text and "OFFBOARD" in text and "stale" in text and "p=0.930" in text
     assert "engaged" in summary_line(status) and "connected=1" in summary_line(status)
+
+
+async def test_summary_lines_are_plain_text_that_rich_never_caches() -> None:
+    """Without the live view the console writes one plain summary line per period. Through rich, each
+    line's new numbers would enter its word-width cache (0.67 MB an hour in the soak)."""
+    import io
+
+    from rich.cells import cached_cell_len
+    from rich.console import Console
+
+    from companion.service.console import run_console
+
+    out = io.StringIO()
+    n = {"i": 0}
+    enough = asyncio.Event()
+
+    def status() -> dict[str, Any]:
+        n["i"] += 1
+        if n["i"] >= 50:
+            enough.set()
+        i = n["i"]
+        return {"t_s": 1234.5 + 17.3 * i, "connected": True, "plans": 9871 * i, "driver_state": "engaged",
+                "setpoints_sent": 31337 * i, "messages_in": 7 * i}  # fmt: skip
+
+    before = cached_cell_len.cache_info().currsize
+    task = asyncio.create_task(
+        run_console(Fleet({}), status, enabled=False, log_every_s=0.001, console=Console(file=out))
+    )
+    await asyncio.wait_for(enough.wait(), 30.0)
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    lines = out.getvalue().splitlines()
+    assert len(lines) >= 49 and all(line.startswith("t=") and "connected=1" in line for line in lines)
+    assert "\x1b" not in out.getvalue()
+    assert cached_cell_len.cache_info().currsize == before
 
 
 # --- tasking: the service's tasker is the ILP package's TargetTasker ------------------------------------

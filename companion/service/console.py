@@ -84,9 +84,13 @@ async def run_console(
     """Until cancelled: a Live view (``enabled``) or periodic summary lines on stderr."""
     con = console or Console(stderr=True)
     if not enabled:
+        out = con.file
         while True:
             await asyncio.sleep(log_every_s)
-            con.print(summary_line(status()), highlight=False)
+            # plain text, not con.print: rich caches the cell width of every word it wraps (4096 entries),
+            # and each line's numbers are new words: 0.67 MB an hour of the soak's RSS creep
+            out.write(summary_line(status()) + "\n")
+            out.flush()
     with Live(render(fleet, status()), console=con, refresh_per_second=refresh_hz, transient=False) as live:
         while True:
             await asyncio.sleep(1.0 / refresh_hz)
