@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from companion.core.geometry import smallest_enclosing_circle
-from companion.core.ideal import ideal_feasible
+from companion.core.ideal import ideal_series
 from companion.core.planner.base import FloatArray, Mode
 
 
@@ -180,11 +180,12 @@ def needed_range_m(trackers: FloatArray, candidates: FloatArray, mode: Mode) -> 
 def network_runs_out(pos_m: FloatArray, vel_mps: FloatArray, range_m: float, mode: Mode,
                      horizon_s: float, step_s: float = 150.0) -> bool:
     """Whether the whole network runs out of slack within ``horizon_s``: some relay position connects the
-    trackers at ``pos_m`` (N, 2) now (:func:`~companion.core.ideal.ideal_feasible`), but on their
+    trackers at ``pos_m`` (N, 2) now (:func:`~companion.core.ideal.ideal_series`), but on their
     constant-velocity predictions (``vel_mps`` (N, 2)), checked every ``step_s``, none does at some lead
     (the lookahead's opt-in end game: what is left to gain then is mostly the network's own margin)."""
-    if pos_m.shape[0] < 2 or horizon_s <= 0 or not ideal_feasible(pos_m, range_m, mode):
+    if pos_m.shape[0] < 2 or horizon_s <= 0:
         return False
     n = max(1, math.ceil(horizon_s / step_s - 1e-9))
-    return any(not ideal_feasible(pos_m + vel_mps * (k * horizon_s / n), range_m, mode)
-               for k in range(1, n + 1))
+    leads = np.linspace(0.0, horizon_s, n + 1)
+    feasible = ideal_series(pos_m[:, None, :] + vel_mps[:, None, :] * leads[None, :, None], range_m, mode)
+    return bool(feasible[0] and not feasible[1:].all())
