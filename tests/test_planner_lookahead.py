@@ -184,12 +184,14 @@ def test_endgame_drops_the_weakest_link_hedge_on_both_levels() -> None:
     p = np.array(pos)
     edges = tracker_mst_edges(p)
     assert robust_weight_for(p, np.array(vel), edges, 50_000.0, s) == 4.0
-    assert robust_weight_for(p, np.array(vel), edges, 50_000.0, s, endgame=True) == 0.05
     for endgame, expect in ((True, True), (False, False)):
-        cfg = PlannerConfig(range_m=50_000.0, mode="multi", lookahead=LookaheadSettings(endgame=endgame))
-        planner = LookaheadPlanner(cfg)
+        la = LookaheadSettings(robust_weight=4.0, safe_robust_weight=0.05, endgame=endgame)
+        planner = LookaheadPlanner(PlannerConfig(range_m=50_000.0, mode="multi", lookahead=la))
         planner.plan(view(pos, vel), RelayState(20_000.0, 20_000.0, 0.0))
         assert planner.endgame is expect
+        # both levels read the planner's settings in force
+        in_force = planner.settings
+        assert robust_weight_for(p, np.array(vel), edges, 50_000.0, in_force) == (0.05 if endgame else 4.0)
     assert LookaheadSettings().endgame is False  # opt-in (README: it costs thesis scenario 15 at 150 km)
     on = LookaheadSettings(endgame=True)
     still = LookaheadPlanner(PlannerConfig(range_m=50_000.0, mode="multi", lookahead=on))

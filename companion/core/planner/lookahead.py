@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Generator
+from dataclasses import replace
 from typing import Literal
 
 import numpy as np
@@ -83,6 +84,9 @@ class LookaheadPlanner:
         self._job: Generator[None, None, ValueGrid] | None = None
         self.solves = 0
         self.endgame = False
+        #: the strategic settings in force: ``config.lookahead``, or in the end game its safe weight as the
+        #: weakest link's
+        self.settings = config.lookahead
         self.skips = 0
         #: shed load: while True, no strategic solve starts or advances (the last value grid stays in use);
         #: the tactical tree search goes on every cycle
@@ -134,9 +138,11 @@ class LookaheadPlanner:
         s = cfg.lookahead
         self.endgame = s.endgame and cfg.mode == "multi" and network_runs_out(
             view.pos_m, view.vel_mps, cfg.range_m, cfg.mode, s.risk_horizon_s)
+        # the end game is the safe weight in the weakest link's place, on both levels
+        self.settings = replace(s, robust_weight=s.safe_robust_weight) if self.endgame else s
         if self.window == "solve":
             self._job = solve_steps(view, relay.xy, cfg.range_m, cfg.mode, cfg.control_set.max_speed_mps,
-                                    cfg.lookahead, self.endgame)
+                                    self.settings)
             self.solves += 1
         else:
             self.grid = None
@@ -165,13 +171,14 @@ class LookaheadPlanner:
     def _mayer(self, grid: ValueGrid | None) -> Mayer:
         cfg = self.config
         weight = cfg.lookahead.coarse_step_s / cfg.step_s
+        settings = self.settings
 
         def mayer(c: TreeContext) -> FloatArray:
             depth = c.depth
             p = c.trackers(depth)
             edges = tracker_mst_edges(p) if cfg.mode == "multi" else []
             star_ok = cfg.mode == "multi" and single_hop_possible(p, cfg.range_m)
-            lam = (robust_weight_for(p, c.view.vel_mps, edges, cfg.range_m, cfg.lookahead, self.endgame)
+            lam = (robust_weight_for(p, c.view.vel_mps, edges, cfg.range_m, settings)
                    if cfg.mode == "multi" else 0.0)
             need, robust, guide = needed_ranges(c.distances(depth, p), edges, cfg.mode, cfg.range_m,
                                                 star_robust=star_ok)

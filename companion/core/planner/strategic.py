@@ -115,13 +115,10 @@ def shaping_margin(need_m: FloatArray, robust_m: FloatArray, guide_m: FloatArray
 
 
 def robust_weight_for(points: FloatArray, vel_mps: FloatArray, edges: list[tuple[float, int, int]],
-                      range_m: float, settings: LookaheadSettings, endgame: bool = False) -> float:
+                      range_m: float, settings: LookaheadSettings) -> float:
     """The robust margin's weight for trackers at ``points``: ``robust_weight`` while their weakest link
-    may break within ``risk_horizon_s`` (:func:`weakest_link_at_risk`), ``safe_robust_weight`` otherwise
-    and in the ``endgame`` (:func:`~companion.core.planner.margin.network_runs_out`)."""
+    may break within ``risk_horizon_s`` (:func:`weakest_link_at_risk`), ``safe_robust_weight`` otherwise."""
     h = settings.risk_horizon_s
-    if endgame:
-        return settings.safe_robust_weight
     if h <= 0 or weakest_link_at_risk(points, vel_mps, edges, range_m, h,
                                       settings.margin0_m + settings.margin_rate_mps * h):
         return settings.robust_weight
@@ -161,7 +158,7 @@ def solve(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mode, m
 
 
 def solve_steps(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mode, max_speed_mps: float,
-                settings: LookaheadSettings, endgame: bool = False) -> Generator[None, None, ValueGrid]:
+                settings: LookaheadSettings) -> Generator[None, None, ValueGrid]:
     """The backward programme from ``view.t_s`` (module docstring) as a generator that yields after each
     coarse step and returns the :class:`ValueGrid`, so a caller can spread one solve over several cycles.
 
@@ -199,8 +196,7 @@ def solve_steps(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: M
             np.sqrt(dy[:, None] * dy[:, None] + dx[None, :] * dx[None, :], out=dist[i])
         edges = tracker_mst_edges(p) if mode == "multi" else []
         star_ok = mode == "multi" and single_hop_possible(p, range_m)
-        lam = (robust_weight_for(p, view.vel_mps, edges, range_m, settings, endgame)
-               if mode == "multi" else 0.0)
+        lam = robust_weight_for(p, view.vel_mps, edges, range_m, settings) if mode == "multi" else 0.0
         need, robust, guide = needed_ranges(dist, edges, mode, range_m, star_robust=star_ok)
         reward = reward_of(need, robust, guide, lead, range_m, mode, settings, lam)
         if j == n_steps:
