@@ -69,8 +69,9 @@ class Planner(_Model):
     speeds_mps: tuple[float, ...] = (20.0, 30.0, 40.0)
     heading_changes_deg: tuple[float, ...] = (-30.0, 0.0, 30.0)
     lookahead_s: Annotated[float, Field(ge=0.0)] = 600.0
-    #: the lookahead's opt-in end game (companion.core.planner.base.LookaheadSettings.endgame)
-    endgame: bool = False
+    #: the lookahead's end game (companion.core.planner.base.LookaheadSettings.endgame); false: the
+    #: programme keeps the weakest-link hedge to the end
+    endgame: bool = True
     altitude_m: float = 1000.0
 
     @field_validator("algorithm")

@@ -171,10 +171,11 @@ def test_network_runs_out_when_no_relay_position_will_connect_it() -> None:
     assert not network_runs_out(p, parting, 60_000.0, "single", 900.0)
 
 
-def test_endgame_drops_the_weakest_link_hedge_on_both_levels() -> None:
+def test_endgame_drops_the_hedge_in_the_programme_and_keeps_it_in_the_tie_break() -> None:
     """Trackers whose weakest link is at risk get the robust weight; once the whole network is predicted
-    to become unconnectable within ``risk_horizon_s`` the planner flags the end game and both levels use
-    the safe weight; ``endgame=False`` keeps the hedge."""
+    to become unconnectable within ``risk_horizon_s`` the planner flags the end game and its programme
+    uses the safe weight, while the tactical tie-break keeps the hedge (the same decision as without the
+    end game when no value grid is in play; the safe weight there would steer elsewhere)."""
     from companion.core.planner.margin import tracker_mst_edges
     from companion.core.planner.strategic import robust_weight_for
 
@@ -184,16 +185,23 @@ def test_endgame_drops_the_weakest_link_hedge_on_both_levels() -> None:
     p = np.array(pos)
     edges = tracker_mst_edges(p)
     assert robust_weight_for(p, np.array(vel), edges, 50_000.0, s) == 4.0
-    for endgame, expect in ((True, True), (False, False)):
-        la = LookaheadSettings(robust_weight=4.0, safe_robust_weight=0.05, endgame=endgame)
+    relay = RelayState(0.0, 20_000.0, 0.0)  # beside A: the hedge and the margin steer apart here
+    plans: dict[tuple[bool, float], list[list[float]]] = {}
+    for endgame, robust in ((True, 4.0), (False, 4.0), (False, 0.05)):
+        la = LookaheadSettings(robust_weight=robust, safe_robust_weight=0.05, endgame=endgame)
         planner = LookaheadPlanner(PlannerConfig(range_m=50_000.0, mode="multi", lookahead=la))
-        planner.plan(view(pos, vel), RelayState(20_000.0, 20_000.0, 0.0))
-        assert planner.endgame is expect
-        # both levels read the planner's settings in force
-        in_force = planner.settings
-        assert robust_weight_for(p, np.array(vel), edges, 50_000.0, in_force) == (0.05 if endgame else 4.0)
-    assert LookaheadSettings().endgame is False  # opt-in (README: it costs thesis scenario 15 at 150 km)
+        planner.plan(view(pos, vel), relay)
+        assert planner.endgame is endgame
+        in_force = planner.strategic_settings
+        assert robust_weight_for(p, np.array(vel), edges, 50_000.0, in_force) == (0.05 if endgame else robust)
+        planner.grid, planner._job, planner.strategic_paused = None, None, True  # the tie-break alone
+        plans[(endgame, robust)] = planner.plan(view(pos, vel), relay).positions_m.tolist()
+    assert plans[(True, 4.0)] == plans[(False, 4.0)]
+    assert plans[(False, 0.05)] != plans[(False, 4.0)]  # the hedge matters here: the check can fail
+    assert LookaheadSettings().endgame is True
+    off = LookaheadSettings(endgame=False)
+    assert LookaheadPlanner(PlannerConfig(range_m=50_000.0, mode="multi", lookahead=off)).endgame is False
     on = LookaheadSettings(endgame=True)
     still = LookaheadPlanner(PlannerConfig(range_m=50_000.0, mode="multi", lookahead=on))
-    still.plan(view(pos, [[0.0, 0.0]] * 3), RelayState(20_000.0, 20_000.0, 0.0))
+    still.plan(view(pos, [[0.0, 0.0]] * 3), relay)
     assert still.endgame is False  # the same trackers holding still never run out

@@ -39,9 +39,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="tactical horizon of the lookahead planner (default 4)")
     parser.add_argument("--lookahead-s", metavar="S", type=float, default=600.0,
                         help="how far the lookahead planner looks ahead, seconds (default 600)")
-    parser.add_argument("--lookahead-endgame", action="store_true",
-                        help="the lookahead's opt-in end game (multi-hop: drop the weakest-link hedge once "
-                             "the whole network is predicted to run out; see LookaheadSettings.endgame)")
+    parser.add_argument("--lookahead-endgame", action=argparse.BooleanOptionalAction, default=True,
+                        help="the lookahead's end game (multi-hop: its programme drops the weakest-link "
+                             "hedge once the whole network is predicted to run out; see "
+                             "LookaheadSettings.endgame; default on)")
     parser.add_argument("--speeds", metavar="MPS", default="20,30,40",
                         help="relay speeds per step, m/s (default 20,30,40)")
     parser.add_argument("--heading-changes", metavar="DEG", default="-30,0,30",

@@ -120,14 +120,13 @@ class LookaheadSettings:
         steps_per_cycle: coarse steps of the programme computed per planning cycle (0: all at once). A
             solve then spreads over a few cycles, the previous value function serving meanwhile, which
             bounds the worst cycle's latency.
-        endgame: multi-hop only, off by default: once the whole network is predicted to run out of slack
-            within ``risk_horizon_s`` (no relay position connects it at some lead,
-            :func:`~companion.core.planner.margin.network_runs_out`), ``safe_robust_weight`` replaces
-            ``robust_weight``, so the relay rides a shrinking region's centre to its end instead of the
-            side the weakest-link hedge holds it on. It lifts the demo's replay from 99.09 to 99.88 %, but
-            where the predicted end does not come and a link breaks first (thesis scenario 15 at 150 km)
-            the relay is no longer where that break needs it and loses 2,484 s (README, "Honest under
-            load").
+        endgame: multi-hop only: once the whole network is predicted to run out of slack within
+            ``risk_horizon_s`` (no relay position connects it at some lead,
+            :func:`~companion.core.planner.margin.network_runs_out`), the strategic programme uses
+            ``safe_robust_weight`` in place of ``robust_weight``, so it steers the relay to a shrinking
+            region's centre instead of the side the weakest-link hedge holds it on; the tactical tie-break
+            keeps the hedge, in case the predicted end does not come. Demo replay 99.09 -> 99.86 % (seed 7),
+            bench scenarios 100-139 at 100 km multi-hop 98.84 -> 99.23 % (README, "Honest under load").
     """
 
     lookahead_s: float = 600.0
@@ -143,7 +142,7 @@ class LookaheadSettings:
     recompute_s: float = 30.0
     min_resolve_s: float = 10.0
     steps_per_cycle: int = 0
-    endgame: bool = False
+    endgame: bool = True
 
     def __post_init__(self) -> None:
         for name in ("lookahead_s", "coarse_step_s", "cell_m", "margin0_m", "recompute_s", "min_resolve_s"):

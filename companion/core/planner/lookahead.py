@@ -30,10 +30,14 @@ the value-to-go after it comes from the grid), and the tie-break
 should the trackers' weakest link fail (multi-hop), or where it is not connected the distance still to
 cover to reach every component. It keeps a relay whose trackers are connected on their own near the
 position that bridges their next break (the trackers' SEC centre when a star is possible) instead of
-idling beside one tracker, and gives a relay far from any feasible region a direction. With the
-opt-in ``endgame`` setting, once the whole network is predicted to become unconnectable within
-``risk_horizon_s`` (checked at each refresh) the weakest-link hedge is dropped from both levels: it
-holds the relay on one side of a shrinking region, where the network ends sooner than at its centre.
+idling beside one tracker, and gives a relay far from any feasible region a direction.
+
+The end game (``endgame``, on by default): once the whole network is predicted to become unconnectable
+within ``risk_horizon_s`` (checked at each refresh), the strategic programme drops the weakest-link hedge
+(its safe weight in the hedge's place): the hedge holds the relay on one side of a shrinking region,
+where the network ends sooner than at its centre. The tactical tie-break keeps the hedge, so a relay
+whose predicted end does not come is still near the position that bridges the next break (dropping it
+on both levels lost 2,484 s of thesis scenario 15 at 150 km: README, "Honest under load").
 ``dt_coarse / step`` expresses V (counted in coarse steps) in planning steps, the unit of the rho sum.
 """
 
@@ -84,9 +88,9 @@ class LookaheadPlanner:
         self._job: Generator[None, None, ValueGrid] | None = None
         self.solves = 0
         self.endgame = False
-        #: the strategic settings in force: ``config.lookahead``, or in the end game its safe weight as the
-        #: weakest link's
-        self.settings = config.lookahead
+        #: the strategic programme's settings in force: ``config.lookahead``, or in the end game its safe
+        #: weight as the weakest link's (the tactical tie-break always uses ``config.lookahead``)
+        self.strategic_settings = config.lookahead
         self.skips = 0
         #: shed load: while True, no strategic solve starts or advances (the last value grid stays in use);
         #: the tactical tree search goes on every cycle
@@ -138,11 +142,11 @@ class LookaheadPlanner:
         s = cfg.lookahead
         self.endgame = s.endgame and cfg.mode == "multi" and network_runs_out(
             view.pos_m, view.vel_mps, cfg.range_m, cfg.mode, s.risk_horizon_s)
-        # the end game is the safe weight in the weakest link's place, on both levels
-        self.settings = replace(s, robust_weight=s.safe_robust_weight) if self.endgame else s
+        # the end game is the safe weight in the weakest link's place, in the programme only
+        self.strategic_settings = replace(s, robust_weight=s.safe_robust_weight) if self.endgame else s
         if self.window == "solve":
             self._job = solve_steps(view, relay.xy, cfg.range_m, cfg.mode, cfg.control_set.max_speed_mps,
-                                    self.settings)
+                                    self.strategic_settings)
             self.solves += 1
         else:
             self.grid = None
@@ -171,7 +175,7 @@ class LookaheadPlanner:
     def _mayer(self, grid: ValueGrid | None) -> Mayer:
         cfg = self.config
         weight = cfg.lookahead.coarse_step_s / cfg.step_s
-        settings = self.settings
+        settings = cfg.lookahead  # the tie-break keeps the hedge in the end game too (module docstring)
 
         def mayer(c: TreeContext) -> FloatArray:
             depth = c.depth
