@@ -1,3 +1,4 @@
 from companion.cli import entry
 
-entry()
+if __name__ == "__main__":  # a spawned planning process imports this module too
+    entry()

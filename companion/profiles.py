@@ -184,8 +184,9 @@ class Service(_Model):
     tasking_retries: Annotated[int, Field(ge=0, le=20)] = 2
     #: where the live service computes its plans: ``loop`` in line on the event loop, as the replays and
     #: the bench do (live = replay); ``thread`` on a worker thread (companion/service/plan_runner.py), which
-    #: keeps the loop turning during a long plan but shares the interpreter lock with it (README)
-    plan_worker: Literal["loop", "thread"] = "loop"
+    #: keeps the loop turning during a long plan but shares the interpreter lock with it; ``process`` in a
+    #: planning process of its own (companion/service/plan_process.py; README)
+    plan_worker: Literal["loop", "thread", "process"] = "loop"
     #: MAVLink 2 signing key file (a passphrase or 64 hex characters); ``--signing-key-file`` overrides
     signing_key_file: str | None = None
     #: where the companion's parameters (RLY_*) persist between runs (JSON); None = not persisted

@@ -12,73 +12,31 @@ import asyncio
 import contextlib
 import threading
 import time
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import pytest
 from conftest import until
-from service_support import UdpPeer, free_udp_port
+from service_support import (
+    PLAN_SPEEDUP,
+    TimedPeer,
+    applied_windows,
+    free_udp_port,
+    guidance_times,
+    plan_host,
+    plan_mission,
+    plan_profile,
+    plan_vehicles,
+)
 
 from companion.commands.options import RunOptions
-from companion.core.frames import GeoPoint, LocalFrame
 from companion.core.planner import RelayState, TrackerView
-from companion.mavlink.dialect import mavlink as mav
-from companion.profiles import parse_profile
-from companion.service.drivers.guidance import PlannedPath
-from companion.service.fleet import Fix, Fleet
-from companion.service.host import FlightHost
-from companion.service.mission import Mission
+from companion.service.fleet import Fix
 from companion.service.plan_runner import ThreadPlanRunner
-from companion.service.report import Recorder
 from companion.service.service import Service
-from companion.settings import make_engine, radio_range_m
 
 pytestmark = pytest.mark.timeout(120)
-ORIGIN = {"lat_deg": 47.397742, "lon_deg": 8.545594, "alt_m": 488.0}
 PLANNER_THREAD = "companion-plan"
-
-
-def _profile(plan_worker: str = "loop") -> Any:
-    return parse_profile({
-        "name": "plan_runner",
-        "service": {"plan_worker": plan_worker},
-        "origin": ORIGIN,
-        "vehicles": [{"sysid": 1, "role": "relay"}, {"sysid": 2, "role": "tracker"},
-                     {"sysid": 3, "role": "tracker"}],
-        "relay_driver": {"ack_timeout_s": 0.5, "mode_retries": 5, "retry_interval_s": 0.5},
-    })  # fmt: skip
-
-
-def _mission() -> Mission:
-    """One relay at the origin, trackers 20 km east and west, one fix each at t = 0 (east 20 m/s)."""
-    p = _profile()
-    fleet = Fleet({1: "relay", 2: "tracker", 3: "tracker"})
-    m = Mission(make_engine(p), LocalFrame(GeoPoint(47.0, 8.0, 0.0)), fleet, relay_sysid=1,
-                range_m=radio_range_m(p), mode=p.radio.mode, altitude_m=1000.0)  # fmt: skip
-    for sid, x in ((1, 0.0), (2, 20e3), (3, -20e3)):
-        fleet.heartbeat(sid, mav.MAV_TYPE_FIXED_WING, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 15, 4, 0.0)
-        v = fleet.get(sid)
-        assert v is not None
-        v.fix = Fix(0.0, x, 0.0, 1000.0, 20.0, 0.0, 47.0, 8.0, 1000.0)
-        if sid != 1:
-            m.observe_tracker(sid, v.fix)
-    return m
-
-
-class _Driver:
-    """A stand-in relay driver: the paths it was given and when."""
-
-    def __init__(self) -> None:
-        self.updates: list[tuple[PlannedPath, float]] = []
-
-    def update_plan(self, path: PlannedPath, t_s: float) -> None:
-        self.updates.append((path, t_s))
-
-    def on_relay_fix(self, t_s: float, t_in_perf: float | None = None) -> None:
-        pass
-
-
 class _Gated:
     """Wraps a planner: each plan waits for ``gate`` (on the worker), or is slow in 5 ms slices (``slow_s``;
     a plan made of Python calls, as the real ones are); records the thread and the wall-time windows."""
@@ -106,13 +64,6 @@ class _Gated:
         return d
 
 
-def _host(m: Mission, runner: Any = None) -> tuple[FlightHost, _Driver, list[int]]:
-    drv, published = _Driver(), []
-    host = FlightHost(m, Recorder(), drv, lambda _t, _s: None, record_period_s=2.0, stale_after_s=5.0,
-                      on_plan=lambda: published.append(1), runner=runner)  # fmt: skip
-    return host, drv, published
-
-
 @contextlib.asynccontextmanager
 async def _running(runner: ThreadPlanRunner) -> Any:
     task = asyncio.create_task(runner.run())
@@ -135,12 +86,12 @@ def _planner_threads() -> list[threading.Thread]:
 
 
 async def test_the_host_applies_a_plan_computed_on_the_worker_and_counts_a_busy_slot() -> None:
-    m = _mission()
+    m = plan_mission()
     gate = threading.Event()
     m.engine.planner = _Gated(m.engine.planner, gate=gate)  # type: ignore[assignment]
     now = [0.0]
     runner = ThreadPlanRunner(lambda: now[0])
-    host, drv, published = _host(m, runner)
+    host, drv, published = plan_host(m, runner)
     host.plan(0.0)  # before the runner's task runs: the loop never plans
     assert not runner.ready and m.next_plan_s is None and m.counts["plans"] == 0
     async with _running(runner):
@@ -172,11 +123,11 @@ async def test_the_host_applies_a_plan_computed_on_the_worker_and_counts_a_busy_
 
 
 async def test_a_failing_plan_on_the_worker_is_counted_not_applied_and_the_next_slot_plans() -> None:
-    m = _mission()
+    m = plan_mission()
     gated = _Gated(m.engine.planner, fail=True)
     m.engine.planner = gated  # type: ignore[assignment]
     runner = ThreadPlanRunner(lambda: 0.0)
-    host, drv, _ = _host(m, runner)
+    host, drv, _ = plan_host(m, runner)
     async with _running(runner):
         host.plan(0.0)
         await until(lambda: not runner.busy, 10.0, what="the plan ended")
@@ -188,11 +139,11 @@ async def test_a_failing_plan_on_the_worker_is_counted_not_applied_and_the_next_
 
 
 async def test_a_stop_interrupts_a_plan_in_flight_and_the_worker_ends_with_its_task() -> None:
-    m = _mission()
+    m = plan_mission()
     gated = _Gated(m.engine.planner, slow_s=60.0)  # would outlast the test's timeout
     m.engine.planner = gated  # type: ignore[assignment]
     runner = ThreadPlanRunner(lambda: 0.0)
-    host, drv, _ = _host(m, runner)
+    host, drv, _ = plan_host(m, runner)
     async with _running(runner):
         host.plan(0.0)
         await until(lambda: gated.started == 1, 10.0, what="the plan started on the worker")
@@ -204,7 +155,7 @@ async def test_a_stop_interrupts_a_plan_in_flight_and_the_worker_ends_with_its_t
 
 
 def test_the_snapshot_shares_no_array_with_the_estimates_the_loop_keeps_updating() -> None:
-    m = _mission()
+    m = plan_mission()
     req = m.begin_plan(0.0)
     assert req is not None
     before = (req.view.pos_m.copy(), req.view.vel_mps.copy(), req.view.radius_m.copy())
@@ -223,8 +174,8 @@ def test_the_snapshot_shares_no_array_with_the_estimates_the_loop_keeps_updating
 
 def test_in_line_the_host_plans_exactly_what_the_engine_plans() -> None:
     """The replays' runner: the same decision as ``engine.plan`` on the same estimates, applied at once."""
-    a, b = _mission(), _mission()
-    host, drv, published = _host(a)
+    a, b = plan_mission(), plan_mission()
+    host, drv, published = plan_host(a)
     host.plan(0.0)
     assert len(drv.updates) == 1 and drv.updates[0][1] == 0.0 and published == [1]
     assert host.arrival_s.array[:, 0].tolist() == [0.0]  # in line: applied at its slot
@@ -237,76 +188,27 @@ def test_in_line_the_host_plans_exactly_what_the_engine_plans() -> None:
 
 
 # --- over loopback -----------------------------------------------------------------------------------------
-SPEEDUP = 5.0
-GUIDANCE = {"COMMAND_INT", "SET_POSITION_TARGET_GLOBAL_INT", "MISSION_ITEM_INT"}
-
-
-class _TimedPeer(UdpPeer):
-    """A UDP peer that stamps every message it receives with its wall arrival time (time.monotonic())."""
-
-    def __init__(self, system_id: int) -> None:
-        super().__init__(system_id, 1)
-        self.arrivals: list[tuple[float, Any]] = []
-
-    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        now = time.monotonic()
-        self.last_from = addr
-        for m in self.rx.decode(data):
-            self.arrivals.append((now, m))
-
-
-async def _vehicles(target: tuple[str, int], stop: asyncio.Event, peers: dict[int, _TimedPeer]) -> None:
-    """Relay 1 (ArduPlane in LOITER, GUIDED once asked, ACKs every command) and trackers 2, 3 (east and
-    west of it): HEARTBEAT and GLOBAL_POSITION_INT every 50 ms of wall time, clocks at the speed-up."""
-    t0, acked, mode = time.monotonic(), 0, 12
-    lon = {1: 85455939, 2: 85455939 + 500_000, 3: 85455939 - 500_000}  # degE7: trackers ~3.8 km away
-    while not stop.is_set():
-        boot_ms = int((time.monotonic() - t0) * SPEEDUP * 1000.0)
-        relay = peers[1]
-        for _, m in relay.arrivals[acked:]:
-            if m.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
-                if m.command == mav.MAV_CMD_DO_SET_MODE:
-                    mode = int(m.param2)
-                ack = mav.MAVLink_command_ack_message(m.command, mav.MAV_RESULT_ACCEPTED, 0, 0,
-                                                      m.get_srcSystem(), m.get_srcComponent())  # fmt: skip
-                relay.send(ack, target)
-        acked = len(relay.arrivals)
-        for sid, peer in peers.items():
-            hb = mav.MAVLink_heartbeat_message(
-                mav.MAV_TYPE_FIXED_WING,
-                mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                1 | 128,
-                mode if sid == 1 else 15,
-                mav.MAV_STATE_ACTIVE,
-                3,
-            )
-            peer.send(hb, target)
-            peer.send(mav.MAVLink_global_position_int_message(boot_ms, 473977418, lon[sid], 1_488_000,
-                                                              1_000_000, 0, 0, 0, 9000), target)  # fmt: skip
-        await asyncio.sleep(0.05)
-
-
 async def test_over_loopback_guidance_keeps_streaming_while_a_slow_plan_is_in_flight() -> None:
     """Each plan sleeps 0.6 s of wall time in the worker (3 s of vehicle time at x5: longer than the 2 s
     step, so slots come while it is in flight). The relay's guidance (4 Hz of vehicle time, 20 per wall
     second) keeps arriving during every plan; planned on the loop, none would arrive until it ended."""
     port = free_udp_port()
-    opts = RunOptions(profile=_profile("thread"), mavlink=[f"udpin:127.0.0.1:{port}"], speedup=SPEEDUP,
-                      console=False)  # fmt: skip
+    opts = RunOptions(profile=plan_profile("thread"), mavlink=[f"udpin:127.0.0.1:{port}"],
+                      speedup=PLAN_SPEEDUP, console=False)  # fmt: skip
     svc = Service(opts)
     slow = _Gated(svc.engine.planner, slow_s=0.6)
     svc.engine.planner = slow  # type: ignore[assignment]
     loop = asyncio.get_running_loop()
-    peers: dict[int, _TimedPeer] = {}
+    peers: dict[int, TimedPeer] = {}
     for sid in (1, 2, 3):
-        _, peers[sid] = await loop.create_datagram_endpoint(lambda s=sid: _TimedPeer(s),  # type: ignore[misc]
+        _, peers[sid] = await loop.create_datagram_endpoint(lambda s=sid: TimedPeer(s),  # type: ignore[misc]
                                                             local_addr=("127.0.0.1", 0))  # fmt: skip
     run = asyncio.create_task(svc.run())
     stop = asyncio.Event()
-    fly = asyncio.create_task(_vehicles(("127.0.0.1", port), stop, peers))
+    fly = asyncio.create_task(plan_vehicles(("127.0.0.1", port), stop, peers))
     try:
         # three slow plans after the relay was engaged and guided (engagement takes longer on a busy machine)
-        await until(lambda: len(_applied_windows(slow.windows, _guidance(peers[1]))) >= 3, 90.0,
+        await until(lambda: len(applied_windows(slow.windows, guidance_times(peers[1]))) >= 3, 90.0,
                     what="three slow plans finished while the relay was guided")  # fmt: skip
         slow.slow_s = 60.0  # the next plan would outlast the test: the stop must not wait for it
         await until(lambda: slow.started > len(slow.windows) >= 4, 10.0, what="a plan running on the worker")
@@ -321,8 +223,8 @@ async def test_over_loopback_guidance_keeps_streaming_while_a_slow_plan_is_in_fl
         if not run.done():
             svc.stop()
     assert not _planner_threads() and len(slow.windows) == finished  # interrupted, not waited for
-    sent = _guidance(peers[1])
-    windows = _applied_windows(slow.windows, sent)
+    sent = guidance_times(peers[1])
+    windows = applied_windows(slow.windows, sent)
     assert len(windows) >= 3, (len(sent), slow.windows)
     during = [sum(1 for t in sent if a < t < b) for a, b in windows]
     assert min(during) >= 3, during  # ~12 per 0.6 s window at 20 Hz; on the loop: 0
@@ -333,17 +235,3 @@ async def test_over_loopback_guidance_keeps_streaming_while_a_slow_plan_is_in_fl
     assert mission["plan_slots_missed"] >= mission["plan_slots_busy"]
     assert svc_counts["plans_threaded"] >= 4 and svc_counts["plan_interrupted"] == 1, svc_counts
     assert svc_counts["plan_cancelled"] == 1 and "plan_errors" not in svc_counts, svc_counts
-
-
-def _guidance(peer: Any) -> list[float]:
-    """Arrival times of the companion's guidance at the relay's peer."""
-    return [t for t, m in peer.arrivals if m.get_type() in GUIDANCE and m.get_srcComponent() == 191]
-
-
-def _applied_windows(
-    windows: Sequence[tuple[float, float]], sent: Sequence[float]
-) -> list[tuple[float, float]]:
-    """The plan windows after guidance had begun (the first plan comes before the relay is engaged)."""
-    if not sent:
-        return []
-    return [(a, b) for a, b in windows if a > sent[0]]

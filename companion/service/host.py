@@ -38,8 +38,8 @@ from companion.clock import Clock
 from companion.mavlink.dialect import mavlink as mav
 from companion.service.drivers.guidance import PlannedPath
 from companion.service.fleet import Fix, FleetEvent, FleetVehicle
-from companion.service.mission import Mission, PlanRequest
-from companion.service.plan_runner import PlanCancelled, PlanOutcome, PlanRunner, SyncPlanRunner
+from companion.service.mission import Mission
+from companion.service.plan_runner import PlanCancelled, PlanOutcome, PlanRequest, PlanRunner, SyncPlanRunner
 from companion.service.report import Recorder
 from companion.service.series import Series
 
@@ -164,7 +164,7 @@ class FlightHost:
         req = m.begin_plan(t_s)
         if req is not None:
             self.runner.submit(
-                req.t_s, functools.partial(m.compute, req), functools.partial(self._apply, req)
+                req.t_s, m.job(req), functools.partial(self._apply, req)
             )
 
     def _apply(self, req: PlanRequest, out: PlanOutcome) -> None:

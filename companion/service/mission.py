@@ -46,21 +46,12 @@ from companion.core.planner.scoring import connected_series
 from companion.errors import ParameterError
 from companion.service.drivers.guidance import PlannedPath
 from companion.service.fleet import Fix, Fleet
+from companion.service.plan_process import PlanJob
+from companion.service.plan_runner import PlanRequest
 
 #: one relay's engagement for its plan payload (companion.service.drivers.multi.relay_engagement)
 Engagement = Callable[[int], Mapping[str, Any] | None]
 PLAN_TOLERANCE = 0.1  # a plan may start this fraction of a step early (to use the fix just in)
-
-
-@dataclass(frozen=True, slots=True)
-class PlanRequest:
-    """One plan slot's snapshot (:meth:`Mission.begin_plan`): plan time (s), the trackers as the planner
-    sees them (arrays of its own), the relays' states in ``relay_sysids`` order, the view's wall time (s)."""
-
-    t_s: float
-    view: TrackerView
-    relays: tuple[RelayState, ...]
-    view_s: float
 
 
 def _own_copy(view: TrackerView) -> TrackerView:
@@ -120,6 +111,7 @@ class Mission:
         self.targets: dict[int, Fix] = {}
         self.counts: Counter[str] = Counter()
         self._pending: dict[str, Any] = {}  # live parameter changes, applied at the next plan
+        self.generation = 0  # of the planner: +1 at every applied parameter change
 
     def reconfigure(self, **changes: Any) -> None:
         """A live change of ``range_m`` / ``mode`` / ``algorithm`` / ``horizon_steps`` (the companion's
@@ -138,6 +130,7 @@ class Mission:
         self.range_m = float(changes.get("range_m", self.range_m))
         self.mode = str(changes.get("mode", self.mode))
         self.counts["reconfigured"] += 1
+        self.generation += 1  # a new planner: a process runner ships it afresh
 
     def _reconfigure_multi(self, changes: dict[str, Any]) -> None:
         """The k-relay planner afresh on the new range / mode / horizon (a single-relay algorithm name,
@@ -253,13 +246,14 @@ class Mission:
         return PlanRequest(float(t_s), view, tuple(relays), time.perf_counter() - t0)
 
     def compute(self, req: PlanRequest) -> tuple[RelayPlan, ...]:
-        """The planner's part of a slot (what a worker thread may run): the snapshot and the planner's own
-        state only; ``latency_s`` is the view's time + the planner's (prediction + planning, as before)."""
-        if self.multi is None:
-            plans: tuple[RelayPlan, ...] = (self.engine.plan_view(req.view, req.relays[0]),)
-        else:
-            plans = self.multi.plan_view(req.view, req.relays)
-        return tuple(dataclasses.replace(p, latency_s=p.latency_s + req.view_s) for p in plans)
+        """The planner's part of a slot (what a worker may run): the snapshot and the planner's own state
+        only (:func:`~companion.service.plan_process.compute_plan`)."""
+        return self.job(req)()
+
+    def job(self, req: PlanRequest) -> PlanJob:
+        """The slot's planning work for a runner: the planning object, its generation (bumped whenever a
+        parameter change replaced its planner), the snapshot."""
+        return PlanJob(self.multi if self.multi is not None else self.engine, self.generation, req)
 
     def finish_plan(self, req: PlanRequest, plans: Sequence[RelayPlan]) -> dict[int, PlannedPath]:
         """Keep a computed plan (on the caller's thread): every relay's new path (sysid -> path)."""

@@ -1,5 +1,6 @@
-"""Where a plan is computed: in line (the replays, the bench, the live service by default) or on one worker
-thread (the live service with ``service.plan_worker: thread``).
+"""Where a plan is computed: in line (the replays, the bench, the live service by default), on one worker
+thread (the live service with ``service.plan_worker: thread``) or in a planning process of its own
+(``service.plan_worker: process``, :mod:`companion.service.plan_process`).
 
 :meth:`FlightHost.plan <companion.service.host.FlightHost.plan>` takes the plan slot's snapshot on the
 calling thread (:meth:`Mission.begin_plan <companion.service.mission.Mission.begin_plan>`: the slot
@@ -35,6 +36,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from companion.core.engine import RelayPlan
+from companion.core.planner import RelayState, TrackerView
 
 log = logging.getLogger("companion.service")
 Job = Callable[[], tuple[RelayPlan, ...]]
@@ -57,6 +59,18 @@ class PlanOutcome:
 
 
 Done = Callable[[PlanOutcome], None]
+
+
+@dataclass(frozen=True, slots=True)
+class PlanRequest:
+    """One plan slot's snapshot (:meth:`~companion.service.mission.Mission.begin_plan`): plan time (s), the
+    trackers as the planner sees them (arrays of its own), the relays' states in ``relay_sysids`` order, the
+    view's wall time (s)."""
+
+    t_s: float
+    view: TrackerView
+    relays: tuple[RelayState, ...]
+    view_s: float
 
 
 class PlanRunner(Protocol):

@@ -8,7 +8,8 @@ heartbeat           the companion's HEARTBEAT every ``service.heartbeat_period_s
 status              NAMED_VALUE_FLOATs, ``network`` / estimates / ``service/status`` on the bus
 supervisor          stale checks, codec error log lines, every ``service.stale_check_period_s``
 planning timer      plans every ``planner.step_s`` when no relay fix triggered one (mission.py)
-planner             `service.plan_worker: thread` only: owns the plans' worker thread (plan_runner.py)
+planner             `service.plan_worker: thread` / `process` only: owns the plans' worker thread
+                    (plan_runner.py) or planning process (plan_process.py)
 recorder            report samples every ``service.record_period_s``
 relay driver        its own tasks via ``ctx.spawn`` (engagement, setpoint stream)
 tasking             the ILP every ``ilp.update_period_s`` (when ``ilp.enabled``)
@@ -60,6 +61,7 @@ from companion.service.ingest import Ingest, IngestHooks
 from companion.service.links import Links
 from companion.service.live_truth import LiveTruth
 from companion.service.mission import Mission, NetworkState
+from companion.service.plan_process import ProcessPlanRunner
 from companion.service.plan_runner import PlanRunner, SyncPlanRunner, ThreadPlanRunner
 from companion.service.report import Recorder
 from companion.service.telemetry import (
@@ -161,9 +163,12 @@ class Service(ServiceHooks, ServiceWatch):
         self.driver: RelayDriver = make_relay_driver(options.relay_driver or p.relay_driver.kind,
                                                      self.relay_sysids, relay_guidance(p))  # fmt: skip
         self.relay_drivers = relay_drivers(self.driver, self.relay_sysids)
-        self.plan_runner: PlanRunner = (  # `thread`: plans off the loop while the runner's task runs
-            ThreadPlanRunner(self.clock.now_s) if s.plan_worker == "thread" else SyncPlanRunner()
-        )
+        # `thread` / `process`: plans off the loop while the runner's task runs
+        self.plan_runner: PlanRunner = (
+            ThreadPlanRunner(self.clock.now_s) if s.plan_worker == "thread"
+            else ProcessPlanRunner(self.clock.now_s) if s.plan_worker == "process"
+            else SyncPlanRunner()
+        )  # fmt: skip
         self.host = FlightHost(
             self.mission, self.recorder, self.driver if self.relay_sysid is not None else None,
             self.announcer.event, record_period_s=s.record_period_s, stale_after_s=self.fleet.stale_after_s,
@@ -328,7 +333,7 @@ class Service(ServiceHooks, ServiceWatch):
             try:
                 async with asyncio.TaskGroup() as tg:
                     self._tg = tg
-                    if isinstance(self.plan_runner, ThreadPlanRunner):
+                    if isinstance(self.plan_runner, ThreadPlanRunner | ProcessPlanRunner):
                         tg.create_task(self.plan_runner.run(), name="planner")
                     tg.create_task(self.schedule.run(self.clock), name="schedule")
                     if self.relay_sysid is not None:
