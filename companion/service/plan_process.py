@@ -27,6 +27,7 @@ import contextlib
 import dataclasses
 import logging
 import multiprocessing
+import os
 import pickle
 import signal
 from collections import Counter
@@ -43,6 +44,7 @@ if TYPE_CHECKING:
     from multiprocessing.process import BaseProcess
 
 log = logging.getLogger("companion.service")
+PLAN_NICE = 5  # the planning process's niceness above the service's (weight 1/3 of the loop's)
 Planning = RelayEngine | MultiRelayEngine
 
 
@@ -80,6 +82,8 @@ def _shed_flag(holder: Planning) -> bool | None:
 def _child_main(conn: Connection) -> None:
     """The planning process: jobs in, plans (or the error) out, until None or the pipe closes."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent stops us
+    with contextlib.suppress(OSError):
+        os.nice(PLAN_NICE)  # the loop that streams guidance comes first when both want the CPU
     replica: Any = None
     conn.send(("ready", None))
     while True:
