@@ -13,8 +13,8 @@ ingest, periodic tasks on a :class:`~companion.clock.ScaledClock`), the profile 
   vehicle's estimate;
 * :meth:`FlightHost.plan` - the planning slot on the ``planner.step_s`` grid (a relay fix usually comes
   first): the snapshot is taken here, the planner runs on the host's runner (in line; the live service's
-  ``service.plan_worker: thread`` puts it on a worker thread), and the new paths go to the drivers and
-  ``on_plan`` when it is done;
+  ``service.plan_worker: thread`` / ``process`` puts it on a worker thread / in a planning process), and
+  the new paths go to the drivers and ``on_plan`` when it is done;
 * :meth:`FlightHost.record` - one report sample (estimates, relay, estimated connectivity; the truth time
   when the sim runs in-process).
 
@@ -60,9 +60,9 @@ class GuidedRelay(Protocol):
 class FlightHost:
     """See the module docstring. ``driver`` None: no relay (estimates only); ``drivers``: one per relay
     (sysid -> driver; default: ``driver`` for the mission's one relay); ``runner``: where a plan is computed
-    (default in line; a worker thread with ``service.plan_worker: thread``, see
-    :mod:`companion.service.plan_runner`); ``wall_s``: the live service's wall clock (it rate-limits the
-    stale notices; None offline)."""
+    (default in line; a worker thread or a planning process with ``service.plan_worker: thread`` /
+    ``process``, see :mod:`companion.service.plan_runner`); ``wall_s``: the live service's wall clock (it
+    rate-limits the stale notices; None offline)."""
 
     def __init__(self, mission: Mission, recorder: Recorder, driver: GuidedRelay | None,
                  announce: Announce, *, record_period_s: float, stale_after_s: float,

@@ -7,10 +7,10 @@ has an interpreter of its own:
 
 * The child holds a replica of the mission's planning object (its :class:`RelayEngine`, or the
   :class:`MultiRelayEngine` of a k-relay mission), shipped pickled with the first job and again whenever the
-  mission replaced its planner (a live parameter change bumps :attr:`PlanJob.generation`). Every job carries
-  the slot's snapshot (:class:`~companion.service.mission.PlanRequest`, a few kB) and the shed-load flag of
-  the lookahead's strategic programme. The planner's state (value grid, joint programme) lives on in the
-  child between slots as it does in line; the parent's copy is not advanced.
+  mission replaced its planner (a live parameter change bumps :attr:`PlanJob.generation`). Every job
+  carries the slot's snapshot (:class:`~companion.service.plan_runner.PlanRequest`, a few kB) and the
+  shed-load flag of the lookahead's strategic programme. The planner's state (value grid, joint
+  programme) lives on in the child between slots as it does in line; the parent's copy is not advanced.
 * The answer comes back over a pipe the event loop watches (``add_reader``): no thread and no lock shared
   with the planner. The child says when it has imported what it plans with; only then is the runner
   ``ready`` (the host makes no plan before), so a send never waits on a child still starting.
