@@ -237,3 +237,29 @@ async def test_mavproxy_headless_sees_forwarded_traffic_and_the_companion_values
     assert {"conn_prob", "connected", "plan_ms"} <= values, values
     assert {(s, 1, "GLOBAL_POSITION_INT") for s in (1, 2, 3, 4)} <= srcs
     assert (1, 191, "HEARTBEAT") in srcs
+
+
+async def test_a_signal_while_the_plots_draw_keeps_the_report(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A run ended by --duration draws its plots after the tasks stopped; the service keeps SIGINT/SIGTERM
+    until the report is written (the default action would kill it there), and the report is on disk before
+    the first plot (a stop while they draw loses no recorded data)."""
+    import signal
+
+    from companion.service import runtime
+
+    report_path = tmp_path / "report.json"
+    seen: list[tuple[bool, bool]] = []
+    draw = runtime.save_plots
+
+    def save_plots(*args: object, **kwargs: object) -> list[str]:
+        seen.append((signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL, report_path.exists()))
+        return draw(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(runtime, "save_plots", save_plots)
+    opts = options("ci", "--sim", "--speedup", "50", "--duration", "120", "--no-console",
+                   "--report", str(report_path))  # fmt: skip
+    report = await asyncio.wait_for(Service(opts).run(), 120)
+    assert seen == [(True, True)]
+    assert json.loads(report_path.read_text())["files"]["plots"] == report["files"]["plots"]

@@ -304,6 +304,7 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
         if svc.opt.plots and svc.stopped_by_signal:  # a signal asks for a stop within a second
             log.warning("stopped by a signal: report written without its plots (seconds of drawing)")
         elif svc.opt.plots:
+            write_report(report, out)  # first without the plots: a stop while they draw keeps the report
             if truth is None and svc.truth_path and Path(svc.truth_path).exists():
                 truth = load_truth(svc.truth_path)  # the plots draw the whole run
             try:

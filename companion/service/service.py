@@ -350,9 +350,8 @@ class Service(ServiceHooks, ServiceWatch):
             if not self.stopping:
                 self.t_end_s = self.clock.now_s()
             self.wall_s = time.monotonic() - wall0
-            loop = asyncio.get_running_loop()
-            for sig in sigs:
-                loop.remove_signal_handler(sig)
+            # the handlers stay until the report is written: a SIGTERM during the wind-down (a run ended
+            # by --duration drawing its plots) only drops the plots; the default action would lose the report
             await self.driver.stop()
             self.acks.cancel_all()
             self._phase("driver_stopped")
@@ -365,6 +364,11 @@ class Service(ServiceHooks, ServiceWatch):
             if self.tlog is not None:
                 self.tlog.close()
             self._phase("tlog_closed")
-        report = runtime.make_report(self, stop_phases=self._stop_phases)
+        try:
+            report = runtime.make_report(self, stop_phases=self._stop_phases)
+        finally:
+            loop = asyncio.get_running_loop()
+            for sig in sigs:
+                loop.remove_signal_handler(sig)
         self.bus.close()
         return report
