@@ -158,7 +158,9 @@ def start_service(
     tmp_path: Path, autopilot: str, driver: str, *gcs: int
 ) -> tuple[subprocess.Popen[str], Path]:
     tlog = tmp_path / "run.tlog"
-    cmd = [sys.executable, "-m", "companion", "run", "ci", "--sim", "--speedup", "20", "--duration", "1200",
+    # the test stops the service; its --duration (200 s of wall at x20) only bounds a test that hangs, so
+    # a busy machine never ends the run while the operator is still at work
+    cmd = [sys.executable, "-m", "companion", "run", "ci", "--sim", "--speedup", "20", "--duration", "4000",
            "--set", f"vehicles.0.autopilot={autopilot}", "--relay-driver", driver, "--tlog", str(tlog),
            "--no-console", "--report", str(tmp_path / "report.json")]  # fmt: skip
     for port in gcs:
