@@ -90,9 +90,9 @@ def _child_main(conn: Connection) -> None:
         try:
             msg = conn.recv()
         except (EOFError, OSError):
-            return
-        if msg is None:
-            return
+            msg = None
+        if msg is None:  # nothing to flush: skip the interpreter's teardown (seconds on a busy machine)
+            os._exit(0)
         blob, paused, req = msg
         try:
             if blob is not None:
@@ -189,8 +189,11 @@ class ProcessPlanRunner:
         if done is not None:
             done(PlanOutcome((), PlanWorkerDied(why), self._now()))
 
-    async def run(self) -> None:
-        """The process's owner, a task of the service's TaskGroup: runs until cancelled, then stops it."""
+    def start(self) -> None:
+        """Spawn the planning process (on the loop; :meth:`run` does it if not done): the service starts it
+        before its sim and links, so the child's imports overlap theirs and the first plan is not late."""
+        if self._proc is not None:
+            return
         assert not self._stopped, "a runner runs once"
         self._loop = asyncio.get_running_loop()
         ctx = multiprocessing.get_context("spawn")  # the service has threads and sockets: never fork it
@@ -200,6 +203,10 @@ class ProcessPlanRunner:
         child.close()
         self._proc, self._conn = proc, parent
         self._loop.add_reader(parent.fileno(), self._readable)
+
+    async def run(self) -> None:
+        """The process's owner, a task of the service's TaskGroup: runs until cancelled, then stops it."""
+        self.start()
         try:
             await asyncio.Event().wait()  # forever: the group's cancellation ends it
         finally:
@@ -232,8 +239,9 @@ class ProcessPlanRunner:
             await asyncio.wait([ended], timeout=self.stop_wall_s)
         finally:
             loop.remove_reader(proc.sentinel)
-        if proc.is_alive():
+        if proc.is_alive():  # a busy machine may not have run it yet: nothing of it is needed any more
             proc.kill()
-            self.counts["plan_worker_killed"] += 1
+            if done is not None:
+                self.counts["plan_worker_killed"] += 1  # SIGTERM was not enough for the plan in flight
         proc.join(timeout=self.stop_wall_s)
         conn.close()

@@ -321,6 +321,8 @@ class Service(ServiceHooks, ServiceWatch):
         from companion.service import runtime  # sim, MQTT, tasking and report wiring
 
         await self._open_all()
+        if isinstance(self.plan_runner, ProcessPlanRunner):
+            self.plan_runner.start()  # its imports overlap the sim's start; its task owns it from then on
         sigs = self._install_signals()
         wall0 = self._wall0 = time.monotonic()
         self.bus.publish("service/status", self.status_payload("starting"), retain=True)

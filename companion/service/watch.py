@@ -79,7 +79,8 @@ class ServiceWatch:
         late = self.schedule.take_late()
         d = self.driver.stats() if self.relay_sysid is not None else None
         rate = None  # guidance Hz over a window of >= GUIDANCE_WINDOW_WALL_S of wall time, engaged throughout
-        engaged = d is not None and d.state == "engaged"
+        # from the first plan on: before it there is no path to stream (a planning process still starting)
+        engaged = d is not None and d.state == "engaged" and self.mission.last_plan is not None
         if not engaged or d is None:
             self._guided_since = None
         elif self._guided_since is None:
