@@ -217,3 +217,16 @@ async def test_over_loopback_guidance_keeps_streaming_while_a_slow_plan_is_in_th
     assert svc_counts["plans_in_process"] >= 4 and svc_counts["replicas_shipped"] == 1, svc_counts
     assert "plan_errors" not in svc_counts and "plan_worker_died" not in svc_counts, svc_counts
     assert report["counters"]["mission"]["plan_slots_busy"] >= 1
+
+
+async def test_a_process_started_but_never_run_is_stopped_by_close() -> None:
+    """The service starts the process before its sim; a start-up that fails before the task group ran
+    closes it (the service's ``finally``), and close after a run is a no-op."""
+    runner = ProcessPlanRunner(lambda: 0.0)
+    runner.start()
+    proc = runner._proc
+    assert proc is not None
+    await until(lambda: runner.ready, 60.0, what="the planning process ready")
+    await runner.close()
+    assert not proc.is_alive() and not runner.ready
+    await runner.close()

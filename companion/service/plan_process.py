@@ -212,6 +212,11 @@ class ProcessPlanRunner:
         finally:
             await self._stop()
 
+    async def close(self) -> None:
+        """Stop the process if :meth:`run` did not (a start-up that failed before the task group ran)."""
+        if not self._stopped:
+            await self._stop()
+
     async def _stop(self) -> None:
         self._stopped, self._live = True, False
         proc, conn = self._proc, self._conn

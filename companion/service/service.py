@@ -348,6 +348,8 @@ class Service(ServiceHooks, ServiceWatch):
                 pass
         finally:
             self._tg = None
+            if isinstance(self.plan_runner, ProcessPlanRunner):
+                await self.plan_runner.close()  # no-op when its task stopped it
             self._phase("tasks_cancelled")
             if not self.stopping:
                 self.t_end_s = self.clock.now_s()
