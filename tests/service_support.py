@@ -131,7 +131,24 @@ OWN_PORT = ("--mavlink", "udpin:127.0.0.1:0")
 
 #: the shared helpers (free ports, polling) live in conftest.py and are re-exported here
 
-__all__ = ["OWN_PORT", "FakeVehicle", "UdpPeer", "free_udp_port", "names", "open_peer", "options", "wait_for"]
+__all__ = [
+    "OWN_PORT",
+    "PLAN_SPEEDUP",
+    "FakeVehicle",
+    "TimedPeer",
+    "UdpPeer",
+    "applied_windows",
+    "free_udp_port",
+    "guidance_times",
+    "names",
+    "open_peer",
+    "options",
+    "plan_host",
+    "plan_mission",
+    "plan_profile",
+    "plan_vehicles",
+    "wait_for",
+]
 
 
 # --- a hand-driven fleet for the plan-runner loopback tests (test_plan_runner, test_plan_process) ---
@@ -200,7 +217,6 @@ def applied_windows(
 
 # --- a one-relay mission and flight host for the plan-runner tests ---
 PLAN_ORIGIN = {"lat_deg": 47.397742, "lon_deg": 8.545594, "alt_m": 488.0}
-PLANNER_THREAD = "companion-plan"
 
 
 def plan_profile(plan_worker: str = "loop") -> Any:
