@@ -64,6 +64,7 @@ from companion.service.drivers.gate import FrameGate, GatedEndpoint
 from companion.service.drivers.guidance import Target, target_on_path
 from companion.service.drivers.pymavlink import PymavlinkDriver
 
+ARMED_KNOWN_WALL_S = 5.0  # the longest an engagement waits for MAVSDK's first armed state (then it arms)
 log = logging.getLogger("companion.mavsdk")
 _LEVELS = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO, LogLevel.WARN: logging.WARNING,
            LogLevel.ERROR: logging.ERROR}  # fmt: skip
@@ -168,6 +169,7 @@ class MavsdkDriver(PymavlinkDriver):
         self._telemetry: Telemetry | None = None
         self._flight_mode = FlightMode.UNKNOWN
         self._armed: bool | None = None
+        self._armed_known = asyncio.Event()  # MAVSDK has decoded the armed state once
         self._offboard_started = False
         self._stopping_ours = False
         self.gate = FrameGate(lambda: self.machine.streaming or self._stopping_ours)
@@ -276,6 +278,7 @@ class MavsdkDriver(PymavlinkDriver):
 
     def _on_armed(self, armed: bool) -> None:
         self._armed = bool(armed)
+        self._armed_known.set()
 
     async def _discover(self, ctx: DriverContext) -> None:
         """Wait for the relay's system in MAVSDK, then create the plugins (not for a fallback relay)."""
@@ -357,7 +360,10 @@ class MavsdkDriver(PymavlinkDriver):
         """Arm if needed, then ``Offboard.start``; the result goes to the machine as a ModeAnswer."""
         name = "NO_SYSTEM"
         if self._offboard is not None:
-            if self._armed is False and self.options.arm and not await self._arm(ctx):
+            if self._armed is None and self.options.arm:  # a busy machine: telemetry not decoded yet
+                with contextlib.suppress(TimeoutError):  # PX4 takes OFFBOARD disarmed: never guess armed
+                    await asyncio.wait_for(self._armed_known.wait(), ARMED_KNOWN_WALL_S)
+            if self._armed is not True and self.options.arm and not await self._arm(ctx):
                 name = "ARM_FAILED"
             else:
                 self._send_setpoint(ctx.clock.now_s())  # a fresh setpoint just before the mode change
