@@ -254,3 +254,32 @@ def test_service_flies_a_px4_relay_through_mavsdk(tmp_path: Any) -> None:
         assert not any(k.startswith("stop:") for k in drv["acks"]), drv
     assert rep["setpoints_sent"] > 90 * 4 and rep["counters"]["ingest"]["from_attach"] > 0
     assert rep["ratio"] == 1.0  # 90 s from a tight start: connected throughout
+
+
+@pytest.mark.parametrize(("armed", "calls"), [(False, ["arm", "start"]), (True, ["start"])])
+async def test_an_engagement_before_the_armed_state_is_known_waits_for_it(
+    armed: bool, calls: list[str]
+) -> None:
+    """On a busy machine the engagement can run before MAVSDK has decoded the relay's armed state: it waits
+    for it (PX4 takes OFFBOARD disarmed, so guessing "armed" left the relay on the ground), then arms only a
+    relay that is not known to be armed."""
+    from types import SimpleNamespace
+
+    from mavsdk.plugins.offboard import OffboardResult
+
+    seen: list[str] = []
+    driver = MavsdkDriver()
+    driver._action = SimpleNamespace(  # type: ignore[assignment]
+        arm_async=lambda done: (seen.append("arm"), done(SimpleNamespace(name="SUCCESS"), None)))
+    driver._offboard = SimpleNamespace(  # type: ignore[assignment]
+        start_async=lambda done: (seen.append("start"), done(OffboardResult.SUCCESS, None)))
+    driver._send_setpoint = lambda _now: True  # type: ignore[method-assign]
+    answers: list[Any] = []
+    driver.apply = answers.append  # type: ignore[method-assign]
+    ctx = SimpleNamespace(relay_sysid=4, event=lambda *_a: None, clock=SimpleNamespace(now_s=lambda: 0.0))
+    task = asyncio.create_task(driver._start_offboard(ctx))  # type: ignore[arg-type]
+    await asyncio.sleep(0.2)
+    assert seen == [] and not task.done()  # no guess while the state is unknown
+    driver._on_armed(armed)
+    await asyncio.wait_for(task, 10)
+    assert seen == calls and answers and answers[0].accepted
