@@ -257,6 +257,7 @@ def test_bench_bad_fleets(capsys: pytest.CaptureFixture[str], tmp_path: Path) ->
         (["--trackers", "13"], "--trackers"),
         (["--trackers", "0"], "--trackers"),
         (["--relays", "2", "--algorithm", "lookahead"], "--algorithm"),
+        (["--relays", "2", "--clairvoyant"], "--clairvoyant"),
     ):
         _one_line_error(capsys, ["bench", "relay", *argv, "--duration", "10", "--json", out], needle)
     _one_line_error(capsys, ["bench", "planner", "--relays", "0"], "--relays")

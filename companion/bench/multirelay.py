@@ -7,6 +7,8 @@ estimates refreshed every 30 s, one set of estimator views per scenario shared b
   with any number of trackers;
 * k = 1: the single-relay planners through :class:`~companion.core.engine.RelayEngine`, scored against
   :func:`~companion.core.ideal.ideal_series`, exactly as the single-relay bench;
+* ``--clairvoyant`` (k = 1): :mod:`companion.bench.clairvoyant`'s relay, the true future known, scored
+  as a planner (its latencies are 0: it plans once, offline);
 * k = 2, 3: the k-relay planners (:mod:`companion.core.multirelay.planner`), every relay starting at the
   trackers' true centroid at t0 (yaws spread evenly from east, the middle speed), scored with the
   k-relay network (:func:`~companion.core.multirelay.network.connected_series_k`) against the ideal
@@ -30,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.bench.clairvoyant import clairvoyant_paths
 from companion.bench.executor import Execution, map_chunks
 from companion.bench.relay import (
     BenchSettings,
@@ -51,6 +54,8 @@ from companion.core.tracks import Tracks
 
 #: The k-relay planners the bench runs by default (k >= 2).
 DEFAULT_MULTI = ("joint", "independent", "kmeans")
+#: The clairvoyant relay's name in runs and tables (``--clairvoyant``, :mod:`companion.bench.clairvoyant`).
+CLAIRVOYANT = "clairvoyant"
 
 
 @dataclass(frozen=True)
@@ -64,6 +69,7 @@ class KTask:
     trackers: int
     runs: tuple[RunSpec, ...]
     settings: BenchSettings
+    clairvoyant: bool = False  # k = 1: also fly the clairvoyant relay (true future known)
 
 
 @lru_cache(maxsize=4)
@@ -155,6 +161,14 @@ def run_k_task(task: KTask) -> list[dict[str, Any]]:
             conn = connected_series_k(tracks.pos_m, xy, range_m, task.mode)
             extra = int(getattr(getattr(planner, "fallbacks", None), "count", 0))
         runs.append((spec, conn, lat, time.perf_counter() - t0, time.process_time() - c0, extra))
+    if task.clairvoyant:
+        t0, c0 = time.perf_counter(), time.process_time()
+        start = relay_start(tracks, s.control_set)
+        (xy1,) = clairvoyant_paths(tracks.pos_m, dt, (start.x_m, start.y_m), [range_m], task.mode,
+                                   max(s.control_set.speeds_mps))
+        conn = connected_series(tracks.pos_m, xy1, range_m, task.mode)
+        runs.append((RunSpec(CLAIRVOYANT, 0), conn, np.zeros(1), time.perf_counter() - t0,
+                     time.process_time() - c0, 0))
     certified = lower.copy()
     for _, conn, *_ in runs:
         certified |= conn  # a run's relays are a placement that connects

@@ -30,6 +30,8 @@ def check_fleet(args: argparse.Namespace) -> tuple[int, int | None]:
         raise ParameterError(
             "--trackers", f"the scenario generator makes 1..{MAX_TRACKERS} trackers, got {n}"
         )
+    if args.clairvoyant and k != 1:
+        raise ParameterError("--clairvoyant", f"the clairvoyant relay is one relay; got --relays {k}")
     if args.from_json or args.compare:
         raise ParameterError(
             "--relays/--trackers", "--from-json and --compare are for the single-relay bench"
@@ -42,7 +44,7 @@ def run_multi(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from companion.bench import executor
-    from companion.bench.multirelay import DEFAULT_MULTI, KTask, aggregate_k, run_k_tasks
+    from companion.bench.multirelay import CLAIRVOYANT, DEFAULT_MULTI, KTask, aggregate_k, run_k_tasks
     from companion.bench.relay import RunSpec, run_specs
     from companion.commands.bench_relay_settings import bench_settings, write_json
     from companion.core.multirelay.planner import MULTI_PLANNERS
@@ -77,13 +79,13 @@ def run_multi(args: argparse.Namespace) -> int:
         specs = {m: run_specs(algorithms[m], horizons, settings.lookahead_horizon) for m in modes}
     execution = executor.from_args(args, args.workers or os.cpu_count() or 1)
     tasks = [
-        KTask(sc, rng, mode, k, n, specs[mode], settings)
+        KTask(sc, rng, mode, k, n, specs[mode], settings, clairvoyant=args.clairvoyant)
         for sc in scenarios
         for mode in modes
         for rng in ranges
     ]
     console = Console() if Console().is_terminal else Console(width=160)
-    n_runs = sum(len(t.runs) for t in tasks)
+    n_runs = sum(len(t.runs) + t.clairvoyant for t in tasks)
     console.print(
         f"bench relay: {k} relay(s), {n} trackers, {len(scenarios)} scenario(s) x {len(ranges)} "
         f"range(s) x modes {modes}: {n_runs} runs"
@@ -119,7 +121,7 @@ def run_multi(args: argparse.Namespace) -> int:
                 )
                 pct = [f"{100 * v:.1f}" if v is not None else "-" for v in (a["ratio"], a["ratio_one"])]
                 cells.append(f"{pct[0]} | {pct[1]}" if k > 1 else pct[0])
-            table.add_row(f"{alg} F{h}", *cells)
+            table.add_row(alg if alg == CLAIRVOYANT else f"{alg} F{h}", *cells)
         console.print(table)
         if k > 1:
             gaps = [a for a in aggregates if a["mode"] == mode and a["gap"] > 0]
@@ -138,6 +140,7 @@ def run_multi(args: argparse.Namespace) -> int:
             "ranges_km": ranges,
             "modes": modes,
             "algorithms": {m: [s.algorithm for s in specs[m]] for m in modes},
+            "clairvoyant": args.clairvoyant,
             "lookahead_horizon": settings.lookahead_horizon,
             "lookahead_s": settings.lookahead.lookahead_s,
             "step_s": settings.control_set.step_s,

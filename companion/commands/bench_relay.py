@@ -76,6 +76,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "joint, independent, kmeans)")
     parser.add_argument("--trackers", metavar="N", type=int, default=None,
                         help="trackers of the generated scenarios, 1..12 (default 3, the thesis's)")
+    parser.add_argument("--clairvoyant", action="store_true",
+                        help="one relay: also fly the clairvoyant relay, the best path on a 60 s grid of a "
+                             "relay that knows the trackers' true future and flies at most the fastest "
+                             "speed (how much of the ideal the speed limit leaves)")
 
 
 def _pairs(args: argparse.Namespace, algorithms: dict[str, list[str]] | None
@@ -129,7 +133,7 @@ def _load(paths: list[str]) -> tuple[dict[str, Any], list[dict[str, Any]], list[
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.relays != 1 or args.trackers is not None:
+    if args.relays != 1 or args.trackers is not None or args.clairvoyant:
         from companion.commands.bench_multirelay import run_multi
 
         return run_multi(args)
