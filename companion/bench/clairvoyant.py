@@ -9,9 +9,9 @@ and scored like any planner's.
 
 Grid: cells of ``V_max * block_s / 2`` (so one block's move is at most two cells, which a relay at
 ``V_max`` covers; the 13 offsets with ``dx^2 + dy^2 <= 4``), one square grid through the relay's start
-covering every tracker position of the run plus ``pad_m``. Reward of a cell in block b: the fraction of
-the block's sampled instants (its start and its middle) at which a relay standing there connects the
-network (``R*(x) <= R``, :func:`~companion.core.planner.margin.needed_range_from_distances`).
+covering every tracker position of the run plus ``pad_m``. Reward of a cell in block b: how many of the
+block's sampled instants (its start and its middle) a relay standing there connects the network at
+(``R*(x) <= R``, :func:`~companion.core.planner.margin.needed_range_from_distances`).
 Backwards, ``V_b(z) = r_b(z) + max over the offsets V_{b+1}(z + o)``; forwards from the start cell, the
 argmax path, flown in straight lines between cell centres at <= ``V_max`` (a fixed wing's 76 m turn
 radius at 20 m/s is ignored, as is the bench's minimum speed: the relay may loiter).
@@ -74,7 +74,7 @@ def clairvoyant_paths(
     n_blocks = (t_n - 1) // per_block + 1
     ranges = np.asarray(ranges_m, dtype=np.float64)
     half = per_block // 2
-    rewards = np.zeros((len(ranges), n_blocks, ny, nx), dtype=np.float32)
+    rewards = np.zeros((len(ranges), n_blocks, ny, nx), dtype=np.uint8)  # sampled instants connected
     dist = np.empty((n, ny, nx))
     for b in range(n_blocks):
         samples = [k for k in (b * per_block, b * per_block + half) if k < t_n]
@@ -87,12 +87,12 @@ def clairvoyant_paths(
             edges = tracker_mst_edges(p) if mode == "multi" else []
             need = needed_range_from_distances(dist, edges, mode)
             for r, rng in enumerate(ranges):
-                rewards[r, b] += (need <= rng).astype(np.float32) / len(samples)
+                rewards[r, b] += need <= rng
     start = (-iy_lo, -ix_lo)
     return [_flown_path(rewards[r], start, xs, ys, per_block, t_n) for r in range(len(ranges))]
 
 
-def _flown_path(reward: FloatArray, start: tuple[int, int], xs: FloatArray, ys: FloatArray,
+def _flown_path(reward: np.ndarray, start: tuple[int, int], xs: FloatArray, ys: FloatArray,
                 per_block: int, t_n: int) -> FloatArray:
     """Backward programme over ``reward`` (B, ny, nx), then the argmax path from ``start`` interpolated
     to the T samples."""
