@@ -72,6 +72,8 @@ class Planner(_Model):
     #: the lookahead's end game (companion.core.planner.base.LookaheadSettings.endgame); false: the
     #: programme keeps the weakest-link hedge to the end
     endgame: bool = True
+    #: how far past ``lookahead_s`` the lookahead's far programme looks, s (LookaheadSettings.far_s); 0: off
+    far_s: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = 1200.0
     altitude_m: float = 1000.0
 
     @field_validator("algorithm")

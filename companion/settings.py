@@ -44,7 +44,8 @@ def engine_config(profile: Profile) -> EngineConfig:
         mode=profile.radio.mode,
         horizon_steps=p.horizon_steps,
         control_set=controls,
-        lookahead=LookaheadSettings(lookahead_s=max(p.lookahead_s, p.step_s), endgame=p.endgame),
+        lookahead=LookaheadSettings(lookahead_s=max(p.lookahead_s, p.step_s), endgame=p.endgame,
+                                    far_s=p.far_s),
     )
     return EngineConfig(
         planner=planner,

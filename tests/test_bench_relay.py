@@ -79,6 +79,7 @@ def test_malformed_tracks_file(tmp_path: Path, capsys: pytest.CaptureFixture[str
     (["--horizon", "two"], "--horizon"),
     (["--workers", "0"], "--workers"),
     (["--mode", "star"], "--mode"),
+    (["--lookahead-far=-60"], "--lookahead-far"),
 ])
 def test_bad_flags_give_one_line_and_exit_2(argv: list[str], needle: str,
                                             capsys: pytest.CaptureFixture[str]) -> None:

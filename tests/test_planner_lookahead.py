@@ -32,10 +32,12 @@ def test_value_prefers_where_connection_lasts() -> None:
     v = view([[0.0, 0.0]], [[60.0, 0.0]])
     values = {}
     for x in (9_000.0, -9_000.0):  # the grid is centred on the relay: V_0 is known about it only
-        grid = solve(v, np.array([x, 0.0]), 10_000.0, "single", 40.0, LookaheadSettings(lookahead_s=600.0))
+        grid = solve(v, np.array([x, 0.0]), 10_000.0, "single", 40.0,
+                     LookaheadSettings(lookahead_s=600.0, far_s=0.0))
         values[x] = grid.lookup(0.0, np.array([x]), np.array([0.0]))[0]
         assert np.all(np.isfinite(grid.values)) and np.all(np.isfinite(grid.continuation))
-        # the value at the last step is that step's reward: the continuation there is 0
+        # the value at the last step is that step's reward: without the far programme, the continuation
+        # there is 0
         assert np.all(grid.continuation[-1] == 0.0)
     # ahead: connected all 10 minutes (catches up while the tracker passes); behind: lost after ~50 s
     assert values[9_000.0] > values[-9_000.0] + 5.0
@@ -203,3 +205,35 @@ def test_endgame_drops_the_hedge_in_the_programme_and_keeps_it_in_the_tie_break(
     still = LookaheadPlanner(PlannerConfig(range_m=50_000.0, mode="multi", lookahead=on))
     still.plan(view(pos, [[0.0, 0.0]] * 3), relay)
     assert still.endgame is False  # the same trackers holding still never run out
+
+
+def _breaking_later() -> TrackerView:
+    """A and B hold still 40 km apart; C leaves B east at 30 m/s from 5 km: the B-C link (R = 50 km) breaks
+    after 1,500 s, past the 600 s window; the network then needs the relay east of x = 40 km."""
+    return view([[0.0, 0.0], [40_000.0, 0.0], [45_000.0, 0.0]], [[0.0, 0.0], [0.0, 0.0], [30.0, 0.0]])
+
+
+def test_far_programme_values_being_near_where_the_network_will_need_the_relay() -> None:
+    """Both starts keep the network connected all window long; only the far programme tells that the one
+    40 km west of A cannot reach the bridge B-C needs after the break (the relay flies 40 m/s, the bridge
+    moves east at 30 m/s), while the one between B and C can."""
+    gain = {}
+    for far_s in (0.0, 1200.0):
+        value = {}
+        for x in (-40_000.0, 20_000.0):  # V_0 is known about the relay only: one solve per start
+            grid = solve(_breaking_later(), np.array([x, 0.0]), 50_000.0, "multi", 40.0,
+                         LookaheadSettings(far_s=far_s))
+            value[x] = grid.lookup(0.0, np.array([x]), np.array([0.0]))[0]
+            assert np.all(np.isfinite(grid.values))
+            assert (grid.continuation[-1].max() > 0) == (far_s > 0)  # the far value enters at the last step
+        gain[far_s] = value[20_000.0] - value[-40_000.0]
+    assert gain[1200.0] > gain[0.0] + 0.5  # in coarse steps of connected time
+
+
+def test_triage_counts_the_far_steps() -> None:
+    relay = RelayState(20_000.0, 0.0, 0.0)
+    near = LookaheadPlanner(PlannerConfig(range_m=50_000.0, mode="multi",
+                                          lookahead=LookaheadSettings(far_s=0.0)))
+    far = LookaheadPlanner(PlannerConfig(range_m=50_000.0, mode="multi"))  # far_s 1,200 s by default
+    assert near.triage(_breaking_later(), relay) == "comfortable"
+    assert far.triage(_breaking_later(), relay) == "far"  # the window is, the far steps are not

@@ -143,6 +143,7 @@ def run_multi(args: argparse.Namespace) -> int:
             "clairvoyant": args.clairvoyant,
             "lookahead_horizon": settings.lookahead_horizon,
             "lookahead_s": settings.lookahead.lookahead_s,
+            "lookahead_far_s": settings.lookahead.far_s,
             "step_s": settings.control_set.step_s,
             "speeds_mps": list(settings.control_set.speeds_mps),
             "heading_changes_deg": [math.degrees(a) for a in settings.control_set.yaw_changes_rad],

@@ -43,6 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the lookahead's end game (multi-hop: its programme drops the weakest-link "
                              "hedge once the whole network is predicted to run out; see "
                              "LookaheadSettings.endgame; default on)")
+    parser.add_argument("--lookahead-far", metavar="S", type=float, default=1200.0,
+                        help="how far past --lookahead-s the lookahead's far programme looks, seconds "
+                             "(a coarse grid of 2 minute steps; 0: off; default 1200)")
     parser.add_argument("--speeds", metavar="MPS", default="20,30,40",
                         help="relay speeds per step, m/s (default 20,30,40)")
     parser.add_argument("--heading-changes", metavar="DEG", default="-30,0,30",
@@ -231,6 +234,7 @@ def _execute(args: argparse.Namespace, console: Any, settings: BenchSettings, sc
         "scenarios": scenarios, "ranges_km": ranges, "modes": modes, "algorithms": algorithms,
         "horizons": horizons, "lookahead_horizon": settings.lookahead_horizon,
         "lookahead_s": settings.lookahead.lookahead_s, "lookahead_endgame": settings.lookahead.endgame,
+        "lookahead_far_s": settings.lookahead.far_s,
         "update_period_s": settings.update_period_s,
         "speeds_mps": list(settings.control_set.speeds_mps),
         "heading_changes_deg": [math.degrees(a) for a in settings.control_set.yaw_changes_rad],

@@ -57,7 +57,8 @@ def bench_settings(args: argparse.Namespace) -> tuple[BenchSettings, list[int], 
     if not turns:
         raise ParameterError("--heading-changes", "the control set needs at least one heading change")
     controls = ControlSet.from_degrees(speeds, turns, args.step)
-    for name, value in (("--update-period", args.update_period), ("--lookahead-s", args.lookahead_s)):
+    for name, value in (("--update-period", args.update_period), ("--lookahead-s", args.lookahead_s),
+                        ("--lookahead-far", args.lookahead_far)):
         if not (math.isfinite(value) and value >= 0):
             raise ParameterError(name, f"must be finite and >= 0, got {value!r}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration >= args.step):
@@ -85,7 +86,7 @@ def bench_settings(args: argparse.Namespace) -> tuple[BenchSettings, list[int], 
         control_set=controls,
         update_period_s=args.update_period,
         lookahead=LookaheadSettings(lookahead_s=max(args.lookahead_s, args.step),
-                                    endgame=args.lookahead_endgame),
+                                    endgame=args.lookahead_endgame, far_s=args.lookahead_far),
         lookahead_horizon=args.lookahead_horizon,
         tracks_path=tracks_path,
         duration_s=args.duration,

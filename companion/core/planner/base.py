@@ -127,6 +127,9 @@ class LookaheadSettings:
             region's centre instead of the side the weakest-link hedge holds it on; the tactical tie-break
             keeps the hedge, in case the predicted end does not come. Demo replay 99.09 -> 99.86 % (seed 7),
             bench scenarios 100-139 at 100 km multi-hop 98.84 -> 99.23 % (README, "Honest under load").
+        far_s: how far past ``lookahead_s`` the far programme looks (coarse grid,
+            :func:`~companion.core.planner.strategic.far_value`), s; 0: not at all.
+        far_step_s: its time step, s (its cell is ``V_max * far_step_s / 2``).
     """
 
     lookahead_s: float = 600.0
@@ -143,14 +146,17 @@ class LookaheadSettings:
     min_resolve_s: float = 10.0
     steps_per_cycle: int = 0
     endgame: bool = True
+    far_s: float = 1200.0
+    far_step_s: float = 120.0
 
     def __post_init__(self) -> None:
-        for name in ("lookahead_s", "coarse_step_s", "cell_m", "margin0_m", "recompute_s", "min_resolve_s"):
+        for name in ("lookahead_s", "coarse_step_s", "cell_m", "margin0_m", "recompute_s", "min_resolve_s",
+                     "far_step_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ParameterError(f"lookahead.{name}", f"must be finite and > 0, got {v!r}")
         for name in ("margin_rate_mps", "shaping", "robust_weight", "risk_horizon_s",
-                     "safe_robust_weight"):
+                     "safe_robust_weight", "far_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ParameterError(f"lookahead.{name}", f"must be finite and >= 0, got {v!r}")

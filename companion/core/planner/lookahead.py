@@ -17,7 +17,10 @@ coarse step of the window (so the best plan is to stay, the reward is saturated 
 the margin: the range needed is at least half the trackers' longest MST edge (multi-hop: one relay bridges
 each gap at best in two hops; single-hop: the SEC radius is at least half the diameter), and that exceeds
 ``R + u_j`` throughout. In both cases there is no value to propagate and the tactical tie-break below
-steers to the most robust point.
+steers to the most robust point. With the far programme (``far_s``, on by default: 20 more minutes on a
+2-minute grid, :func:`~companion.core.planner.strategic.far_value`) its steps count too: a relay
+comfortable in the window but not over the far steps runs the programme (window *far*), which is how it
+learns, half an hour ahead, that the network will need it elsewhere.
 
 Tactical level, every step: the F-step control tree (every sequence, as the thesis planners), maximising
 
@@ -35,7 +38,9 @@ idling beside one tracker, and gives a relay far from any feasible region a dire
 The end game (``endgame``, on by default): once the whole network is predicted to become unconnectable
 within ``risk_horizon_s`` (checked at each refresh), the strategic programme drops the weakest-link hedge
 (its safe weight in the hedge's place): the hedge holds the relay on one side of a shrinking region,
-where the network ends sooner than at its centre. The tactical tie-break keeps the hedge, so a relay
+where the network ends sooner than at its centre. Not in a *far* window: the relay is comfortable for the
+next ten minutes there, and a programme without the hedge then drifts it off the bridge of a break that
+does come (thesis scenario 15 at 150 km: 100 -> 75.9 %). The tactical tie-break keeps the hedge, so a relay
 whose predicted end does not come is still near the position that bridges the next break (dropping it
 on both levels lost 2,484 s of thesis scenario 15 at 150 km: README, "Honest under load").
 ``dt_coarse / step`` expresses V (counted in coarse steps) in planning steps, the unit of the rho sum.
@@ -69,7 +74,7 @@ from companion.core.planner.strategic import (
 from companion.core.planner.thesis import loiter_decision
 from companion.core.planner.tree import Mayer, PlanningTree, TreeContext, decision, search
 
-Window = Literal["solve", "comfortable", "hopeless"]
+Window = Literal["solve", "comfortable", "hopeless", "far"]
 
 
 class LookaheadPlanner:
@@ -107,31 +112,37 @@ class LookaheadPlanner:
         return age >= s.recompute_s - 1e-9
 
     def triage(self, view: TrackerView, relay: RelayState) -> Window:
-        """Whether the programme's answer is known in advance (module docstring)."""
+        """Whether the programme's answer is known in advance (module docstring): "comfortable",
+        "hopeless", "far" (comfortable in the window, not over the far programme's steps) or "solve"."""
         cfg = self.config
         s = cfg.lookahead
         dt = s.coarse_step_s
-        n_steps = max(1, math.ceil(s.lookahead_s / dt - 1e-9))
-        leads = dt * np.arange(n_steps + 1, dtype=np.float64)
+        n_near = max(1, math.ceil(s.lookahead_s / dt - 1e-9)) + 1
+        leads = dt * np.arange(n_near, dtype=np.float64)
+        if s.far_s > 0:  # the far programme's steps count too
+            n_far = max(1, math.ceil(s.far_s / s.far_step_s - 1e-9))
+            leads = np.concatenate([leads, leads[-1] + s.far_step_s * np.arange(1, n_far + 1)])
         u = s.margin0_m + s.margin_rate_mps * leads
         pos = view.pos_m[None, :, :] + view.vel_mps[None, :, :] * leads[:, None, None]  # (J+1, N, 2)
         d_relay = np.hypot(pos[..., 0] - relay.x_m, pos[..., 1] - relay.y_m)  # (J+1, N)
         big = cfg.range_m
-        if cfg.mode == "single":
-            comfortable = bool(np.all(big - d_relay.max(axis=1) >= u))
-        else:
-            comfortable = all(  # stops at the first step that is not
+
+        def comfortable(steps: range) -> bool:
+            if cfg.mode == "single":
+                sl = slice(steps.start, steps.stop)
+                return bool(np.all(big - d_relay[sl].max(axis=1) >= u[sl]))
+            return all(  # stops at the first step that is not
                 big - needed_range_from_distances(d_relay[j][:, None], tracker_mst_edges(pos[j]), "multi")[0]
-                >= u[j] for j in range(n_steps + 1))
-        if comfortable:
-            return "comfortable"
+                >= u[j] for j in steps)
+
+        if comfortable(range(n_near)):
+            return "comfortable" if comfortable(range(n_near, leads.size)) else "far"
         if view.n >= 2:
             if cfg.mode == "single":
                 diff = pos[:, :, None, :] - pos[:, None, :, :]
                 hopeless = bool(np.all(0.5 * np.hypot(diff[..., 0], diff[..., 1]).max(axis=(1, 2)) - big > u))
             else:
-                hopeless = all(0.5 * tracker_mst_edges(pos[j])[-1][0] - big > u[j]
-                               for j in range(n_steps + 1))
+                hopeless = all(0.5 * tracker_mst_edges(pos[j])[-1][0] - big > u[j] for j in range(leads.size))
             if hopeless:
                 return "hopeless"
         return "solve"
@@ -142,9 +153,11 @@ class LookaheadPlanner:
         s = cfg.lookahead
         self.endgame = s.endgame and cfg.mode == "multi" and network_runs_out(
             view.pos_m, view.vel_mps, cfg.range_m, cfg.mode, s.risk_horizon_s)
-        # the end game is the safe weight in the weakest link's place, in the programme only
-        self.strategic_settings = replace(s, robust_weight=s.safe_robust_weight) if self.endgame else s
-        if self.window == "solve":
+        # the end game is the safe weight in the weakest link's place, in the programme only; not while the
+        # window is comfortable (the programme runs for the far steps only: the relay holds its hedge)
+        self.strategic_settings = (replace(s, robust_weight=s.safe_robust_weight)
+                                   if self.endgame and self.window == "solve" else s)
+        if self.window in ("solve", "far"):
             self._job = solve_steps(view, relay.xy, cfg.range_m, cfg.mode, cfg.control_set.max_speed_mps,
                                     self.strategic_settings)
             self.solves += 1

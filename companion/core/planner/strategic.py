@@ -25,6 +25,14 @@ The max over the relay's one-step reachable disk is a grey dilation, done as a r
 over the disk's cell offsets (a few dozen shifted views; no Python loop over cells). ``V_j(x)`` is then
 the discounted expected connected time (in coarse steps) of the best coarse path from x at ``t0 + j dt``.
 The tactical layer reads it, bilinearly interpolated, at its leaves (:meth:`ValueGrid.lookup`).
+
+The far programme (``far_s`` > 0, :func:`far_value`) continues the same recursion past the window on a
+coarser grid (``far_step_s`` steps of 2 minutes, cells of ``V_max * far_step_s / 2``) and enters as
+``V_J``'s continuation. With more than three trackers the link that breaks next is often not the longest
+one the hedge guards, and where the network needs the relay afterwards can be an hour's flight from a
+region that is comfortable now: the window alone sees the break when it is too late to fly there. Its
+uncertainty has grown large by then (``u`` is 6-9 km at 20-30 minutes), so it moves the relay only where
+the near window is indifferent, which is where the relay was idling.
 """
 
 from __future__ import annotations
@@ -145,6 +153,65 @@ def dilate_valid(a: FloatArray, offsets: list[tuple[int, int]], pad: int) -> Flo
     return out
 
 
+#: A far value grid: ``(x0_m, y0_m, cell_m, values[iy, ix])``.
+FarGrid = tuple[float, float, float, FloatArray]
+
+
+def far_value(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mode, max_speed_mps: float,
+              settings: LookaheadSettings, start_lead_s: float) -> FarGrid | None:
+    """The far programme (module docstring): from ``start_lead_s + far_s`` back to ``start_lead_s`` (the
+    fine programme's last step), on a coarse grid about the relay (cells of ``V_max * far_step_s / 2``, so
+    one far step moves at most two cells; steps of ``far_step_s``), with the fine programme's reward and
+    discount (each far step counts ``far_step_s / coarse_step_s`` coarse steps). Returns the discounted
+    value-to-go after ``start_lead_s`` (dilated by one far step's reach): the fine programme's terminal
+    continuation. None when ``far_s`` is 0."""
+    if settings.far_s <= 0:
+        return None
+    step = settings.far_step_s
+    n_far = max(1, math.ceil(settings.far_s / step - 1e-9))
+    cell = max_speed_mps * step / 2.0
+    offsets = disk_offsets(2.0 - 0.25)  # two cells: one far step at V_max
+    pad = 2
+    half = math.ceil((start_lead_s + settings.far_s) * max_speed_mps / cell) + 2 * pad
+    axis = np.arange(-half, half + 1, dtype=np.float64) * cell
+    xs = float(relay_xy[0]) + axis
+    ys = float(relay_xy[1]) + axis
+    per = step / settings.coarse_step_s
+    gamma = settings.discount ** per
+    value: FloatArray | None = None
+    for m in range(n_far, 0, -1):
+        lead = start_lead_s + m * step
+        p = view.at(lead)
+        dist = np.hypot(xs[None, None, :] - p[:, 0, None, None], ys[None, :, None] - p[:, 1, None, None])
+        edges = tracker_mst_edges(p) if mode == "multi" else []
+        star_ok = mode == "multi" and single_hop_possible(p, range_m)
+        lam = robust_weight_for(p, view.vel_mps, edges, range_m, settings) if mode == "multi" else 0.0
+        need, robust, guide = needed_ranges(dist, edges, mode, range_m, star_robust=star_ok)
+        reward = per * reward_of(need, robust, guide, lead, range_m, mode, settings, lam)
+        if value is not None:
+            padded = np.pad(value, pad, mode="edge")
+            reward = reward + gamma * dilate_valid(padded, offsets, pad)
+        value = reward
+    assert value is not None
+    padded = np.pad(value, pad, mode="edge")
+    out: FloatArray = gamma * dilate_valid(padded, offsets, pad)
+    return float(xs[0]), float(ys[0]), cell, out
+
+
+def sample_far(grid: FarGrid, x_m: FloatArray, y_m: FloatArray) -> FloatArray:
+    """The far grid bilinearly interpolated on the lattice ``y_m (ny,) x x_m (nx,)``: (ny, nx)."""
+    x0, y0, cell, v = grid
+    ny, nx = v.shape
+    fx = np.clip((x_m - x0) / cell, 0.0, nx - 1.000001)
+    fy = np.clip((y_m - y0) / cell, 0.0, ny - 1.000001)
+    ix, iy = fx.astype(np.intp), fy.astype(np.intp)
+    ax, ay = fx - ix, fy - iy
+    top = v[iy[:, None], ix[None, :]] * (1 - ax) + v[iy[:, None], ix[None, :] + 1] * ax
+    bot = v[iy[:, None] + 1, ix[None, :]] * (1 - ax) + v[iy[:, None] + 1, ix[None, :] + 1] * ax
+    out: FloatArray = top * (1 - ay)[:, None] + bot * ay[:, None]
+    return out
+
+
 def solve(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mode, max_speed_mps: float,
           settings: LookaheadSettings) -> ValueGrid:
     """Run the backward programme from ``view.t_s`` to completion (see :func:`solve_steps`)."""
@@ -183,6 +250,7 @@ def solve_steps(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: M
     ys = float(relay_xy[1]) + axis
     values = np.full((n_steps + 1, n, n), -np.inf)
     cont = np.full((n_steps + 1, n, n), -np.inf)
+    far = far_value(view, relay_xy, range_m, mode, max_speed_mps, settings, n_steps * dt)
     for j in range(n_steps, -1, -1):
         h = half_at(j)
         lo, hi = half - h, half + h + 1
@@ -200,8 +268,10 @@ def solve_steps(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: M
         need, robust, guide = needed_ranges(dist, edges, mode, range_m, star_robust=star_ok)
         reward = reward_of(need, robust, guide, lead, range_m, mode, settings, lam)
         if j == n_steps:
-            values[j, lo:hi, lo:hi] = reward
             cont[j] = 0.0
+            if far is not None:
+                cont[j, lo:hi, lo:hi] = sample_far(far, sx, sy)
+            values[j, lo:hi, lo:hi] = reward + cont[j, lo:hi, lo:hi]
         else:
             nxt = values[j + 1, lo - pad:hi + pad, lo - pad:hi + pad]
             cont[j, lo:hi, lo:hi] = settings.discount * dilate_valid(nxt, offsets, pad)
