@@ -11,7 +11,7 @@ from companion.core.ideal import ideal_series
 from companion.core.planner import LookaheadSettings, PlannerConfig, RelayState, TrackerView, make_planner
 from companion.core.planner.lookahead import LookaheadPlanner
 from companion.core.planner.scoring import connected_series
-from companion.core.planner.strategic import disk_offsets, solve
+from companion.core.planner.strategic import disk_offsets, far_value, solve
 from companion.errors import ParameterError
 
 
@@ -228,6 +228,9 @@ def test_far_programme_values_being_near_where_the_network_will_need_the_relay()
             assert (grid.continuation[-1].max() > 0) == (far_s > 0)  # the far value enters at the last step
         gain[far_s] = value[20_000.0] - value[-40_000.0]
     assert gain[1200.0] > gain[0.0] + 0.5  # in coarse steps of connected time
+    # multi-hop only (single-hop was not measured with it)
+    single = far_value(_breaking_later(), np.zeros(2), 50_000.0, "single", 40.0, LookaheadSettings(), 600.0)
+    assert single is None
 
 
 def test_triage_counts_the_far_steps() -> None:

@@ -127,7 +127,7 @@ class LookaheadSettings:
             region's centre instead of the side the weakest-link hedge holds it on; the tactical tie-break
             keeps the hedge, in case the predicted end does not come. Demo replay 99.09 -> 99.86 % (seed 7),
             bench scenarios 100-139 at 100 km multi-hop 98.84 -> 99.23 % (README, "Honest under load").
-        far_s: how far past ``lookahead_s`` the far programme looks (coarse grid,
+        far_s: multi-hop only: how far past ``lookahead_s`` the far programme looks (coarse grid,
             :func:`~companion.core.planner.strategic.far_value`), s; 0: not at all.
         far_step_s: its time step, s (its cell is ``V_max * far_step_s / 2``).
     """

@@ -17,8 +17,8 @@ coarse step of the window (so the best plan is to stay, the reward is saturated 
 the margin: the range needed is at least half the trackers' longest MST edge (multi-hop: one relay bridges
 each gap at best in two hops; single-hop: the SEC radius is at least half the diameter), and that exceeds
 ``R + u_j`` throughout. In both cases there is no value to propagate and the tactical tie-break below
-steers to the most robust point. With the far programme (``far_s``, on by default: 20 more minutes on a
-2-minute grid, :func:`~companion.core.planner.strategic.far_value`) its steps count too: a relay
+steers to the most robust point. With the far programme (multi-hop; ``far_s``, on by default: 20 more
+minutes on a 2-minute grid, :func:`~companion.core.planner.strategic.far_value`) its steps count too: a relay
 comfortable in the window but not over the far steps runs the programme (window *far*), which is how it
 learns, half an hour ahead, that the network will need it elsewhere.
 
@@ -119,7 +119,7 @@ class LookaheadPlanner:
         dt = s.coarse_step_s
         n_near = max(1, math.ceil(s.lookahead_s / dt - 1e-9)) + 1
         leads = dt * np.arange(n_near, dtype=np.float64)
-        if s.far_s > 0:  # the far programme's steps count too
+        if s.far_s > 0 and cfg.mode == "multi":  # the far programme's steps count too
             n_far = max(1, math.ceil(s.far_s / s.far_step_s - 1e-9))
             leads = np.concatenate([leads, leads[-1] + s.far_step_s * np.arange(1, n_far + 1)])
         u = s.margin0_m + s.margin_rate_mps * leads

@@ -26,13 +26,13 @@ over the disk's cell offsets (a few dozen shifted views; no Python loop over cel
 the discounted expected connected time (in coarse steps) of the best coarse path from x at ``t0 + j dt``.
 The tactical layer reads it, bilinearly interpolated, at its leaves (:meth:`ValueGrid.lookup`).
 
-The far programme (``far_s`` > 0, :func:`far_value`) continues the same recursion past the window on a
-coarser grid (``far_step_s`` steps of 2 minutes, cells of ``V_max * far_step_s / 2``) and enters as
-``V_J``'s continuation. With more than three trackers the link that breaks next is often not the longest
-one the hedge guards, and where the network needs the relay afterwards can be an hour's flight from a
-region that is comfortable now: the window alone sees the break when it is too late to fly there. Its
-uncertainty has grown large by then (``u`` is 6-9 km at 20-30 minutes), so it moves the relay only where
-the near window is indifferent, which is where the relay was idling.
+The far programme (multi-hop, ``far_s`` > 0, :func:`far_value`) continues the same recursion past the
+window on a coarser grid (``far_step_s`` steps of 2 minutes, cells of ``V_max * far_step_s / 2``) and
+enters as ``V_J``'s continuation. With more than three trackers the link that breaks next is often not the
+longest one the hedge guards, and where the network needs the relay afterwards can be 40 minutes' flight
+from a region that is comfortable now: the window alone sees the break when it is too late to fly there.
+Its uncertainty has grown large by then (``u`` is 6-9 km at 20-30 minutes), so it moves the relay only
+where the near window is indifferent, which is where the relay was idling.
 """
 
 from __future__ import annotations
@@ -164,8 +164,8 @@ def far_value(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mod
     one far step moves at most two cells; steps of ``far_step_s``), with the fine programme's reward and
     discount (each far step counts ``far_step_s / coarse_step_s`` coarse steps). Returns the discounted
     value-to-go after ``start_lead_s`` (dilated by one far step's reach): the fine programme's terminal
-    continuation. None when ``far_s`` is 0."""
-    if settings.far_s <= 0:
+    continuation. None when ``far_s`` is 0, and in single-hop mode (measured on multi-hop only)."""
+    if settings.far_s <= 0 or mode != "multi":
         return None
     step = settings.far_step_s
     n_far = max(1, math.ceil(settings.far_s / step - 1e-9))
