@@ -183,10 +183,10 @@ def far_value(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mod
         lead = start_lead_s + m * step
         p = view.at(lead)
         dist = np.hypot(xs[None, None, :] - p[:, 0, None, None], ys[None, :, None] - p[:, 1, None, None])
-        edges = tracker_mst_edges(p) if mode == "multi" else []
-        star_ok = mode == "multi" and single_hop_possible(p, range_m)
-        lam = robust_weight_for(p, view.vel_mps, edges, range_m, settings) if mode == "multi" else 0.0
-        need, robust, guide = needed_ranges(dist, edges, mode, range_m, star_robust=star_ok)
+        edges = tracker_mst_edges(p)
+        lam = robust_weight_for(p, view.vel_mps, edges, range_m, settings)
+        need, robust, guide = needed_ranges(dist, edges, mode, range_m,
+                                            star_robust=single_hop_possible(p, range_m))
         reward = per * reward_of(need, robust, guide, lead, range_m, mode, settings, lam)
         if value is not None:
             padded = np.pad(value, pad, mode="edge")
