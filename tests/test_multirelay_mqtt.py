@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import signal
 import sys
 import threading
 import time
@@ -103,6 +104,12 @@ async def test_each_relay_has_its_plan_engagement_and_guidance(mosquitto: Broker
         paused = await _until(lambda: plan(A, taken), "relay 1 paused", proc)
         mark = len(msgs)
         await _until(lambda: plan(B, engaged, mark), "relay 11 guided after relay 1 was taken", proc)
+
+        def plans(sysid: int) -> int:
+            return sum(t == f"k2/relay/{sysid}/plan" for t, _ in msgs)
+
+        await _until(lambda: (plans(A) > 30 and plans(B) > 30) or None, "30 plans of each relay", proc)
+        proc.send_signal(signal.SIGTERM)  # what is to see has been seen: stop as a user would, not at 300 s
         _out, err = await asyncio.wait_for(proc.communicate(), 120)
         assert proc.returncode == 0, err.decode()[-2000:]
         await asyncio.sleep(0.5)  # the last publishes reach the subscriber
