@@ -240,3 +240,17 @@ def test_triage_counts_the_far_steps() -> None:
     far = LookaheadPlanner(PlannerConfig(range_m=50_000.0, mode="multi"))  # far_s 1,200 s by default
     assert near.triage(_breaking_later(), relay) == "comfortable"
     assert far.triage(_breaking_later(), relay) == "far"  # the window is, the far steps are not
+
+
+def test_the_end_game_waits_while_the_window_is_comfortable() -> None:
+    """C leaves B at 60 m/s: no relay position connects the network after ~1,600 s (the end game), yet a relay
+    between A and B is comfortable for the whole window; there the programme runs for the far steps with the
+    hedge kept, while a relay at the edge of A's reach (not comfortable) gets the end game's safe weight."""
+    v = view([[0.0, 0.0], [40_000.0, 0.0], [45_000.0, 0.0]], [[0.0, 0.0], [0.0, 0.0], [60.0, 0.0]])
+    settings = LookaheadSettings()
+    for x, window, weight in ((20_000.0, "far", settings.robust_weight),
+                              (-48_000.0, "solve", settings.safe_robust_weight)):
+        planner = LookaheadPlanner(PlannerConfig(range_m=50_000.0, mode="multi", lookahead=settings))
+        planner.plan(v, RelayState(x, 0.0, 0.0))
+        assert planner.endgame and planner.window == window
+        assert planner.strategic_settings.robust_weight == weight
