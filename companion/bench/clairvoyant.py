@@ -17,9 +17,9 @@ argmax path, flown in straight lines between cell centres at <= ``V_max`` (a fix
 radius at 20 m/s is ignored, as is the bench's minimum speed: the relay may loiter).
 
 The score is achievable (a path at <= ``V_max``), so it is a *lower* bound of what clairvoyance reaches
-on this grid; it is not an upper bound of every planner (a finer grid can do a little better: the bench
-quotes both grids where it matters). What it shows: where even this relay stays below a target share of
-the ideal, the target is out of reach of any planner flying at ``V_max``.
+on this grid, not an upper bound of every planner: a finer grid may do better (at 50 km, where connecting
+regions are a few kilometres wide, ``lookahead`` does). What it shows is how much of the ideal's lead a
+relay flying at ``V_max`` can take even knowing the future; it does not prove a target out of reach.
 """
 
 from __future__ import annotations

@@ -178,6 +178,11 @@ def far_value(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mod
     ys = float(relay_xy[1]) + axis
     per = step / settings.coarse_step_s
     gamma = settings.discount ** per
+
+    def carried(v: FloatArray) -> FloatArray:  # discounted best value one far step on
+        out: FloatArray = gamma * dilate_valid(np.pad(v, pad, mode="edge"), offsets, pad)
+        return out
+
     value: FloatArray | None = None
     for m in range(n_far, 0, -1):
         lead = start_lead_s + m * step
@@ -188,14 +193,9 @@ def far_value(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mod
         need, robust, guide = needed_ranges(dist, edges, mode, range_m,
                                             star_robust=single_hop_possible(p, range_m))
         reward = per * reward_of(need, robust, guide, lead, range_m, mode, settings, lam)
-        if value is not None:
-            padded = np.pad(value, pad, mode="edge")
-            reward = reward + gamma * dilate_valid(padded, offsets, pad)
-        value = reward
+        value = reward if value is None else reward + carried(value)
     assert value is not None
-    padded = np.pad(value, pad, mode="edge")
-    out: FloatArray = gamma * dilate_valid(padded, offsets, pad)
-    return float(xs[0]), float(ys[0]), cell, out
+    return float(xs[0]), float(ys[0]), cell, carried(value)
 
 
 def sample_far(grid: FarGrid, x_m: FloatArray, y_m: FloatArray) -> FloatArray:
