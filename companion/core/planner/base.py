@@ -91,6 +91,20 @@ class TrackerView:
         return out
 
 
+class Predictions(Protocol):
+    """What the lookahead's programme reads of the nodes it must connect: their predicted positions
+    ``at(dt_s)`` (N, 2) and velocities (N, 2) at ``t_s`` (a :class:`TrackerView`; the joint planner adds the
+    other relays on their targets)."""
+
+    @property
+    def t_s(self) -> float: ...
+
+    @property
+    def vel_mps(self) -> FloatArray: ...
+
+    def at(self, dt_s: float) -> FloatArray: ...
+
+
 @dataclass(frozen=True)
 class LookaheadSettings:
     """The lookahead planner's strategic layer (see :mod:`companion.core.planner.lookahead`).

@@ -40,10 +40,11 @@ from __future__ import annotations
 import math
 from collections.abc import Generator
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
-from companion.core.planner.base import FloatArray, LookaheadSettings, Mode, TrackerView
+from companion.core.planner.base import FloatArray, LookaheadSettings, Mode, Predictions
 from companion.core.planner.margin import (
     needed_ranges,
     single_hop_possible,
@@ -153,18 +154,38 @@ def dilate_valid(a: FloatArray, offsets: list[tuple[int, int]], pad: int) -> Flo
     return out
 
 
+T = TypeVar("T")
+
+
+def run_to_end(job: Generator[None, None, T]) -> T:
+    """What a staged computation (a generator that yields between stages) returns, all stages run."""
+    while True:
+        try:
+            next(job)
+        except StopIteration as done:
+            out: T = done.value
+            return out
+
+
 #: A far value grid: ``(x0_m, y0_m, cell_m, values[iy, ix])``.
 FarGrid = tuple[float, float, float, FloatArray]
 
 
-def far_value(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mode, max_speed_mps: float,
+def far_value(view: Predictions, relay_xy: FloatArray, range_m: float, mode: Mode, max_speed_mps: float,
               settings: LookaheadSettings, start_lead_s: float) -> FarGrid | None:
+    """:func:`far_steps` run to completion."""
+    return run_to_end(far_steps(view, relay_xy, range_m, mode, max_speed_mps, settings, start_lead_s))
+
+
+def far_steps(view: Predictions, relay_xy: FloatArray, range_m: float, mode: Mode, max_speed_mps: float,
+              settings: LookaheadSettings, start_lead_s: float) -> Generator[None, None, FarGrid | None]:
     """The far programme (module docstring): from ``start_lead_s + far_s`` back to ``start_lead_s`` (the
     fine programme's last step), on a coarse grid about the relay (cells of ``V_max * far_step_s / 2``, so
     one far step moves at most two cells; steps of ``far_step_s``), with the fine programme's reward and
     discount (each far step counts ``far_step_s / coarse_step_s`` coarse steps). Returns the discounted
     value-to-go after ``start_lead_s`` (dilated by one far step's reach): the fine programme's terminal
-    continuation. None when ``far_s`` is 0, and in single-hop mode (measured on multi-hop only)."""
+    continuation. None when ``far_s`` is 0, and in single-hop mode (measured on multi-hop only). A generator
+    that yields after each far step but the last (2-3 ms each at 6-14 nodes)."""
     if settings.far_s <= 0 or mode != "multi":
         return None
     step = settings.far_step_s
@@ -194,6 +215,8 @@ def far_value(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mod
                                             star_robust=single_hop_possible(p, range_m))
         reward = per * reward_of(need, robust, guide, lead, range_m, mode, settings, lam)
         value = reward if value is None else reward + carried(value)
+        if m > 1:
+            yield
     assert value is not None
     return float(xs[0]), float(ys[0]), cell, carried(value)
 
@@ -212,22 +235,17 @@ def sample_far(grid: FarGrid, x_m: FloatArray, y_m: FloatArray) -> FloatArray:
     return out
 
 
-def solve(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mode, max_speed_mps: float,
+def solve(view: Predictions, relay_xy: FloatArray, range_m: float, mode: Mode, max_speed_mps: float,
           settings: LookaheadSettings) -> ValueGrid:
     """Run the backward programme from ``view.t_s`` to completion (see :func:`solve_steps`)."""
-    job = solve_steps(view, relay_xy, range_m, mode, max_speed_mps, settings)
-    while True:
-        try:
-            next(job)
-        except StopIteration as done:
-            grid: ValueGrid = done.value
-            return grid
+    return run_to_end(solve_steps(view, relay_xy, range_m, mode, max_speed_mps, settings))
 
 
-def solve_steps(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: Mode, max_speed_mps: float,
+def solve_steps(view: Predictions, relay_xy: FloatArray, range_m: float, mode: Mode, max_speed_mps: float,
                 settings: LookaheadSettings) -> Generator[None, None, ValueGrid]:
     """The backward programme from ``view.t_s`` (module docstring) as a generator that yields after each
-    coarse step and returns the :class:`ValueGrid`, so a caller can spread one solve over several cycles.
+    far step (:func:`far_steps`) and each coarse step and returns the :class:`ValueGrid`, so a caller can
+    spread one solve over several cycles.
 
     Only cells the relay can reach by coarse step j are evaluated at step j (a square of half-width
     ``ceil(j * reach) + 2`` cells about the start), about a third of the full space-time grid; cells
@@ -250,7 +268,7 @@ def solve_steps(view: TrackerView, relay_xy: FloatArray, range_m: float, mode: M
     ys = float(relay_xy[1]) + axis
     values = np.full((n_steps + 1, n, n), -np.inf)
     cont = np.full((n_steps + 1, n, n), -np.inf)
-    far = far_value(view, relay_xy, range_m, mode, max_speed_mps, settings, n_steps * dt)
+    far = yield from far_steps(view, relay_xy, range_m, mode, max_speed_mps, settings, n_steps * dt)
     for j in range(n_steps, -1, -1):
         h = half_at(j)
         lo, hi = half - h, half + h + 1
