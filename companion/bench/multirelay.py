@@ -70,6 +70,7 @@ class KTask:
     runs: tuple[RunSpec, ...]
     settings: BenchSettings
     clairvoyant: bool = False  # k = 1: also fly the clairvoyant relay (true future known)
+    joint_programme: bool = True  # the joint planner's per-relay programme (MultiPlannerConfig.programme)
 
 
 @lru_cache(maxsize=4)
@@ -156,7 +157,8 @@ def run_k_task(task: KTask) -> list[dict[str, Any]]:
                 control_set=s.control_set,
                 lookahead=s.lookahead,
             )
-            planner = make_multi_planner(spec.algorithm, MultiPlannerConfig(pc, task.relays))
+            planner = make_multi_planner(
+                spec.algorithm, MultiPlannerConfig(pc, task.relays, programme=task.joint_programme))
             xy, lat = simulate_k(planner, views, relay_starts(tracks, s, task.relays), dt)
             conn = connected_series_k(tracks.pos_m, xy, range_m, task.mode)
             extra = int(getattr(getattr(planner, "fallbacks", None), "count", 0))

@@ -79,7 +79,8 @@ def run_multi(args: argparse.Namespace) -> int:
         specs = {m: run_specs(algorithms[m], horizons, settings.lookahead_horizon) for m in modes}
     execution = executor.from_args(args, args.workers or os.cpu_count() or 1)
     tasks = [
-        KTask(sc, rng, mode, k, n, specs[mode], settings, clairvoyant=args.clairvoyant)
+        KTask(sc, rng, mode, k, n, specs[mode], settings, clairvoyant=args.clairvoyant,
+              joint_programme=args.joint_programme)
         for sc in scenarios
         for mode in modes
         for rng in ranges
@@ -144,6 +145,7 @@ def run_multi(args: argparse.Namespace) -> int:
             "lookahead_horizon": settings.lookahead_horizon,
             "lookahead_s": settings.lookahead.lookahead_s,
             "lookahead_far_s": settings.lookahead.far_s,
+            "joint_programme": args.joint_programme,
             "step_s": settings.control_set.step_s,
             "speeds_mps": list(settings.control_set.speeds_mps),
             "heading_changes_deg": [math.degrees(a) for a in settings.control_set.yaw_changes_rad],

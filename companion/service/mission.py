@@ -150,7 +150,7 @@ class Mission:
             self.counts["reconfigure_algorithm_ignored"] += 1
             algorithm = m.planner.name
         m.config = dataclasses.replace(m.config, planner=planner_cfg)
-        m.multi = MultiPlannerConfig(planner_cfg, m.relays, m.multi.target_margin)
+        m.multi = MultiPlannerConfig(planner_cfg, m.relays, m.multi.target_margin, m.multi.programme)
         m.planner = make_multi_planner(algorithm, m.multi)
         self.engine.config = dataclasses.replace(self.engine.config, planner=planner_cfg)
 

@@ -7,7 +7,8 @@ mission: they carry state between cycles (targets, clusters, the single-relay pl
 
 ``joint`` (:class:`JointPlanner`), decomposed so a cycle stays within a few tree searches:
 
-* Strategic level (the long-horizon programme over the joint problem, :mod:`.strategic`): target
+* Strategic level (the long-horizon programme over the joint problem, :mod:`.strategic`, then in
+  multi-hop each relay's own programme with the others on their targets, :mod:`.programme`): target
   trajectories for the k relays over ``lookahead_s``, refreshed like the single-relay lookahead (estimate
   ``version`` changed, at most every ``min_resolve_s``, at least every ``recompute_s``) and computed over
   the next cycles (``steps_per_cycle`` stages per cycle, 1 when 0; the previous targets serve meanwhile).
@@ -44,6 +45,7 @@ from companion.core.multirelay.probability import (
     joint_multi_stage,
     joint_single_stage,
 )
+from companion.core.multirelay.programme import refine_targets
 from companion.core.multirelay.strategic import Targets, best_assignment, solve_targets
 from companion.core.planner.base import Decision, PlannerConfig, RelayState, TrackerView
 from companion.core.planner.lookahead import LookaheadPlanner
@@ -58,11 +60,13 @@ class MultiPlannerConfig:
     control set, lookahead settings) shared by every relay, the number of relays, and the joint
     planner's ``target_margin``: the fraction of R its targets keep in hand beyond the lookahead's
     uncertainty (0.25, chosen among 0, 0.1, 0.25 and 0.5 on one development scenario; the published
-    runs use other seeds)."""
+    runs use other seeds); ``programme``: multi-hop, refine its targets by each relay's own programme
+    (:mod:`.programme`; on by default, chosen on development seeds 0-9)."""
 
     planner: PlannerConfig
     relays: int
     target_margin: float = 0.25
+    programme: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.relays, int) and 1 <= self.relays <= MAX_RELAYS):
@@ -113,6 +117,13 @@ class JointPlanner:
             return age >= s.min_resolve_s - 1e-9
         return age >= s.recompute_s - 1e-9
 
+    def _solve(self, view: TrackerView, xy: FloatArray) -> Generator[None, None, Targets]:
+        cfg = self.config
+        t = yield from solve_targets(view, xy, cfg.planner, cfg.target_margin, self.targets)
+        if cfg.programme and cfg.planner.mode == "multi":
+            t = yield from refine_targets(view, xy, cfg.planner, t)
+        return t
+
     def _advance(self) -> None:
         job = self._job
         if job is None:
@@ -158,7 +169,7 @@ class JointPlanner:
         pc = cfg.planner
         xy = np.array([r.xy for r in relays])
         if self._job is None and self._due(view):  # a solve under way finishes first
-            self._job = solve_targets(view, xy, pc, cfg.target_margin, self.targets)
+            self._job = self._solve(view, xy)
             self.solves += 1
             self._checked_s, self._version, self._ids = view.t_s, view.version, tuple(view.ids)
         self._advance()
