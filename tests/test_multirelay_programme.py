@@ -2,16 +2,23 @@
 
 from __future__ import annotations
 
+import json
 import math
+from collections.abc import Generator
+from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import companion.core.multirelay.planner as planner_module
+from companion.cli import main
 from companion.core.multirelay.network import needed_range_k
+from companion.core.multirelay.planner import MultiPlannerConfig, make_multi_planner
 from companion.core.multirelay.programme import WithRelays, best_path, flown, pick, refine_targets, scores
 from companion.core.multirelay.strategic import Targets
-from companion.core.planner import PlannerConfig, TrackerView
+from companion.core.planner import Mode, PlannerConfig, RelayState, TrackerView
 from companion.core.planner.margin import needed_range_m
 from companion.core.planner.strategic import ValueGrid, run_to_end
 
@@ -103,3 +110,32 @@ def test_pick_keeps_a_placement_target_that_flies_better() -> None:
     bad[:, 0] = [45_000.0, 80_000.0]  # a "refinement" that takes relay 0 off the bridge
     assert np.array_equal(pick(view, relays, pc, good, bad)[:, 0], good[:, 0])
     assert np.array_equal(pick(view, relays, pc, bad, good)[:, 0], good[:, 0])
+
+
+def test_the_joint_planner_refines_in_multi_hop_only_and_when_asked(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[str] = []
+
+    def spy(view: TrackerView, xy: np.ndarray, pc: PlannerConfig,
+            t: Targets) -> Generator[None, None, Targets]:
+        calls.append(pc.mode)
+        return (yield from refine_targets(view, xy, pc, t))
+
+    monkeypatch.setattr(planner_module, "refine_targets", spy)
+    view = _view(np.array([[0.0, 0.0], [90_000.0, 0.0], [40_000.0, 30_000.0]]), np.zeros((3, 2)))
+    relays = [RelayState(30_000.0, 10_000.0, 0.0), RelayState(0.0, 10_000.0, 0.0)]
+    cases: tuple[tuple[Mode, bool], ...] = (("multi", False), ("single", True), ("multi", True))
+    for mode, programme in cases:
+        pc = PlannerConfig(range_m=50_000.0, mode=mode)
+        planner = make_multi_planner("joint", MultiPlannerConfig(pc, 2, programme=programme))
+        assert len(planner.plan(view, relays)) == 2
+    assert calls == ["multi"]
+
+
+def test_bench_records_the_joint_programme(tmp_path: Path) -> None:
+    out = tmp_path / "b.json"
+    code = main(["bench", "relay", "--relays", "2", "--trackers", "6", "--scenarios", "0", "--ranges", "100",
+                 "--mode", "multi", "--algorithm", "joint", "--no-joint-programme", "--duration", "300",
+                 "--workers", "1", "--no-plots", "--json", str(out)])
+    assert code == 0
+    doc = json.loads(out.read_text())
+    assert doc["settings"]["joint_programme"] is False and len(doc["runs"]) == 1
