@@ -16,7 +16,9 @@ fly them; ties go to the refined ones, which also count the far steps. Chosen on
 (k = 2, N = 6, multi-hop, 50 / 100 / 150 / 200 km): placements alone 92.4 / 90.7 / 93.2 / 99.8 % of the
 two-relay ideal, refined without the pick 91.3 / 96.6 / 92.8 / 99.8 %, with it 93.1 / 97.0 / 94.4 / 99.8 %;
 ties to the placements lost scenario 3's gain (100 km 100 -> 95.5 %), as did refining from the placements
-as flown, twice over (scenario 0 at 50 km 95.2 -> 81.2 %).
+as flown, twice over (scenario 0 at 50 km 95.2 -> 81.2 %). Those runs staged each programme in 7-step chunks
+with the far steps in one; it is 3 now, and 1 far step per stage (the latency of a 12-tracker cycle), so
+targets arrive a few cycles sooner than in the runs that chose the design.
 """
 
 from __future__ import annotations
