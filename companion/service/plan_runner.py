@@ -87,6 +87,15 @@ class PlanRunner(Protocol):
 
     def submit(self, t_s: float, job: Job, done: Done) -> None: ...
 
+    def start(self) -> None:
+        """Before the sim and the links (a process runner spawns its child then)."""
+
+    async def run(self) -> None:
+        """The runner's owner, a task of the service's TaskGroup (returns at once for the in-line one)."""
+
+    async def close(self) -> None:
+        """After the group: stop what :meth:`run` did not (a start-up that failed before the group ran)."""
+
 
 class SyncPlanRunner:
     """In line: ``done`` is called before :meth:`submit` returns; a failing job raises to the caller."""
@@ -99,6 +108,15 @@ class SyncPlanRunner:
 
     def submit(self, t_s: float, job: Job, done: Done) -> None:
         done(PlanOutcome(job(), None, t_s))
+
+    def start(self) -> None:
+        """Nothing to start in line."""
+
+    async def run(self) -> None:
+        """Nothing to own in line."""
+
+    async def close(self) -> None:
+        """Nothing to stop in line."""
 
 
 def _checkpoint() -> None:
@@ -183,6 +201,14 @@ class ThreadPlanRunner:
         try:
             await asyncio.Event().wait()  # forever: the group's cancellation ends it
         finally:
+            await self._stop()
+
+    def start(self) -> None:
+        """The worker is made by :meth:`run`, on the loop."""
+
+    async def close(self) -> None:
+        """Stop the worker if :meth:`run` did not (its ``finally`` always does)."""
+        if self._pool is not None and not self._stopped:
             await self._stop()
 
     async def _stop(self) -> None:

@@ -321,8 +321,7 @@ class Service(ServiceHooks, ServiceWatch):
         from companion.service import runtime  # sim, MQTT, tasking and report wiring
 
         await self._open_all()
-        if isinstance(self.plan_runner, ProcessPlanRunner):
-            self.plan_runner.start()  # its imports overlap the sim's start; its task owns it from then on
+        self.plan_runner.start()  # a process runner's imports overlap the sim's start; its task owns it then
         sigs = self._install_signals()
         wall0 = self._wall0 = time.monotonic()
         self.bus.publish("service/status", self.status_payload("starting"), retain=True)
@@ -335,8 +334,7 @@ class Service(ServiceHooks, ServiceWatch):
             try:
                 async with asyncio.TaskGroup() as tg:
                     self._tg = tg
-                    if isinstance(self.plan_runner, ThreadPlanRunner | ProcessPlanRunner):
-                        tg.create_task(self.plan_runner.run(), name="planner")
+                    tg.create_task(self.plan_runner.run(), name="planner")
                     tg.create_task(self.schedule.run(self.clock), name="schedule")
                     if self.relay_sysid is not None:
                         ctx = self._driver_context()
@@ -348,8 +346,7 @@ class Service(ServiceHooks, ServiceWatch):
                 pass
         finally:
             self._tg = None
-            if isinstance(self.plan_runner, ProcessPlanRunner):
-                await self.plan_runner.close()  # no-op when its task stopped it
+            await self.plan_runner.close()  # no-op when its task stopped it
             self._phase("tasks_cancelled")
             if not self.stopping:
                 self.t_end_s = self.clock.now_s()
