@@ -31,7 +31,7 @@ import numpy as np
 from companion.core.multirelay.network import FloatArray, needed_range_k
 from companion.core.multirelay.strategic import Targets
 from companion.core.planner.base import PlannerConfig, TrackerView
-from companion.core.planner.strategic import ValueGrid, disk_offsets, solve_steps
+from companion.core.planner.strategic import ValueGrid, connect_chance, disk_offsets, solve_steps
 
 
 class WithRelays:
@@ -97,8 +97,7 @@ def refine_targets(view: TrackerView, relays_xy: FloatArray, pc: PlannerConfig,
     pts = targets.points_m.copy()
     for r in range(k):
         others = [j for j in range(k) if j != r]
-        cur = Targets(targets.t0_s, targets.step_s, pts.copy())
-        nodes = WithRelays(view, cur, others)
+        nodes = WithRelays(view, Targets(targets.t0_s, targets.step_s, pts), others)  # read before pts moves
         grid = yield from _every(solve_steps(nodes, relays_xy[r], pc.range_m, "multi", v_max, s), chunk)
         path = best_path(grid, relays_xy[r], v_max * s.coarse_step_s / s.cell_m, targets.points_m[:, r],
                          1e-9 / max(pc.range_m, 1.0))
@@ -130,8 +129,7 @@ def scores(view: TrackerView, paths_m: FloatArray, pc: PlannerConfig) -> FloatAr
     for j in range(paths_m.shape[1]):
         lead = j * s.coarse_step_s
         need = needed_range_k(view.at(lead), paths_m[:, j], "multi")
-        u = s.margin0_m + s.margin_rate_mps * lead
-        total += s.discount**j * np.clip(0.5 + (pc.range_m - need) * (0.5 / u), 0.0, 1.0)
+        total += s.discount**j * connect_chance(need, lead, pc.range_m, s)
     return total
 
 

@@ -134,13 +134,21 @@ def robust_weight_for(points: FloatArray, vel_mps: FloatArray, edges: list[tuple
     return settings.safe_robust_weight
 
 
+def connect_chance(need_m: FloatArray, lead_s: float, range_m: float,
+                   settings: LookaheadSettings) -> FloatArray:
+    """The reward's first term (module docstring): ``clip(1/2 + (R - R*) / (2 u_j), 0, 1)``, the chance of
+    being connected when the configuration may be off by the uncertainty ``u_j`` at ``lead_s``."""
+    u = settings.margin0_m + settings.margin_rate_mps * lead_s
+    out: FloatArray = np.clip(0.5 + (range_m - need_m) * (0.5 / u), 0.0, 1.0)
+    return out
+
+
 def reward_of(need_m: FloatArray, robust_m: FloatArray, guide_m: FloatArray, lead_s: float, range_m: float,
               mode: Mode, settings: LookaheadSettings, robust_weight: float | None = None) -> FloatArray:
     """The reward of the module docstring from the needed ranges (:func:`needed_ranges`), at lead time
     (``robust_weight``: :func:`robust_weight_for`, default ``settings.robust_weight``)."""
-    u = settings.margin0_m + settings.margin_rate_mps * lead_s
     lam = settings.robust_weight if robust_weight is None else robust_weight
-    reward: FloatArray = np.clip(0.5 + (range_m - need_m) * (0.5 / u), 0.0, 1.0)
+    reward = connect_chance(need_m, lead_s, range_m, settings)
     reward += (settings.shaping / range_m) * shaping_margin(need_m, robust_m, guide_m, range_m, mode, lam)
     return reward
 
