@@ -40,7 +40,7 @@ from companion.core.estimator import UpdateResult
 from companion.core.frames import LocalFrame, heading_to_yaw_enu
 from companion.core.multirelay.engine import MultiRelayEngine
 from companion.core.multirelay.network import connected_series_k
-from companion.core.multirelay.planner import MULTI_PLANNERS, MultiPlannerConfig, make_multi_planner
+from companion.core.multirelay.planner import MULTI_PLANNERS, make_multi_planner
 from companion.core.planner import PLANNERS, RelayState, TrackerView
 from companion.core.planner.scoring import connected_series
 from companion.errors import ParameterError
@@ -150,7 +150,7 @@ class Mission:
             self.counts["reconfigure_algorithm_ignored"] += 1
             algorithm = m.planner.name
         m.config = dataclasses.replace(m.config, planner=planner_cfg)
-        m.multi = MultiPlannerConfig(planner_cfg, m.relays, m.multi.target_margin, m.multi.programme)
+        m.multi = dataclasses.replace(m.multi, planner=planner_cfg)  # every other k-relay setting kept
         m.planner = make_multi_planner(algorithm, m.multi)
         self.engine.config = dataclasses.replace(self.engine.config, planner=planner_cfg)
 
