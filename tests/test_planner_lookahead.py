@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Generator
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from companion.core.ideal import ideal_series
 from companion.core.planner import LookaheadSettings, PlannerConfig, RelayState, TrackerView, make_planner
 from companion.core.planner.lookahead import LookaheadPlanner
 from companion.core.planner.scoring import connected_series
-from companion.core.planner.strategic import disk_offsets, far_value, solve
+from companion.core.planner.strategic import disk_offsets, far_value, run_stages, run_to_end, solve
 from companion.errors import ParameterError
 
 
@@ -254,3 +255,23 @@ def test_the_end_game_waits_while_the_window_is_comfortable() -> None:
         planner.plan(v, RelayState(x, 0.0, 0.0))
         assert planner.endgame and planner.window == window
         assert planner.strategic_settings.robust_weight == weight
+
+
+def test_a_staged_computation_runs_the_stages_it_is_given() -> None:
+    def job() -> Generator[None, None, str]:
+        for _ in range(3):
+            yield
+        return "done"
+
+    j = job()
+    assert run_stages(j, 2) is None  # two of its three stages
+    assert run_stages(j, 1) is None  # the third; it has not returned yet
+    assert run_stages(j, 5) == ("done",)  # returns within the budget, which is not spent
+    assert run_stages(job(), -1) == ("done",) == (run_to_end(job()),)  # negative: all of them
+    assert run_stages(job(), 0) is None
+
+
+def test_the_uncertainty_grows_with_the_lead_for_numbers_and_arrays() -> None:
+    s = LookaheadSettings(margin0_m=300.0, margin_rate_mps=5.0)
+    assert s.uncertainty_m(0.0) == 300.0 and s.uncertainty_m(60.0) == 600.0
+    assert np.array_equal(s.uncertainty_m(np.array([0.0, 60.0])), np.array([300.0, 600.0]))

@@ -49,6 +49,7 @@ from companion.core.multirelay.programme import refine_targets
 from companion.core.multirelay.strategic import Targets, best_assignment, solve_targets
 from companion.core.planner.base import Decision, PlannerConfig, RelayState, TrackerView
 from companion.core.planner.lookahead import LookaheadPlanner
+from companion.core.planner.strategic import run_stages
 from companion.core.planner.thesis import CenterOfMassPlanner, loiter_decision
 from companion.core.planner.tree import PlanningTree, TreeContext, decision, search
 from companion.errors import ParameterError
@@ -128,15 +129,10 @@ class JointPlanner:
         job = self._job
         if job is None:
             return
-        budget = self.config.planner.lookahead.steps_per_cycle or 1
-        while budget != 0:
-            try:
-                next(job)
-            except StopIteration as done:
-                self.targets = done.value
-                self._job = None
-                return
-            budget -= 1
+        done = run_stages(job, self.config.planner.lookahead.steps_per_cycle or 1)
+        if done is not None:
+            (self.targets,) = done
+            self._job = None
 
     # --- tactical -------------------------------------------------------------------------------------
     def _guess_paths(self, relays: Sequence[RelayState]) -> list[FloatArray]:

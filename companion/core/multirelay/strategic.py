@@ -100,7 +100,7 @@ def solve_targets(
     n_steps = max(1, math.ceil(s.lookahead_s / s.coarse_step_s - 1e-9))
 
     def goal(lead_s: float) -> float:  # the range a lead's target may need: R less the uncertainty
-        return pc.range_m - (s.margin0_m + s.margin_rate_mps * lead_s)
+        return pc.range_m - s.uncertainty_m(lead_s)
 
     def exact_two(pts: FloatArray, x: FloatArray, need_m: float, goal_m: float) -> FloatArray:
         # two relays whose searched placement misses goal_m: the exact test's witness, if any

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Hashable
 from dataclasses import dataclass, field
-from typing import Literal, Protocol
+from typing import Literal, Protocol, overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -179,6 +179,15 @@ class LookaheadSettings:
                                  f"must be an integer >= 0, got {self.steps_per_cycle!r}")
         if not 0 < self.discount <= 1:
             raise ParameterError("lookahead.discount", f"must be in (0, 1], got {self.discount!r}")
+
+    @overload
+    def uncertainty_m(self, lead_s: float) -> float: ...
+    @overload
+    def uncertainty_m(self, lead_s: NDArray[np.float64]) -> NDArray[np.float64]: ...
+
+    def uncertainty_m(self, lead_s: float | NDArray[np.float64]) -> float | NDArray[np.float64]:
+        """The trackers' prediction uncertainty ``u = margin0 + margin_rate * lead`` at ``lead_s``, m."""
+        return self.margin0_m + self.margin_rate_mps * lead_s
 
 
 @dataclass(frozen=True)

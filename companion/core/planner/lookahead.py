@@ -68,6 +68,7 @@ from companion.core.planner.strategic import (
     ValueGrid,
     reward_of,
     robust_weight_for,
+    run_stages,
     shaping_margin,
     solve_steps,
 )
@@ -122,7 +123,7 @@ class LookaheadPlanner:
         if s.far_s > 0 and cfg.mode == "multi":  # the far programme's steps count too
             n_far = max(1, math.ceil(s.far_s / s.far_step_s - 1e-9))
             leads = np.concatenate([leads, leads[-1] + s.far_step_s * np.arange(1, n_far + 1)])
-        u = s.margin0_m + s.margin_rate_mps * leads
+        u = s.uncertainty_m(leads)
         pos = view.pos_m[None, :, :] + view.vel_mps[None, :, :] * leads[:, None, None]  # (J+1, N, 2)
         d_relay = np.hypot(pos[..., 0] - relay.x_m, pos[..., 1] - relay.y_m)  # (J+1, N)
         big = cfg.range_m
@@ -174,15 +175,10 @@ class LookaheadPlanner:
         job = self._job
         if job is None:
             return
-        budget = self.config.lookahead.steps_per_cycle or -1
-        while budget != 0:
-            try:
-                next(job)
-            except StopIteration as done:
-                self.grid = done.value
-                self._job = None
-                return
-            budget -= 1
+        done = run_stages(job, self.config.lookahead.steps_per_cycle or -1)
+        if done is not None:
+            (self.grid,) = done
+            self._job = None
 
     # --- tactical level ----------------------------------------------------------------------------------
     def _mayer(self, grid: ValueGrid | None) -> Mayer:

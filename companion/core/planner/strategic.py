@@ -128,8 +128,7 @@ def robust_weight_for(points: FloatArray, vel_mps: FloatArray, edges: list[tuple
     """The robust margin's weight for trackers at ``points``: ``robust_weight`` while their weakest link
     may break within ``risk_horizon_s`` (:func:`weakest_link_at_risk`), ``safe_robust_weight`` otherwise."""
     h = settings.risk_horizon_s
-    if h <= 0 or weakest_link_at_risk(points, vel_mps, edges, range_m, h,
-                                      settings.margin0_m + settings.margin_rate_mps * h):
+    if h <= 0 or weakest_link_at_risk(points, vel_mps, edges, range_m, h, settings.uncertainty_m(h)):
         return settings.robust_weight
     return settings.safe_robust_weight
 
@@ -138,7 +137,7 @@ def connect_chance(need_m: FloatArray, lead_s: float, range_m: float,
                    settings: LookaheadSettings) -> FloatArray:
     """The reward's first term (module docstring): ``clip(1/2 + (R - R*) / (2 u_j), 0, 1)``, the chance of
     being connected when the configuration may be off by the uncertainty ``u_j`` at ``lead_s``."""
-    u = settings.margin0_m + settings.margin_rate_mps * lead_s
+    u = settings.uncertainty_m(lead_s)
     out: FloatArray = np.clip(0.5 + (range_m - need_m) * (0.5 / u), 0.0, 1.0)
     return out
 
@@ -173,6 +172,18 @@ def run_to_end(job: Generator[None, None, T]) -> T:
         except StopIteration as done:
             out: T = done.value
             return out
+
+
+def run_stages(job: Generator[None, None, T], stages: int) -> tuple[T] | None:
+    """Run up to ``stages`` stages of a staged computation (all when negative): ``(its value,)`` once it
+    returns, ``None`` while it has stages left (a planner's budget per cycle)."""
+    while stages != 0:
+        try:
+            next(job)
+        except StopIteration as done:
+            return (done.value,)
+        stages -= 1
+    return None
 
 
 #: A far value grid: ``(x0_m, y0_m, cell_m, values[iy, ix])``.
