@@ -215,3 +215,17 @@ def test_tiny_planner_bench(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert got == {("hybrid", 0), ("hybrid", 4), ("lookahead", 4)}
     for r in res:
         assert r["cycles"] == 20 and 0 < r["p50_ms"] <= r["p99_ms"] <= r["max_ms"]
+
+
+@pytest.mark.parametrize("trackers", [3, 6])
+def test_a_bench_run_with_a_duration_sees_the_first_samples_of_the_full_run(trackers: int) -> None:
+    from companion.bench.multirelay import fleet_views
+    from companion.bench.relay import _views
+
+    short, full = BenchSettings(duration_s=600.0), BenchSettings()
+    views = fleet_views(4, trackers, short) if trackers != 3 else _views(4, short)
+    whole = fleet_views(4, trackers, full) if trackers != 3 else _views(4, full)
+    assert len(views) == 301 < len(whole)
+    for a, b in zip(views, whole, strict=False):
+        np.testing.assert_array_equal(a.pos_m, b.pos_m)
+        np.testing.assert_array_equal(a.vel_mps, b.vel_mps)

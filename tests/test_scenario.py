@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 
 from companion.core.scenario import (
     Chapter5Config,
+    chapter5_samples,
     chapter5_scenario,
     measurement_rng,
     scenario_measurements,
@@ -170,6 +171,24 @@ def test_measurements_noise_and_truth_untouched() -> None:
     np.testing.assert_array_equal(again.pos_m, m.pos_m)
     other = scenario_measurements(tr, measurement_rng(2, 1))
     assert not np.array_equal(other.pos_m, m.pos_m)
+
+
+def test_a_shortened_run_sees_the_noise_of_its_full_run() -> None:
+    full_tr = chapter5_scenario(3, duration_s=1000.0)
+    short_tr = chapter5_scenario(3, duration_s=300.0)
+    n_full = chapter5_samples(1000.0)
+    assert n_full == full_tr.n_samples == 501 and chapter5_samples() == 5131
+    full = scenario_measurements(full_tr, measurement_rng(3, 0))
+    short = scenario_measurements(short_tr, measurement_rng(3, 0), draw_samples=n_full)
+    t = short_tr.n_samples
+    np.testing.assert_array_equal(short.pos_m, full.pos_m[:, :t])
+    np.testing.assert_array_equal(short.vel_mps, full.vel_mps[:, :t])
+    # drawn for its own length it is other noise (what a --duration run saw before)
+    alone = scenario_measurements(short_tr, measurement_rng(3, 0))
+    assert not np.array_equal(alone.pos_m, short.pos_m)
+    # asking for fewer samples than the tracks have draws for the tracks
+    fewer = scenario_measurements(full_tr, measurement_rng(3, 0), draw_samples=10)
+    np.testing.assert_array_equal(fewer.pos_m, full.pos_m)
 
 
 def test_bad_parameters_are_named() -> None:

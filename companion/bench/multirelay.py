@@ -49,7 +49,13 @@ from companion.core.multirelay.network import connected_series_k
 from companion.core.multirelay.planner import MultiPlannerConfig, apply_decision, make_multi_planner
 from companion.core.planner import Mode, PlannerConfig, RelayState, TrackerView
 from companion.core.planner.scoring import connected_series
-from companion.core.scenario import Chapter5Config, chapter5_scenario, measurement_rng, scenario_measurements
+from companion.core.scenario import (
+    Chapter5Config,
+    chapter5_samples,
+    chapter5_scenario,
+    measurement_rng,
+    scenario_measurements,
+)
 from companion.core.tracks import Tracks
 
 #: The k-relay planners the bench runs by default (k >= 2).
@@ -93,6 +99,7 @@ def fleet_views(scenario: int, trackers: int, settings: BenchSettings) -> list[T
         measurement_rng(scenario, settings.measurement_run),
         settings.gps_sigma_m,
         settings.vel_sigma_mps,
+        draw_samples=None if settings.tracks_path else chapter5_samples(),  # --duration: a prefix of the full
     )
     pos = np.transpose(meas.pos_m, (1, 0, 2)).tolist()
     vel = np.transpose(meas.vel_mps, (1, 0, 2)).tolist()

@@ -45,7 +45,12 @@ from companion.core.planner import (
     TrackerView,
 )
 from companion.core.planner.scoring import connected_series
-from companion.core.scenario import chapter5_scenario, measurement_rng, scenario_measurements
+from companion.core.scenario import (
+    chapter5_samples,
+    chapter5_scenario,
+    measurement_rng,
+    scenario_measurements,
+)
 from companion.core.tracks import Tracks
 
 #: Samples kept per trajectory for the plots (every n-th step).
@@ -116,7 +121,9 @@ def _tracks(scenario: int, tracks_path: str | None, duration_s: float | None) ->
 def _measurements(scenario: int, tracks_path: str | None, duration_s: float | None, run: int,
                   gps_sigma_m: float, vel_sigma_mps: float) -> tuple[list[list[tuple[float, float]]], ...]:
     tracks = _tracks(scenario, tracks_path, duration_s)
-    meas = scenario_measurements(tracks, measurement_rng(scenario, run), gps_sigma_m, vel_sigma_mps)
+    # a --duration run sees the noise of its full run's first samples
+    meas = scenario_measurements(tracks, measurement_rng(scenario, run), gps_sigma_m, vel_sigma_mps,
+                                 draw_samples=None if tracks_path else chapter5_samples())
     # per step, per tracker tuples: the simulation loop is pure Python and tuples index fastest
     pos = np.transpose(meas.pos_m, (1, 0, 2)).tolist()
     vel = np.transpose(meas.vel_mps, (1, 0, 2)).tolist()

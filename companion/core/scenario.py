@@ -67,6 +67,8 @@ SCENARIO_STREAM = 0xC5
 NOISE_STREAM = 0x5E
 #: Largest fleet :meth:`Chapter5Config.for_trackers` makes (the exact connectivity DP's limit).
 MAX_TRACKERS = 12
+#: The thesis's scenario length, 171 minutes, s.
+CHAPTER5_DURATION_S = 10260.0
 #: 180 * (3 - sqrt 5) degrees, in radians: successive trackers' start bearings and headings.
 GOLDEN_ANGLE_RAD = math.pi * (3.0 - math.sqrt(5.0))
 
@@ -195,7 +197,7 @@ def _fly_one(
 def chapter5_scenario(
     seed: int,
     *,
-    duration_s: float = 10260.0,
+    duration_s: float = CHAPTER5_DURATION_S,
     step_s: float = 2.0,
     config: Chapter5Config | None = None,
 ) -> Tracks:
@@ -209,7 +211,7 @@ def chapter5_scenario(
         raise ParameterError("step_s", f"must be finite and > 0 s, got {step_s!r}")
     if not (math.isfinite(duration_s) and duration_s >= step_s):
         raise ParameterError("duration_s", f"must be finite and >= step_s ({step_s} s), got {duration_s!r}")
-    n_out = math.floor(duration_s / step_s + 1e-9) + 1
+    n_out = chapter5_samples(duration_s, step_s)
     t = np.arange(n_out, dtype=np.float64) * step_s
     pos = np.empty((cfg.n, n_out, 2))
     vel = np.empty((cfg.n, n_out, 2))
@@ -235,14 +237,29 @@ def measurement_rng(seed: int, run: int) -> np.random.Generator:
 
 
 def scenario_measurements(
-    tracks: Tracks, rng: np.random.Generator, gps_sigma_m: float = 3.0, vel_sigma_mps: float = 0.3
+    tracks: Tracks,
+    rng: np.random.Generator,
+    gps_sigma_m: float = 3.0,
+    vel_sigma_mps: float = 0.3,
+    *,
+    draw_samples: int | None = None,
 ) -> Measurements:
     """Truth plus independent zero-mean Gaussian noise, ``gps_sigma_m`` per position axis and
-    ``vel_sigma_mps`` per velocity axis (the thesis's 3 m and 0.3 m/s). ``tracks`` is not modified."""
+    ``vel_sigma_mps`` per velocity axis (the thesis's 3 m and 0.3 m/s). ``tracks`` is not modified.
+
+    ``draw_samples``: draw the noise as for tracks of that many samples and keep the first T (when it is
+    more than T), so a shortened run of a scenario sees the noise of the first T samples of its full run
+    (the draw is per tracker, all its samples in turn: without this, a shorter run draws other noise)."""
     for name, s in (("gps_sigma_m", gps_sigma_m), ("vel_sigma_mps", vel_sigma_mps)):
         if not (math.isfinite(s) and s >= 0):
             raise ParameterError(name, f"must be finite and >= 0, got {s!r}")
-    shape = tracks.pos_m.shape
-    pos = tracks.pos_m + gps_sigma_m * rng.standard_normal(shape)
-    vel = tracks.vel_mps + vel_sigma_mps * rng.standard_normal(shape)
+    n, t, _ = tracks.pos_m.shape
+    shape = (n, max(t, draw_samples or 0), 2)
+    pos = tracks.pos_m + gps_sigma_m * rng.standard_normal(shape)[:, :t]
+    vel = tracks.vel_mps + vel_sigma_mps * rng.standard_normal(shape)[:, :t]
     return Measurements(np.array(tracks.t_s), pos, vel)
+
+
+def chapter5_samples(duration_s: float = CHAPTER5_DURATION_S, step_s: float = 2.0) -> int:
+    """The samples of :func:`chapter5_scenario` tracks of ``duration_s`` on the grid of ``step_s``."""
+    return math.floor(duration_s / step_s + 1e-9) + 1
