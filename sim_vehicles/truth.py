@@ -55,6 +55,7 @@ class TruthWriter:
         except OSError as exc:
             raise InputError(f"{self.path}: cannot write truth CSV: {exc.strerror or exc}") from exc
         self._fh.write(",".join(COLUMNS) + "\n")
+        self._fh.flush()  # a sim stopped (or killed) before its first flush still leaves a truth file
         self._last_flush = time.monotonic()
 
     def write(self, t_s: float, autopilots: Iterable[Autopilot]) -> None:

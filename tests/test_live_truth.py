@@ -11,6 +11,7 @@ from typing import Any
 
 import pytest
 
+from companion.errors import InputError
 from companion.service.live_truth import LiveTruth
 from companion.service.report import Recorder, Truth, estimator_error, load_truth, score_truth
 
@@ -173,3 +174,43 @@ def test_the_run_report_takes_the_live_score(tmp_path: Path) -> None:
     assert whole["ratio"] is not None and live["ratio"] == pytest.approx(whole["ratio"])
     assert live["connected_s"] == pytest.approx(whole["connected_s"])
     assert live["estimator"]["rmse_m"] == pytest.approx(whole["estimator"]["rmse_m"])
+
+
+def test_a_sim_stopped_before_it_wrote_leaves_a_readable_truth(tmp_path: Path) -> None:
+    from sim_vehicles.truth import COLUMNS, TruthWriter
+
+    path = tmp_path / "truth.csv"
+    writer = TruthWriter(path)  # the header is on disk before any row, even if the sim is then killed
+    assert path.read_text().splitlines() == [",".join(COLUMNS)]
+    assert load_truth(path).t_s.size == 0
+    writer.close()
+    empty = tmp_path / "empty.csv"  # a file the sim created and never wrote to
+    empty.write_text("")
+    got = load_truth(empty)
+    assert got.t_s.size == 0 and got.pos_m == {}
+    assert score_truth(got, 50_000.0, "multi")["ratio"] is None
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a,b\n1,2\n")
+    with pytest.raises(InputError, match=r"bad.csv:1: not a truth header"):
+        load_truth(bad)
+
+
+@pytest.mark.parametrize("plots", [False, True])
+def test_a_bad_truth_file_costs_the_score_not_the_report(tmp_path: Path, plots: bool,
+                                                        caplog: pytest.LogCaptureFixture) -> None:
+    import json
+
+    from companion.commands.options import RunOptions
+    from companion.profiles import load_profile
+    from companion.service import runtime
+    from companion.service.service import Service
+
+    out = tmp_path / "r.json"
+    opts = RunOptions(profile=load_profile("ci"), mavlink=[], console=False, report=str(out), plots=plots)
+    svc = Service(opts)
+    path = tmp_path / "truth.csv"
+    path.write_text("not,a,truth\n1,2,3\n")
+    svc.truth_path, svc.truth_offset_s = str(path), 0.0
+    report = runtime.make_report(svc)
+    assert report["ratio"] is None and json.loads(out.read_text())["ratio"] is None
+    assert "not a truth header" in caplog.text

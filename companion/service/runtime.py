@@ -23,7 +23,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from companion.errors import EndpointError, ParameterError
+from companion.errors import EndpointError, InputError, ParameterError
 from companion.service.console import run_console
 from companion.service.live_truth import LiveTruth
 from companion.service.ports import RunHost
@@ -229,10 +229,14 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
         if live is not None:  # scored during the run (--sim): no O(run) work at the stop
             score, est = live
         else:
-            truth = load_truth(svc.truth_path)
-            score = _scorer(svc)(truth)
-            if svc.truth_offset_s is not None:
-                est = estimator_error(svc.recorder, truth)
+            try:
+                truth = load_truth(svc.truth_path)
+            except InputError as exc:  # a bad truth file costs the score, never the report
+                log.warning("not scored: %s", exc)
+            else:
+                score = _scorer(svc)(truth)
+                if svc.truth_offset_s is not None:
+                    est = estimator_error(svc.recorder, truth)
     phase("scored")
     d = svc.driver.stats()
     tot = svc.ingest.codec_totals()
@@ -305,9 +309,9 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
             log.warning("stopped by a signal: report written without its plots (seconds of drawing)")
         elif svc.opt.plots:
             write_report(report, out)  # first without the plots: a stop while they draw keeps the report
-            if truth is None and svc.truth_path and Path(svc.truth_path).exists():
-                truth = load_truth(svc.truth_path)  # the plots draw the whole run
             try:
+                if truth is None and svc.truth_path and Path(svc.truth_path).exists():
+                    truth = load_truth(svc.truth_path)  # the plots draw the whole run
                 report["files"]["plots"] = save_plots(
                     svc.recorder,
                     truth,
@@ -317,7 +321,7 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
                     mode=svc.mission.mode,
                     truth_offset_s=svc.truth_offset_s or 0.0,
                 )
-            except (OSError, ValueError) as exc:  # a plot must never lose the report
+            except (OSError, ValueError, InputError) as exc:  # a plot must never lose the report
                 log.warning("plots not written: %s", exc)
         if svc.signalled_at is not None:  # how long the stop took in here (bench soak: to the exit)
             report["signal_to_report_s"] = round(time.monotonic() - svc.signalled_at, 3)

@@ -50,14 +50,17 @@ class Truth:
 
 def load_truth(path: str | Path) -> Truth:
     """Read a sim truth CSV (``t_s,vehicle,x_m,y_m,...,sysid,role,...``); rows of the last, partial time
-    step (a run stopped mid-write) are dropped so every vehicle has the same grid."""
+    step (a run stopped mid-write) are dropped so every vehicle has the same grid; an empty file is an empty
+    :class:`Truth`."""
     p = Path(path)
     rows: dict[int, list[tuple[float, float, float]]] = {}
     roles: dict[int, str] = {}
     try:
         with p.open(newline="", encoding="utf-8") as fh:
             reader = csv.reader(fh)  # by column index: DictReader costs seconds on a long run's truth
-            header = next(reader, [])
+            header = next(reader, None)
+            if header is None:  # empty: a sim stopped before it wrote anything
+                return Truth(np.zeros(0), {}, {})
             col = {name: i for i, name in enumerate(header)}
             try:
                 i_s, i_t, i_x, i_y = col["sysid"], col["t_s"], col["x_m"], col["y_m"]
