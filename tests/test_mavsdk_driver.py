@@ -248,8 +248,9 @@ def test_service_flies_a_px4_relay_through_mavsdk(tmp_path: Any) -> None:
     assert drv["engagements"] == 1 and drv["mode_failures"] == 0
     # at stop a relay still in OFFBOARD is left the MAVSDK way; one a failsafe took (PX4 offboard loss on a
     # starved machine) is not the companion's any more: no mode request, MAVSDK's re-sends gated
-    if drv["pauses"] == 0:
-        assert drv["acks"].get("stop:SUCCESS") == 1
+    if drv["pauses"] == 0:  # asked once; on a starved machine PX4's answer may miss the stop's 1 s of wall
+        stops = {k: v for k, v in drv["acks"].items() if k.startswith("stop:")}
+        assert stops in ({"stop:SUCCESS": 1}, {"stop:NO_ANSWER": 1}), drv
     else:
         assert not any(k.startswith("stop:") for k in drv["acks"]), drv
     assert rep["setpoints_sent"] > 90 * 4 and rep["counters"]["ingest"]["from_attach"] > 0

@@ -212,7 +212,7 @@ class MavsdkDriver(PymavlinkDriver):
             # still ours: leave OFFBOARD the MAVSDK way (PX4 HOLD); never over an operator's mode
             self._stopping_ours = True
             res = await self._call_async(off.stop_async, self.options.stop_timeout_wall_s)
-            self._stats.acks[f"stop:{getattr(res, 'name', res)}"] += 1
+            self._stats.acks[f"stop:{getattr(res, 'name', 'NO_ANSWER')}"] += 1  # None: no answer in time
         await super().stop()
         self._stopping_ours = False
         self._stats.acks["gated"] = self.gate.dropped
