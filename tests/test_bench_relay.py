@@ -80,6 +80,7 @@ def test_malformed_tracks_file(tmp_path: Path, capsys: pytest.CaptureFixture[str
     (["--workers", "0"], "--workers"),
     (["--mode", "star"], "--mode"),
     (["--lookahead-far=-60"], "--lookahead-far"),
+    (["--noise-run=-1"], "--noise-run"),
 ])
 def test_bad_flags_give_one_line_and_exit_2(argv: list[str], needle: str,
                                             capsys: pytest.CaptureFixture[str]) -> None:
@@ -229,3 +230,23 @@ def test_a_bench_run_with_a_duration_sees_the_first_samples_of_the_full_run(trac
     for a, b in zip(views, whole, strict=False):
         np.testing.assert_array_equal(a.pos_m, b.pos_m)
         np.testing.assert_array_equal(a.vel_mps, b.vel_mps)
+
+
+def test_another_noise_run_is_other_noise_on_the_same_tracks(tmp_path: Path) -> None:
+    out = {}
+    for run in (0, 1):
+        path = tmp_path / f"n{run}.json"
+        argv = ["bench", "relay", "--relays", "2", "--trackers", "6", "--scenarios", "0", "--ranges", "3",
+                "--mode", "multi", "--algorithm", "joint", "--duration", "300", "--workers", "1",
+                "--no-plots", "--noise-run", str(run), "--json", str(path)]  # fmt: skip
+        assert main(argv) == 0
+        out[run] = json.loads(path.read_text())
+    assert out[0]["settings"]["noise_run"] == 0 and out[1]["settings"]["noise_run"] == 1
+    r0, r1 = out[0]["runs"][0], out[1]["runs"][0]
+    assert r0["ideal_s"] == r1["ideal_s"] > 0  # the same tracks: the ideal is the truth's
+    settings = BenchSettings(duration_s=300.0)
+    from companion.bench.multirelay import fleet_views
+
+    a = fleet_views(0, 6, settings)
+    b = fleet_views(0, 6, BenchSettings(duration_s=300.0, measurement_run=1))
+    assert not np.array_equal(a[5].pos_m, b[5].pos_m)  # the planner saw other fixes

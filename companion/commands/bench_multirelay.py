@@ -151,6 +151,7 @@ def run_multi(args: argparse.Namespace) -> int:
             "heading_changes_deg": [math.degrees(a) for a in settings.control_set.yaw_changes_rad],
             "tracks": settings.tracks_path,
             "duration_s": settings.duration_s,
+            "noise_run": settings.measurement_run,
             "relay_start": "every relay at the trackers' true centroid at t0, yaws 2 pi r / k, middle speed",
         },
         "execution": record,

@@ -57,7 +57,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--update-period", metavar="S", type=float, default=30.0,
                         help="estimate refresh period, s (default 30)")
     parser.add_argument("--duration", metavar="S", type=float, default=None,
-                        help="scenario length in seconds (default the thesis's 10260 = 171 min)")
+                        help="scenario length in seconds (default the thesis's 10260 = 171 min; a shorter "
+                             "run is the first S seconds of the full one, noise included)")
+    parser.add_argument("--noise-run", metavar="N", type=int, default=0,
+                        help="the measurement-noise draw of every scenario (default 0, the published "
+                             "tables'); other draws of the same tracks, to average a planner change over")
     parser.add_argument("--json", metavar="OUT", default="out/bench_relay.json", help="results JSON")
     parser.add_argument("--plots", metavar="DIR", default="out/plots", help="directory for the PNG plots")
     parser.add_argument("--no-plots", action="store_true", help="do not draw plots")
@@ -242,7 +246,7 @@ def _execute(args: argparse.Namespace, console: Any, settings: BenchSettings, sc
         "speeds_mps": list(settings.control_set.speeds_mps),
         "heading_changes_deg": [math.degrees(a) for a in settings.control_set.yaw_changes_rad],
         "step_s": settings.control_set.step_s, "tracks": settings.tracks_path,
-        "duration_s": settings.duration_s,
+        "duration_s": settings.duration_s, "noise_run": settings.measurement_run,
         "relay_start": "centroid of the trackers' true positions at t0, yaw 0 (east), middle speed",
     }
     finished: list[dict[str, Any]] = []

@@ -63,6 +63,8 @@ def bench_settings(args: argparse.Namespace) -> tuple[BenchSettings, list[int], 
             raise ParameterError(name, f"must be finite and >= 0, got {value!r}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration >= args.step):
         raise ParameterError("--duration", f"must be >= the step ({args.step} s), got {args.duration!r}")
+    if args.noise_run < 0:
+        raise ParameterError("--noise-run", f"must be >= 0, got {args.noise_run}")
     if args.workers is not None and args.workers < 1:
         raise ParameterError("--workers", f"must be >= 1, got {args.workers}")
     modes: list[Mode] = [args.mode] if args.mode else ["single", "multi"]
@@ -90,6 +92,7 @@ def bench_settings(args: argparse.Namespace) -> tuple[BenchSettings, list[int], 
         lookahead_horizon=args.lookahead_horizon,
         tracks_path=tracks_path,
         duration_s=args.duration,
+        measurement_run=args.noise_run,
     )
     return settings, scenarios, ranges, modes, algorithms, horizons
 
