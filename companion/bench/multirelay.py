@@ -37,6 +37,7 @@ from companion.bench.executor import Execution, map_chunks
 from companion.bench.relay import (
     BenchSettings,
     RunSpec,
+    bench_measurements,
     engine_config,
     relay_start,
     simulate_views,
@@ -49,13 +50,7 @@ from companion.core.multirelay.network import connected_series_k
 from companion.core.multirelay.planner import MultiPlannerConfig, apply_decision, make_multi_planner
 from companion.core.planner import Mode, PlannerConfig, RelayState, TrackerView
 from companion.core.planner.scoring import connected_series
-from companion.core.scenario import (
-    Chapter5Config,
-    chapter5_samples,
-    chapter5_scenario,
-    measurement_rng,
-    scenario_measurements,
-)
+from companion.core.scenario import Chapter5Config, chapter5_scenario
 from companion.core.tracks import Tracks
 
 #: The k-relay planners the bench runs by default (k >= 2).
@@ -94,15 +89,8 @@ def fleet_tracks(scenario: int, trackers: int, tracks_path: str | None, duration
 @lru_cache(maxsize=2)
 def fleet_views(scenario: int, trackers: int, settings: BenchSettings) -> list[TrackerView]:
     tracks = fleet_tracks(scenario, trackers, settings.tracks_path, settings.duration_s)
-    meas = scenario_measurements(
-        tracks,
-        measurement_rng(scenario, settings.measurement_run),
-        settings.gps_sigma_m,
-        settings.vel_sigma_mps,
-        draw_samples=None if settings.tracks_path else chapter5_samples(),  # --duration: a prefix of the full
-    )
-    pos = np.transpose(meas.pos_m, (1, 0, 2)).tolist()
-    vel = np.transpose(meas.vel_mps, (1, 0, 2)).tolist()
+    pos, vel = bench_measurements(tracks, scenario, settings.tracks_path, settings.measurement_run,
+                                  settings.gps_sigma_m, settings.vel_sigma_mps)
     return tracker_views(
         engine_config(RunSpec("center_of_mass", 0), 1.0, "multi", settings), tracks, pos, vel
     )

@@ -117,17 +117,23 @@ def _tracks(scenario: int, tracks_path: str | None, duration_s: float | None) ->
     return chapter5_scenario(scenario, duration_s=duration_s)
 
 
+def bench_measurements(tracks: Tracks, scenario: int, tracks_path: str | None, run: int, gps_sigma_m: float,
+                       vel_sigma_mps: float) -> tuple[list[list[tuple[float, float]]], ...]:
+    """Noise run ``run`` of scenario ``scenario``'s ``tracks`` as per step, per tracker tuples (the simulation
+    loop is pure Python and tuples index fastest). Generated tracks draw their noise as for the full run, so
+    a --duration run sees its full run's first samples; a tracks file is drawn for its own length."""
+    meas = scenario_measurements(tracks, measurement_rng(scenario, run), gps_sigma_m, vel_sigma_mps,
+                                 draw_samples=None if tracks_path else chapter5_samples())
+    pos = np.transpose(meas.pos_m, (1, 0, 2)).tolist()
+    vel = np.transpose(meas.vel_mps, (1, 0, 2)).tolist()
+    return pos, vel
+
+
 @lru_cache(maxsize=4)
 def _measurements(scenario: int, tracks_path: str | None, duration_s: float | None, run: int,
                   gps_sigma_m: float, vel_sigma_mps: float) -> tuple[list[list[tuple[float, float]]], ...]:
     tracks = _tracks(scenario, tracks_path, duration_s)
-    # a --duration run sees the noise of its full run's first samples
-    meas = scenario_measurements(tracks, measurement_rng(scenario, run), gps_sigma_m, vel_sigma_mps,
-                                 draw_samples=None if tracks_path else chapter5_samples())
-    # per step, per tracker tuples: the simulation loop is pure Python and tuples index fastest
-    pos = np.transpose(meas.pos_m, (1, 0, 2)).tolist()
-    vel = np.transpose(meas.vel_mps, (1, 0, 2)).tolist()
-    return pos, vel
+    return bench_measurements(tracks, scenario, tracks_path, run, gps_sigma_m, vel_sigma_mps)
 
 
 def relay_start(tracks: Tracks, control_set: ControlSet) -> RelayState:
