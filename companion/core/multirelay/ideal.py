@@ -10,7 +10,9 @@ Let ``R*_k(t)`` be the least range that k relays placed anywhere need at time t 
 * k = 3: ``lower`` counts the instants with a certificate: the one-relay ideal holds (an extra relay can
   sit anywhere), or the placement search (:func:`.placement.search_placement`, warm-started from the
   previous instant) found relays needing ``<= R``. ``upper`` drops only the instants a proven lower bound
-  ``L_k(t) > R`` rules out (:func:`needed_lower_bound`). The instants in between are the gap, reported.
+  ``L_k(t) > R`` rules out (:func:`needed_lower_bound`) or the covering test does (no k relays can touch
+  every tracker, single-hop, or every component, multi-hop: :func:`.cover.cover_ruled_out`). The instants
+  in between are the gap, reported.
 
 The lower bounds (each a short proof):
 
@@ -39,6 +41,7 @@ from numpy.typing import NDArray
 from companion.core.geometry import sec_batch
 from companion.core.ideal import Mode, ideal_series
 from companion.core.multirelay import MAX_RELAYS
+from companion.core.multirelay.cover import cover_ruled_out
 from companion.core.multirelay.exact2 import two_relays_feasible
 from companion.core.multirelay.network import FloatArray
 from companion.core.multirelay.placement import evaluate, local_search, search_placement
@@ -185,5 +188,8 @@ def ideal_k_series(
                 ok = two_relays_feasible(a[:, t, :], r, mode)
                 lower[t] = ok
                 upper[t] = ok
+        else:  # k = 3: the covering test narrows what stays open
+            for t in np.flatnonzero(upper & ~lower).tolist():
+                upper[t] = not cover_ruled_out(a[:, t, :], r, mode, k)
         res_list.append(IdealK(r, lower, upper))
     return IdealKSeries(k, mode, tuple(res_list), lb, found, place, searches)

@@ -1,0 +1,96 @@
+"""The covering proof that k relays cannot connect an instant (companion/core/multirelay/cover.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.core.geometry import smallest_enclosing_circle
+from companion.core.ideal import ideal_series
+from companion.core.multirelay.cover import candidates, cover_ruled_out, touch_masks
+from companion.core.multirelay.exact2 import two_relays_feasible
+from companion.core.multirelay.ideal import ideal_k_series, needed_lower_bound
+from companion.core.multirelay.network import needed_range_k
+from companion.core.multirelay.placement import search_placement
+
+coords = st.floats(min_value=0.0, max_value=60e3, allow_nan=False, allow_infinity=False)
+fleets = st.lists(st.tuples(coords, coords), min_size=2, max_size=7).map(lambda p: np.array(p, dtype=float))
+ranges = st.floats(min_value=2e3, max_value=40e3)
+
+
+@settings(max_examples=150, deadline=None)
+@given(fleets, ranges)
+def test_one_relay_single_hop_is_exactly_the_enclosing_circle(pts: np.ndarray, r: float) -> None:
+    """k = 1, single-hop, covering is the whole question: ruled out iff the trackers' SEC exceeds R (away
+    from the rounding band). Fails if a candidate the proof needs is missing."""
+    radius = smallest_enclosing_circle(pts)[1]
+    if abs(radius - r) > 1e-3 * r:
+        assert cover_ruled_out(pts, r, "single", 1) == (radius > r)
+
+
+@settings(max_examples=150, deadline=None)
+@given(fleets, ranges)
+def test_one_relay_multi_hop_is_exactly_the_one_relay_ideal(pts: np.ndarray, r: float) -> None:
+    """k = 1, multi-hop: one relay connects iff it touches every component, today's exact ideal."""
+    ok = bool(ideal_series(pts[:, None, :], r, "multi")[0])
+    lo = bool(ideal_series(pts[:, None, :], r * (1 - 1e-3), "multi")[0])
+    hi = bool(ideal_series(pts[:, None, :], r * (1 + 1e-3), "multi")[0])
+    if lo == hi:  # away from the rounding band
+        assert cover_ruled_out(pts, r, "multi", 1) == (not ok)
+
+
+@settings(max_examples=60, deadline=None)
+@given(fleets, ranges, st.sampled_from(["single", "multi"]))
+def test_two_relays_ruled_out_only_when_the_exact_test_says_no(pts: np.ndarray, r: float, mode: str) -> None:
+    if cover_ruled_out(pts, r, mode, 2):
+        assert not two_relays_feasible(pts, r * (1 + 1e-6), mode)
+
+
+@pytest.mark.parametrize("mode", ["single", "multi"])
+def test_a_placement_that_connects_is_never_ruled_out(mode: str) -> None:
+    rng = np.random.default_rng(41)
+    for _ in range(40):
+        pts = rng.uniform(0.0, 100e3, (int(rng.integers(4, 10)), 2))
+        for k in (2, 3):
+            x, need = search_placement(pts, mode, k)
+            assert float(needed_range_k(pts, x, mode)[0]) == pytest.approx(need)
+            assert not cover_ruled_out(pts, need, mode, k)
+            assert not cover_ruled_out(pts, need * 1.01, mode, k)
+
+
+def test_candidates_and_masks() -> None:
+    pts = np.array([[0.0, 0.0], [6.0, 0.0], [100.0, 0.0]])
+    c = candidates(pts, 5.0)
+    assert c.shape == (3 + 2, 2)  # the trackers, and the two points where the first two circles meet
+    assert np.allclose(sorted(c[3:, 1]), [-4.0, 4.0]) and np.allclose(c[3:, 0], 3.0)
+    masks, full = touch_masks(pts, 5.0, "single")
+    assert full == 0b111 and set(masks.tolist()) == {0b001, 0b010, 0b011, 0b100}
+    masks, full = touch_masks(pts, 6.0, "multi")  # trackers 0 and 1 link: two components
+    assert full == 0b11 and set(masks.tolist()) == {0b01, 0b10}
+
+
+def test_a_chain_too_long_for_three_relays() -> None:
+    """Seven trackers on a line 1.5 R apart: six gaps, and a relay touches at most two trackers, so three
+    relays touch at most six of the seven components. The MST bounds do not see it; the ideal's upper side
+    now does (and four relays' worth of gaps is the truth: k = 3 cannot)."""
+    r = 10e3
+    pts = np.stack([np.arange(7) * 1.5 * r, np.zeros(7)], axis=1)
+    assert float(needed_lower_bound(pts[:, None, :], "multi", 3)[0]) <= r
+    assert cover_ruled_out(pts, r, "multi", 3)
+    assert not cover_ruled_out(pts[:6], r, "multi", 3)  # six trackers, five gaps: not ruled out
+    ik = ideal_k_series(pts[:, None, :], [r], "multi", 3).ranges[0]
+    assert not ik.upper[0] and not ik.lower[0]
+
+
+def test_the_ideal_upper_side_keeps_every_certified_instant() -> None:
+    from companion.core.scenario import Chapter5Config, chapter5_scenario
+
+    tracks = chapter5_scenario(3, duration_s=3000.0, step_s=30.0, config=Chapter5Config.for_trackers(9))
+    for mode in ("single", "multi"):
+        ik = ideal_k_series(tracks.pos_m, [20e3, 35e3], mode, 3)
+        for res in ik.ranges:
+            assert np.all(res.lower <= res.upper)
+            lb_only = ik.bound_m <= res.range_m
+            assert np.all(res.upper <= (lb_only | res.lower))
