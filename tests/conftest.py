@@ -9,6 +9,8 @@ modules import the plain helpers with ``from conftest import ...``; the fixtures
 from __future__ import annotations
 
 import asyncio
+import itertools
+import math
 import shutil
 import socket
 import subprocess
@@ -17,7 +19,10 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
+
+from companion.core.multirelay.network import needed_range_k
 
 
 def free_udp_port() -> int:
@@ -139,3 +144,19 @@ def mosquitto_stopped_fixture(tmp_path: Path) -> Iterator[Broker]:
         yield broker
     finally:
         broker.stop()
+
+
+def grid_min_need(points: np.ndarray, mode: str, k: int, cells: int) -> tuple[float, float]:
+    """Exhaustive search: the least R* over every placement of k relays on a cells x cells grid over the
+    trackers' box (+ margin), and the grid spacing h (m)."""
+    lo, hi = points.min(axis=0) - 1.0, points.max(axis=0) + 1.0
+    xs = np.linspace(lo[0], hi[0], cells)
+    ys = np.linspace(lo[1], hi[1], cells)
+    h = float(max(xs[1] - xs[0], ys[1] - ys[0]))
+    grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+    best = math.inf
+    idx = np.array(list(itertools.combinations_with_replacement(range(grid.shape[0]), k)))
+    for s in range(0, idx.shape[0], 20000):
+        conf = grid[idx[s : s + 20000]]
+        best = min(best, float(needed_range_k(points, conf, mode).min()))
+    return best, h

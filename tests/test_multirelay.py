@@ -4,12 +4,12 @@ N-tracker generator and the bench's bad input."""
 
 from __future__ import annotations
 
-import itertools
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import grid_min_need
 
 from companion.cli import main
 from companion.core.ideal import ideal_series
@@ -29,22 +29,6 @@ from companion.core.scenario import Chapter5Config, chapter5_scenario
 from companion.errors import ParameterError
 
 MODES: tuple[Mode, ...] = ("single", "multi")
-
-
-def grid_min_need(points: np.ndarray, mode: str, k: int, cells: int) -> tuple[float, float]:
-    """Exhaustive search: the least R* over every placement of k relays on a cells x cells grid over the
-    trackers' box (+ margin), and the grid spacing h (m)."""
-    lo, hi = points.min(axis=0) - 1.0, points.max(axis=0) + 1.0
-    xs = np.linspace(lo[0], hi[0], cells)
-    ys = np.linspace(lo[1], hi[1], cells)
-    h = float(max(xs[1] - xs[0], ys[1] - ys[0]))
-    grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
-    best = math.inf
-    idx = np.array(list(itertools.combinations_with_replacement(range(grid.shape[0]), k)))
-    for s in range(0, idx.shape[0], 20000):
-        conf = grid[idx[s : s + 20000]]
-        best = min(best, float(needed_range_k(points, conf, mode).min()))
-    return best, h
 
 
 def test_generator_for_n_trackers() -> None:

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+from conftest import grid_min_need
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -11,6 +14,7 @@ from companion.core.geometry import smallest_enclosing_circle
 from companion.core.ideal import ideal_series
 from companion.core.multirelay.cover import candidates, cover_ruled_out, touch_masks
 from companion.core.multirelay.exact2 import two_relays_feasible
+from companion.core.multirelay.exact3 import three_relays_single_placement
 from companion.core.multirelay.ideal import ideal_k_series, needed_lower_bound
 from companion.core.multirelay.network import needed_range_k
 from companion.core.multirelay.placement import search_placement
@@ -94,3 +98,63 @@ def test_the_ideal_upper_side_keeps_every_certified_instant() -> None:
             assert np.all(res.lower <= res.upper)
             lb_only = ik.bound_m <= res.range_m
             assert np.all(res.upper <= (lb_only | res.lower))
+
+
+def test_three_relays_single_hop_exact_against_the_grid() -> None:
+    """Exact test vs exhaustive search on a grid (small cases): a grid placement within R is a real one,
+    so the test must find a witness there; below the grid minimum less its reach (each relay moves at most
+    h / sqrt 2 to a grid node, every link by <= h sqrt 2) it must find none. Witnesses are real."""
+    rng = np.random.default_rng(31)
+    decided = 0
+    for _ in range(10):
+        pts = rng.uniform(0.0, 90.0, (int(rng.integers(4, 7)), 2))
+        gmin, h = grid_min_need(pts, "single", 3, 13)
+        for r in (gmin, gmin * 1.03, gmin - h * math.sqrt(2.0) - 1e-6, 0.8 * gmin):
+            if r <= 0:
+                continue
+            w = three_relays_single_placement(pts, r)
+            if r >= gmin:
+                assert w is not None, (pts, r)
+            if r < gmin - h * math.sqrt(2.0):
+                assert w is None, (pts, r, gmin)
+                decided += 1
+            if w is not None:
+                assert float(needed_range_k(pts, w, "single")[0]) <= r * (1 + 1e-7)
+    assert decided >= 10
+
+
+@pytest.mark.parametrize("n", [5, 9, 12])
+def test_three_relays_single_hop_agrees_with_the_search(n: int) -> None:
+    """Where the placement search connects, the exact test does too; where the covering proof rules an
+    instant out, the exact test finds nothing; never a witness that does not connect."""
+    rng = np.random.default_rng(50 + n)
+    for _ in range(25):
+        pts = rng.uniform(0.0, 120e3, (n, 2))
+        _, need = search_placement(pts, "single", 3)
+        for r in (need, 0.98 * need, 0.9 * need):
+            w = three_relays_single_placement(pts, r)
+            if r == need:
+                assert w is not None
+            if cover_ruled_out(pts, r, "single", 3):
+                assert w is None
+            if w is not None:
+                assert float(needed_range_k(pts, w, "single")[0]) <= r * (1 + 1e-7)
+
+
+def test_three_relays_need_a_backbone() -> None:
+    """Three tight clusters 3.3 R apart: three relays cover them (one each) and every tracker is within 2 R
+    of the centre, so neither the covering proof nor the MST and circle bounds rule it out; but no
+    middle relay within R of one cluster has the other two within 2 R (at 1.25 R it has: b 1.25 R from A
+    toward the far side). The ideal is exact here, and agrees with the search at 1.25 R."""
+    r = 10e3
+    ang = np.array([0.0, 2.0, 4.0]) * np.pi / 3
+    corners = 3.3 * r / math.sqrt(3.0) * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    pts = np.concatenate([corners + off for off in ([0.0, 0.0], [50.0, 0.0], [0.0, 50.0])])
+    assert not cover_ruled_out(pts, r, "single", 3)
+    assert float(needed_lower_bound(pts[:, None, :], "single", 3)[0]) <= r
+    assert three_relays_single_placement(pts, r) is None
+    assert three_relays_single_placement(pts, 1.25 * r) is not None
+    assert search_placement(pts, "single", 3)[1] <= 1.25 * r
+    ik = ideal_k_series(pts[:, None, :], [r, 1.25 * r], "single", 3)
+    assert [bool(x.upper[0]) for x in ik.ranges] == [False, True]
+    assert all(x.exact for x in ik.ranges)

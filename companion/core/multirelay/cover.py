@@ -68,7 +68,7 @@ def touch_masks(points: FloatArray, range_m: float, mode: str) -> tuple[NDArray[
     return np.unique(masks), (1 << m) - 1
 
 
-def _covers(masks: NDArray[np.int64], full: int, k: int) -> bool:
+def covers(masks: NDArray[np.int64], full: int, k: int) -> bool:
     """Whether some k of ``masks`` (repeats allowed) have union ``full``."""
     if k == 1:
         return bool(np.any(masks == full))
@@ -89,4 +89,4 @@ def cover_ruled_out(points: FloatArray, range_m: float, mode: str, k: int) -> bo
     masks, full = touch_masks(p, float(range_m), mode)
     if mode == "multi" and full == 1:
         return False  # one component: connected with no relay at all
-    return not _covers(masks, full, k)
+    return not covers(masks, full, k)

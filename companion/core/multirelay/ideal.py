@@ -11,8 +11,9 @@ Let ``R*_k(t)`` be the least range that k relays placed anywhere need at time t 
   sit anywhere), or the placement search (:func:`.placement.search_placement`, warm-started from the
   previous instant) found relays needing ``<= R``. ``upper`` drops only the instants a proven lower bound
   ``L_k(t) > R`` rules out (:func:`needed_lower_bound`) or the covering test does (no k relays can touch
-  every tracker, single-hop, or every component, multi-hop: :func:`.cover.cover_ruled_out`). The instants
-  in between are the gap, reported.
+  every tracker, single-hop, or every component, multi-hop: :func:`.cover.cover_ruled_out`). Single-hop,
+  the exact three-relay test (:mod:`.exact3`) settles the instants in between, so ``lower == upper``;
+  multi-hop they are the gap, reported.
 
 The lower bounds (each a short proof):
 
@@ -43,7 +44,8 @@ from companion.core.ideal import Mode, ideal_series
 from companion.core.multirelay import MAX_RELAYS
 from companion.core.multirelay.cover import cover_ruled_out
 from companion.core.multirelay.exact2 import two_relays_feasible
-from companion.core.multirelay.network import FloatArray
+from companion.core.multirelay.exact3 import three_relays_single_placement
+from companion.core.multirelay.network import FloatArray, needed_range_k
 from companion.core.multirelay.placement import evaluate, local_search, search_placement
 from companion.errors import ParameterError
 
@@ -188,8 +190,12 @@ def ideal_k_series(
                 ok = two_relays_feasible(a[:, t, :], r, mode)
                 lower[t] = ok
                 upper[t] = ok
-        else:  # k = 3: the covering test narrows what stays open
+        else:  # k = 3: the covering test narrows what stays open; single-hop, the exact test settles it
             for t in np.flatnonzero(upper & ~lower).tolist():
                 upper[t] = not cover_ruled_out(a[:, t, :], r, mode, k)
+                if upper[t] and mode == "single":
+                    w = three_relays_single_placement(a[:, t, :], r)
+                    upper[t] = w is not None
+                    lower[t] = w is not None and needed_range_k(a[:, t, :], w, mode)[0] <= r * (1 + 1e-9)
         res_list.append(IdealK(r, lower, upper))
     return IdealKSeries(k, mode, tuple(res_list), lb, found, place, searches)
