@@ -142,7 +142,8 @@ def test_ideal_k_brackets(mode: Mode) -> None:
         assert two.ranges[i].exact
         assert np.all(one[i] <= two.ranges[i].lower)  # more relays never hurt
         assert np.all(two.ranges[i].lower <= three.ranges[i].upper)
-        assert np.all(three.ranges[i].lower <= three.ranges[i].upper)
+        assert three.ranges[i].exact
+        assert np.all(two.ranges[i].lower <= three.ranges[i].lower)
         for t in np.flatnonzero(two.ranges[i].lower & ~one[i])[:5]:
             assert two_relays_feasible(tracks.pos_m[:, t], r, mode)
 

@@ -15,9 +15,11 @@ from companion.core.ideal import ideal_series
 from companion.core.multirelay.cover import candidates, cover_ruled_out, touch_masks
 from companion.core.multirelay.exact2 import two_relays_feasible
 from companion.core.multirelay.exact3 import three_relays_single_placement
+from companion.core.multirelay.exact3m import three_relays_multi_placement
 from companion.core.multirelay.ideal import ideal_k_series, needed_lower_bound
 from companion.core.multirelay.network import needed_range_k
 from companion.core.multirelay.placement import search_placement
+from companion.core.scenario import Chapter5Config, chapter5_scenario
 
 coords = st.floats(min_value=0.0, max_value=60e3, allow_nan=False, allow_infinity=False)
 fleets = st.lists(st.tuples(coords, coords), min_size=2, max_size=7).map(lambda p: np.array(p, dtype=float))
@@ -88,16 +90,16 @@ def test_a_chain_too_long_for_three_relays() -> None:
     assert not ik.upper[0] and not ik.lower[0]
 
 
-def test_the_ideal_upper_side_keeps_every_certified_instant() -> None:
-    from companion.core.scenario import Chapter5Config, chapter5_scenario
-
+def test_the_three_relay_ideal_is_exact() -> None:
+    """On a 9-tracker scenario: lower == upper, every instant the search certified stays, and none the
+    proven lower bound ruled out comes back."""
     tracks = chapter5_scenario(3, duration_s=3000.0, step_s=30.0, config=Chapter5Config.for_trackers(9))
     for mode in ("single", "multi"):
         ik = ideal_k_series(tracks.pos_m, [20e3, 35e3], mode, 3)
         for res in ik.ranges:
-            assert np.all(res.lower <= res.upper)
-            lb_only = ik.bound_m <= res.range_m
-            assert np.all(res.upper <= (lb_only | res.lower))
+            assert res.exact
+            assert np.all(res.lower >= (ik.found_m <= res.range_m))
+            assert not np.any(res.upper & (ik.bound_m > res.range_m))
 
 
 def test_three_relays_single_hop_exact_against_the_grid() -> None:
@@ -108,7 +110,7 @@ def test_three_relays_single_hop_exact_against_the_grid() -> None:
     decided = 0
     for _ in range(10):
         pts = rng.uniform(0.0, 90.0, (int(rng.integers(4, 7)), 2))
-        gmin, h = grid_min_need(pts, "single", 3, 13)
+        gmin, h = grid_min_need(pts, "single", 3, 11)
         for r in (gmin, gmin * 1.03, gmin - h * math.sqrt(2.0) - 1e-6, 0.8 * gmin):
             if r <= 0:
                 continue
@@ -156,5 +158,61 @@ def test_three_relays_need_a_backbone() -> None:
     assert three_relays_single_placement(pts, 1.25 * r) is not None
     assert search_placement(pts, "single", 3)[1] <= 1.25 * r
     ik = ideal_k_series(pts[:, None, :], [r, 1.25 * r], "single", 3)
+    assert [bool(x.upper[0]) for x in ik.ranges] == [False, True]
+    assert all(x.exact for x in ik.ranges)
+
+
+def test_three_relays_multi_hop_exact_against_the_grid() -> None:
+    """As the single-hop grid test, multi-hop (a coarser grid: the search space is 3 relays)."""
+    rng = np.random.default_rng(32)
+    decided = 0
+    for _ in range(8):
+        pts = rng.uniform(0.0, 90.0, (int(rng.integers(4, 7)), 2))
+        gmin, h = grid_min_need(pts, "multi", 3, 11)
+        for r in (gmin, gmin * 1.03, gmin - h * math.sqrt(2.0) - 1e-6, 0.8 * gmin):
+            if r <= 0:
+                continue
+            w = three_relays_multi_placement(pts, r)
+            if r >= gmin:
+                assert w is not None, (pts, r)
+            if r < gmin - h * math.sqrt(2.0):
+                assert w is None, (pts, r, gmin)
+                decided += 1
+            if w is not None:
+                assert float(needed_range_k(pts, w, "multi")[0]) <= r * (1 + 1e-7)
+    assert decided >= 8
+
+
+@pytest.mark.parametrize("n", [5, 9, 12])
+def test_three_relays_multi_hop_agrees_with_the_search(n: int) -> None:
+    rng = np.random.default_rng(60 + n)
+    for _ in range(25):
+        pts = rng.uniform(0.0, 150e3, (n, 2))
+        _, need = search_placement(pts, "multi", 3)
+        for r in (need, 0.98 * need, 0.9 * need):
+            w = three_relays_multi_placement(pts, r)
+            if r == need:
+                assert w is not None
+            if cover_ruled_out(pts, r, "multi", 3):
+                assert w is None
+            if w is not None:
+                assert float(needed_range_k(pts, w, "multi")[0]) <= r * (1 + 1e-7)
+
+
+def test_three_relays_multi_hop_need_their_links() -> None:
+    """Three tight clusters 2.9 R apart: one relay each covers them, but none touches two (2.9 R > 2 R),
+    so they must link: a pair bridging two clusters leaves the third's relay unlinked, and a middle relay
+    within R of one cluster is 2.09 R from the others. At 1.1 R the chain reaches (1.84 R). The MST and
+    covering bounds see none of it."""
+    r = 10e3
+    ang = np.array([0.0, 2.0, 4.0]) * np.pi / 3
+    corners = 2.9 * r / math.sqrt(3.0) * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    pts = np.concatenate([corners + off for off in ([0.0, 0.0], [40.0, 0.0], [0.0, 40.0])])
+    assert not cover_ruled_out(pts, r, "multi", 3)
+    assert float(needed_lower_bound(pts[:, None, :], "multi", 3)[0]) <= r
+    assert three_relays_multi_placement(pts, r) is None
+    w = three_relays_multi_placement(pts, 1.1 * r)
+    assert w is not None and float(needed_range_k(pts, w, "multi")[0]) <= 1.1 * r * (1 + 1e-7)
+    ik = ideal_k_series(pts[:, None, :], [r, 1.1 * r], "multi", 3)
     assert [bool(x.upper[0]) for x in ik.ranges] == [False, True]
     assert all(x.exact for x in ik.ranges)

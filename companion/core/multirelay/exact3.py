@@ -52,6 +52,19 @@ def circle_meetings(centres: FloatArray, radii: FloatArray) -> FloatArray:
     return out
 
 
+def middle_candidates(points: FloatArray, range_m: float) -> FloatArray:
+    """Where to try the middle relay b (module docstring): the trackers, the meeting points of their
+    radius-R circles (the vertices) and every meeting point of two circles of radius R about trackers or
+    vertices or 2R about trackers, (B, 2) metres."""
+    p = np.asarray(points, dtype=np.float64)
+    r = float(range_m)
+    vertices = candidates(p, r)[p.shape[0] :]
+    centres = np.concatenate([p, vertices, p])
+    radii = np.concatenate([np.full(p.shape[0] + vertices.shape[0], r), np.full(p.shape[0], 2.0 * r)])
+    out: FloatArray = np.concatenate([p, vertices, circle_meetings(centres, radii)])
+    return out
+
+
 def _far_split(far: FloatArray, b: FloatArray, reach: float, r: float) -> FloatArray | None:
     """Two points (2, 2), each within ``r`` of ``b``, together within ``r`` of every point of ``far``
     (F, 2) - each the centre of its group plus b - or None when no two such points exist."""
@@ -84,10 +97,7 @@ def three_relays_single_placement(points: FloatArray, range_m: float) -> FloatAr
         return np.array([centre, centre, centre])
     if radius > 2.0 * reach:
         return None  # every tracker is within 2 R of the middle relay
-    vertices = candidates(p, r)[p.shape[0] :]
-    centres = np.concatenate([p, vertices, p])
-    radii = np.concatenate([np.full(p.shape[0] + vertices.shape[0], r), np.full(p.shape[0], 2.0 * r)])
-    bs = np.concatenate([p, vertices, circle_meetings(centres, radii)])
+    bs = middle_candidates(p, r)
     dist = np.hypot(bs[:, None, 0] - p[None, :, 0], bs[:, None, 1] - p[None, :, 1])
     ok = np.all(dist <= 2.0 * reach, axis=1)  # the others are within R of b, their trackers within R
     coverable: dict[bytes, bool] = {}  # far sets two disks can cover at all, wherever b is

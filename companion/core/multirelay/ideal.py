@@ -7,13 +7,15 @@ Let ``R*_k(t)`` be the least range that k relays placed anywhere need at time t 
 * k = 1: exact, both series equal :func:`companion.core.ideal.ideal_series` (proved there).
 * k = 2: exact. The bracket below is settled at every instant it leaves open by the exact two-relay test
   (:func:`.exact2.two_relays_feasible`), so ``lower == upper``.
-* k = 3: ``lower`` counts the instants with a certificate: the one-relay ideal holds (an extra relay can
-  sit anywhere), or the placement search (:func:`.placement.search_placement`, warm-started from the
-  previous instant) found relays needing ``<= R``. ``upper`` drops only the instants a proven lower bound
-  ``L_k(t) > R`` rules out (:func:`needed_lower_bound`) or the covering test does (no k relays can touch
-  every tracker, single-hop, or every component, multi-hop: :func:`.cover.cover_ruled_out`). Single-hop,
-  the exact three-relay test (:mod:`.exact3`) settles the instants in between, so ``lower == upper``;
-  multi-hop they are the gap, reported.
+* k = 3: exact. The bracket below leaves instants open; at each, the covering proof
+  (:func:`.cover.cover_ruled_out`: no 3 relays touch every tracker, single-hop, or every component,
+  multi-hop) rules it out cheaply, or the exact three-relay test settles it (:mod:`.exact3` single-hop,
+  :mod:`.exact3m` multi-hop), so ``lower == upper``.
+
+The bracket: ``lower`` counts the instants with a certificate: the one-relay ideal holds (an extra relay
+can sit anywhere), or the placement search (:func:`.placement.search_placement`, warm-started from the
+previous instant) found relays needing ``<= R``. ``upper`` drops only the instants a proven lower bound
+``L_k(t) > R`` rules out (:func:`needed_lower_bound`).
 
 The lower bounds (each a short proof):
 
@@ -45,6 +47,7 @@ from companion.core.multirelay import MAX_RELAYS
 from companion.core.multirelay.cover import cover_ruled_out
 from companion.core.multirelay.exact2 import two_relays_feasible
 from companion.core.multirelay.exact3 import three_relays_single_placement
+from companion.core.multirelay.exact3m import three_relays_multi_placement
 from companion.core.multirelay.network import FloatArray, needed_range_k
 from companion.core.multirelay.placement import evaluate, local_search, search_placement
 from companion.errors import ParameterError
@@ -190,12 +193,12 @@ def ideal_k_series(
                 ok = two_relays_feasible(a[:, t, :], r, mode)
                 lower[t] = ok
                 upper[t] = ok
-        else:  # k = 3: the covering test narrows what stays open; single-hop, the exact test settles it
+        else:  # k = 3: the covering proof first (cheap), then the exact test settles what it leaves
+            exact3 = three_relays_single_placement if mode == "single" else three_relays_multi_placement
             for t in np.flatnonzero(upper & ~lower).tolist():
-                upper[t] = not cover_ruled_out(a[:, t, :], r, mode, k)
-                if upper[t] and mode == "single":
-                    w = three_relays_single_placement(a[:, t, :], r)
-                    upper[t] = w is not None
-                    lower[t] = w is not None and needed_range_k(a[:, t, :], w, mode)[0] <= r * (1 + 1e-9)
+                pts = a[:, t, :]
+                w = None if cover_ruled_out(pts, r, mode, k) else exact3(pts, r)
+                upper[t] = w is not None
+                lower[t] = w is not None and needed_range_k(pts, w, mode)[0] <= r * (1 + 1e-9)
         res_list.append(IdealK(r, lower, upper))
     return IdealKSeries(k, mode, tuple(res_list), lb, found, place, searches)

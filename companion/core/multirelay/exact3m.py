@@ -1,0 +1,126 @@
+"""An exact test for three relays, multi-hop, at one instant: can 3 relays connect the network?
+
+Let K_1..K_m be the components of the trackers' own graph at R (m >= 2, else no relay is needed). A relay
+*touches* a component when it is within R of one of its trackers; every component must be touched
+(:mod:`.cover`). By the links among the three relays, a placement that connects is one of:
+
+* (A) no relay links another: the three touched sets cover everything and, as a hypergraph over the
+  components, are connected (two of the three pairs share a component);
+* (B) one link, a - b: ``T(a) | T(b)`` and ``T(c)`` cover everything and share a component;
+* (C) two or three links: some relay b is linked to both others, and ``T(a) | T(b) | T(c)`` is everything.
+
+Which points to try is finite, as in :mod:`.cover` and :mod:`.exact3`. A relay linked to no other touches
+no more than some *candidate* does (the trackers and their radius-R circles' meeting points). A linked
+pair or chain is decided from its middle b (for (B) either end): its partners are points within R of b
+and within R of one tracker of each component they touch, i.e. points of ``D(s + {b})`` for a selection s,
+so candidates of the trackers plus b suffice for them; and the b that work for given selections form a
+convex set bounded by circles of radius R about trackers and vertices and 2R about trackers, which holds
+one of :func:`.exact3.middle_candidates`. Every case is then a finite search over bit masks of components
+(:func:`three_relays_multi_placement`). Comparisons allow ``R (1 + 1e-9) + 1e-6`` m, so None is a proof;
+a witness is a real placement whose needed range the caller checks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.core.connectivity import component_labels
+from companion.core.multirelay.cover import candidates
+from companion.core.multirelay.exact3 import middle_candidates
+from companion.core.multirelay.network import FloatArray
+
+_REL, _ABS = 1e-9, 1e-6
+Masks = NDArray[np.int64]
+
+
+def _touch(points: FloatArray, xs: FloatArray, bits: Masks, reach: float) -> Masks:
+    """The components (bit masks) each of ``xs`` (X, 2) touches."""
+    near = np.hypot(xs[:, None, 0] - points[None, :, 0], xs[:, None, 1] - points[None, :, 1]) <= reach
+    out: Masks = np.bitwise_or.reduce(np.where(near, bits[None, :], np.int64(0)), axis=1)
+    return out
+
+
+def _distinct(masks: Masks, xs: FloatArray) -> tuple[Masks, FloatArray]:
+    uniq, first = np.unique(masks, return_index=True)
+    return uniq, xs[first]
+
+
+def _case_a(masks: Masks, xs: FloatArray, full: int) -> FloatArray | None:
+    """(A): three candidates whose touched sets cover and are connected."""
+    u = masks
+    i, j, k = (a.ravel() for a in np.meshgrid(*(np.arange(u.size),) * 3, indexing="ij"))
+    cover = (u[i] | u[j] | u[k]) == full
+    meets = ((u[i] & u[j]) != 0).astype(int) + ((u[j] & u[k]) != 0) + ((u[i] & u[k]) != 0)
+    hit = np.flatnonzero(cover & (meets >= 2))
+    if hit.size == 0:
+        return None
+    h = int(hit[0])
+    return np.array([xs[i[h]], xs[j[h]], xs[k[h]]])
+
+
+def _partners(points: FloatArray, base: FloatArray, base_masks: Masks, bits: Masks, bs: FloatArray,
+              r: float, reach: float) -> tuple[Masks, FloatArray]:
+    """For every b of ``bs`` (W, 2), the points a relay linked to it need try - the candidates within R
+    of b, the meeting points of b's radius-R circle with the trackers' (the candidates of the trackers
+    plus b), b itself - and what each touches: masks (W, P) (0 where a point is missing) and (W, P, 2)."""
+    w = bs.shape[0]
+    keep = np.hypot(base[None, :, 0] - bs[:, None, 0], base[None, :, 1] - bs[:, None, 1]) <= reach
+    delta = points[None, :, :] - bs[:, None, :]  # (W, N, 2)
+    d = np.hypot(delta[..., 0], delta[..., 1])
+    meet = (d > 0) & (d <= 2.0 * r * (1.0 + _REL))
+    u = delta / np.where(d > 0, d, 1.0)[..., None]
+    h = np.sqrt(np.maximum(r * r - 0.25 * d * d, 0.0))[..., None]
+    perp = np.stack([-u[..., 1], u[..., 0]], axis=-1)
+    mid = bs[:, None, :] + 0.5 * d[..., None] * u
+    new = np.concatenate([mid + h * perp, mid - h * perp], axis=1)  # (W, 2N, 2)
+    new_masks = _touch(points, new.reshape(-1, 2), bits, reach).reshape(w, -1)
+    new_masks = np.where(np.concatenate([meet, meet], axis=1), new_masks, np.int64(0))
+    masks = np.concatenate([np.where(keep, base_masks[None, :], np.int64(0)), new_masks,
+                            _touch(points, bs, bits, reach)[:, None]], axis=1)
+    xs = np.concatenate([np.broadcast_to(base, (w, *base.shape)), new, bs[:, None, :]], axis=1)
+    return masks, xs
+
+
+def three_relays_multi_placement(points: FloatArray, range_m: float) -> FloatArray | None:
+    """Three relays (3, 2) that connect trackers ``points`` (N, 2) multi-hop at ``range_m``, or None when
+    none can (exact, module docstring)."""
+    p = np.asarray(points, dtype=np.float64)
+    r = float(range_m)
+    reach = r * (1.0 + _REL) + _ABS
+    if p.shape[0] == 0:
+        return np.zeros((3, 2))
+    dtt = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
+    _, label = np.unique(component_labels(dtt <= reach), return_inverse=True)
+    full = (1 << (int(label.max()) + 1)) - 1
+    if full == 1:
+        return np.array([p[0], p[0], p[0]])
+    bits = np.left_shift(np.int64(1), label.astype(np.int64))
+    base = candidates(p, r)
+    base_masks = _touch(p, base, bits, reach)
+    alone, alone_xs = _distinct(base_masks, base)
+    if np.any(alone == full):
+        x = alone_xs[int(np.argmax(alone == full))]
+        return np.array([x, x, x])
+    found = _case_a(alone, alone_xs, full)
+    if found is not None:
+        return found
+    bs = middle_candidates(p, r)
+    t_b = _touch(p, bs, bits, reach)
+    near2 = _touch(p, bs, bits, 2.0 * reach)  # a partner of b touches only components within 2 R of b
+    worth = np.flatnonzero(np.any((near2[:, None] | alone[None, :]) == full, axis=1))
+    for s in range(0, worth.size, 64):
+        ws = worth[s : s + 64]
+        pm, px = _partners(p, base, base_masks, bits, bs[ws], r, reach)
+        h1 = t_b[ws, None] | pm  # (B): the pair a - b, and c alone
+        ok = ((h1[..., None] | alone) == full) & ((h1[..., None] & alone) != 0)
+        if np.any(ok):
+            i, j, m = np.argwhere(ok)[0]
+            return np.array([px[i, j], bs[ws[i]], alone_xs[m]])
+        chain = np.flatnonzero(near2[ws] == full)  # (C) needs every component within 2 R of b
+        for i in chain.tolist():
+            two = (t_b[ws[i]] | pm[i][:, None] | pm[i][None, :]) == full  # (C): the chain a - b - c
+            if np.any(two):
+                j, m = np.argwhere(two)[0]
+                return np.array([px[i, j], bs[ws[i]], px[i, m]])
+    return None
