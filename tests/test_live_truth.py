@@ -213,4 +213,6 @@ def test_a_bad_truth_file_costs_the_score_not_the_report(tmp_path: Path, plots: 
     svc.truth_path, svc.truth_offset_s = str(path), 0.0
     report = runtime.make_report(svc)
     assert report["ratio"] is None and json.loads(out.read_text())["ratio"] is None
-    assert "not a truth header" in caplog.text
+    assert caplog.text.count("not a truth header") == 1  # read once, warned once
+    if plots:
+        assert json.loads(out.read_text())["files"].get("plots")  # drawn without the truth

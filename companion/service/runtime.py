@@ -224,6 +224,7 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
     truth: Truth | None = None
     score: dict[str, Any] | None = None
     est: dict[str, Any] | None = None
+    truth_bad = False  # read once: the plots then draw without it, with no second warning
     if svc.truth_path and Path(svc.truth_path).exists():
         live = svc.live_truth.finish() if svc.live_truth is not None else None
         if live is not None:  # scored during the run (--sim): no O(run) work at the stop
@@ -233,6 +234,7 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
                 truth = load_truth(svc.truth_path)
             except InputError as exc:  # a bad truth file costs the score, never the report
                 log.warning("not scored: %s", exc)
+                truth_bad = True
             else:
                 score = _scorer(svc)(truth)
                 if svc.truth_offset_s is not None:
@@ -310,7 +312,7 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
         elif svc.opt.plots:
             write_report(report, out)  # first without the plots: a stop while they draw keeps the report
             try:
-                if truth is None and svc.truth_path and Path(svc.truth_path).exists():
+                if truth is None and not truth_bad and svc.truth_path and Path(svc.truth_path).exists():
                     truth = load_truth(svc.truth_path)  # the plots draw the whole run
                 report["files"]["plots"] = save_plots(
                     svc.recorder,
