@@ -37,12 +37,16 @@ class TracksFileError(InputError):
 
     def __init__(self, path: str, message: str, *, line: int | None = None, field: str | None = None):
         self.path = path
+        self.message = message
         self.line = line
         self.field = field
         where = path if line is None else f"{path}:{line}"
         if field is not None:
             where += f": field '{field}'"
         super().__init__(f"{where}: {message}")
+
+    def __reduce__(self) -> tuple[object, ...]:  # pickles (a worker process hands it back)
+        return (_tracks_error, (type(self), self.path, self.message, self.line, self.field))
 
 
 class ProfileError(InputError):
@@ -54,7 +58,11 @@ class ParameterError(InputError):
 
     def __init__(self, name: str, message: str):
         self.name = name
+        self.message = message
         super().__init__(f"{name}: {message}")
+
+    def __reduce__(self) -> tuple[object, ...]:  # pickles (a worker process hands it back)
+        return (type(self), (self.name, self.message))
 
 
 class SolverError(CompanionError):
@@ -67,3 +75,8 @@ class EndpointError(CompanionError):
 
 class ProtocolError(CompanionError):
     """A MAVLink packet or field that cannot be used (bad CRC, out-of-range value, wrong target...)."""
+
+
+def _tracks_error(cls: type[TracksFileError], path: str, message: str, line: int | None,
+                  field: str | None) -> TracksFileError:
+    return cls(path, message, line=line, field=field)

@@ -3,9 +3,11 @@ scoring of the whole file at the end (score and estimator error), whatever the c
 
 from __future__ import annotations
 
+import functools
 import math
 import random
-from collections.abc import Hashable
+from collections.abc import Callable, Hashable
+from concurrent.futures import Executor, Future
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +19,11 @@ from companion.service.report import Recorder, Truth, estimator_error, load_trut
 
 HEADER = "t_s,vehicle,x_m,y_m,up_m,vx_mps,vy_mps,vz_mps,speed_mps,heading_deg,sysid,role,mode,armed\n"
 ROLES = {1: "relay", 2: "tracker", 3: "tracker", 4: "tracker"}
+
+
+def _score(mode: str) -> Callable[[Truth], dict[str, Any]]:
+    """The tests' score, picklable (for a process pool)."""
+    return functools.partial(score_truth, range_m=3000.0, mode=mode, trackers=[2, 3, 4], relay=1)
 
 
 def _rows(steps: int, seed: int) -> list[list[str]]:
@@ -61,7 +68,7 @@ def test_chunked_scoring_equals_the_whole_file(tmp_path: Path, chunk: int, piece
     def score(truth: Truth) -> dict[str, Any]:
         return score_truth(truth, 3000.0, mode, trackers=[2, 3, 4], relay=1)
 
-    live = LiveTruth(path, score=score, key=lambda: (3000.0, mode), recorder=rec,
+    live = LiveTruth(path, scorer=lambda: score, key=lambda: (3000.0, mode), recorder=rec,
                      recorded_until=lambda: math.inf, chunk_steps=chunk)  # fmt: skip
     text = HEADER + "".join(r for step in rows for r in step)
     cuts = sorted(random.Random(1).sample(range(1, len(text)), pieces))  # mid-line, mid-step cuts
@@ -88,11 +95,96 @@ def test_chunked_scoring_equals_the_whole_file(tmp_path: Path, chunk: int, piece
     assert len(live._pending) <= 2 and live.bad_rows == 0
 
 
+class _HeldExecutor(Executor):
+    """Futures that stay pending until ``release()``: what a busy scoring process looks like to poll()."""
+
+    def __init__(self) -> None:
+        self.held: list[tuple[Future[Any], Callable[..., Any], tuple[Any, ...]]] = []
+        self.at_once = False  # answer each submission at once (for finish(), which waits)
+
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future[Any]:
+        fut: Future[Any] = Future()
+        self.held.append((fut, fn, args))
+        if self.at_once:
+            self.release()
+        return fut
+
+    def release(self) -> None:
+        for fut, fn, args in self.held:
+            try:
+                fut.set_result(fn(*args))
+            except Exception as exc:  # as a process pool hands an error back
+                fut.set_exception(exc)
+        self.held.clear()
+
+
+def _write_steps(path: Path, rows: list[list[str]], header: bool) -> None:
+    with path.open("a", encoding="utf-8") as fh:
+        fh.write((HEADER if header else "") + "".join(r for step in rows for r in step))
+
+
+def test_poll_never_waits_for_the_scoring(tmp_path: Path) -> None:
+    """With an executor, poll() submits a chunk and goes on: while the scoring is busy nothing is added
+    and at most max_inflight chunks are out; the steps that come meanwhile wait for a later (larger)
+    chunk, and the end result is the whole file's, to the step."""
+    path = tmp_path / "truth.csv"
+    rows = _rows(300, seed=12)
+    pool = _HeldExecutor()
+    score = _score("multi")
+    live = LiveTruth(path, scorer=lambda: score, key=lambda: 0, recorder=Recorder(),
+                     recorded_until=lambda: math.inf, chunk_steps=10, executor=pool,
+                     max_inflight=2)  # fmt: skip
+    for i in range(0, 150, 15):
+        _write_steps(path, rows[i : i + 15], header=i == 0)
+        live.poll()
+        assert len(pool.held) <= 2 and not live.totals  # busy: nothing waited for, nothing added
+    assert len(pool.held) == 2 and len(live._unscored) > 100  # the rest waits, none dropped
+    pool.release()
+    live.poll()  # collects the two, submits what waited as one chunk
+    assert live.totals["scored_steps"] > 0 and len(pool.held) == 1
+    _write_steps(path, rows[150:], header=False)
+    live.poll()
+    pool.at_once = True
+    pool.release()
+    got = live.finish()
+    assert got is not None
+    want = score(load_truth(path))
+    assert got[0]["scored_steps"] == want["scored_steps"] == 299
+    assert got[0]["connected_s"] == pytest.approx(want["connected_s"])
+    assert got[0]["ratio"] == pytest.approx(want["ratio"]) and 0.05 < want["ratio"] < 0.95
+
+
+def test_a_scoring_process_scores_what_the_loop_would(tmp_path: Path) -> None:
+    """A real one-process pool (spawned, as the service's): the same score as the whole file; and an
+    error raised there ends live scoring (the report then scores the whole file), not the run."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    path = tmp_path / "truth.csv"
+    rows = _rows(200, seed=13)
+    _write_steps(path, rows, header=True)
+    score = _score("single")
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        live = LiveTruth(path, scorer=lambda: score, key=lambda: 0, recorder=Recorder(),
+                         recorded_until=lambda: math.inf, chunk_steps=16, executor=pool)  # fmt: skip
+        live.poll()
+        got = live.finish()
+        bad = LiveTruth(path, scorer=lambda: functools.partial(score_truth, range_m=-1.0, mode="nope"),
+                        key=lambda: 0, recorder=Recorder(), recorded_until=lambda: math.inf,
+                        chunk_steps=16, executor=pool)  # fmt: skip
+        bad.poll()
+        assert bad.finish() is None and "range_m" in bad.failed
+    assert got is not None
+    want = score(load_truth(path))
+    assert got[0]["scored_steps"] == want["scored_steps"] == 199
+    assert got[0]["connected_s"] == pytest.approx(want["connected_s"])
+
+
 def test_a_key_changed_during_the_run_asks_for_the_whole_file(tmp_path: Path) -> None:
     path = tmp_path / "truth.csv"
     rows = _rows(200, seed=3)
     key = ["multi"]
-    live = LiveTruth(path, score=lambda t: score_truth(t, 3000.0, key[0], trackers=[2, 3, 4], relay=1),
+    live = LiveTruth(path, scorer=lambda: _score(key[0]),
                      key=lambda: key[0], recorder=Recorder(), recorded_until=lambda: math.inf,
                      chunk_steps=10)  # fmt: skip
     with path.open("w", encoding="utf-8") as fh:
@@ -106,7 +198,7 @@ def test_a_key_changed_during_the_run_asks_for_the_whole_file(tmp_path: Path) ->
 
 def test_a_partial_last_step_and_no_file_yet(tmp_path: Path) -> None:
     path = tmp_path / "truth.csv"
-    live = LiveTruth(path, score=lambda t: score_truth(t, 3000.0, "multi", trackers=[2, 3, 4], relay=1),
+    live = LiveTruth(path, scorer=lambda: _score("multi"),
                      key=lambda: 0, recorder=Recorder(), recorded_until=lambda: math.inf)  # fmt: skip
     assert live.poll() == 0  # nothing written yet
     rows = _rows(50, seed=4)
@@ -127,8 +219,8 @@ async def test_a_failing_score_ends_live_scoring_not_the_run(tmp_path: Path) -> 
     def boom(_t: Truth) -> dict[str, Any]:
         raise ValueError("no")
 
-    live = LiveTruth(path, score=boom, key=lambda: 0, recorder=Recorder(), recorded_until=lambda: math.inf,
-                     chunk_steps=10)  # fmt: skip
+    live = LiveTruth(path, scorer=lambda: boom, key=lambda: 0, recorder=Recorder(),
+                     recorded_until=lambda: math.inf, chunk_steps=10)  # fmt: skip
     await live.run(0.0)  # returns by itself
     assert live.failed == "ValueError: no" and live.finish() is None
 
@@ -141,7 +233,7 @@ def test_estimates_recorded_after_the_truth_was_written_are_compared_too(tmp_pat
     full = Recorder()
     _record(full, rows, seed=9)
     rec = Recorder()
-    live = LiveTruth(path, score=lambda t: score_truth(t, 3000.0, "multi", trackers=[2, 3, 4], relay=1),
+    live = LiveTruth(path, scorer=lambda: _score("multi"),
                      key=lambda: 0, recorder=rec, chunk_steps=8)  # fmt: skip
     every = list(full.estimates.rows())
     for i in range(0, len(every), 37):  # the recorder catches up in bits, a poll after each
@@ -168,7 +260,8 @@ def test_the_run_report_takes_the_live_score(tmp_path: Path) -> None:
     _record(svc.recorder, rows, seed=11)
     svc.truth_path, svc.truth_offset_s = str(path), 0.0
     whole = runtime.make_report(svc)
-    svc.live_truth = LiveTruth(path, score=runtime._scorer(svc), key=lambda: 0, recorder=svc.recorder)
+    svc.live_truth = LiveTruth(path, scorer=lambda: runtime._scorer(svc), key=lambda: 0,
+                               recorder=svc.recorder)
     svc.live_truth.poll()
     live = runtime.make_report(svc)
     assert whole["ratio"] is not None and live["ratio"] == pytest.approx(whole["ratio"])

@@ -17,6 +17,14 @@ figures as scoring the whole file at the end:
   summed per vehicle as squared errors and counts, over every estimate recorded (the recorder later thins
   its series; the figure then covers more estimates than a computation at the end would).
 
+The scoring can be heavy (several relays: the k-relay ideal's search and exact tests, 0.35 s for one
+64-step chunk at 3 km on this machine), and the loop that reads the truth also streams guidance: a PX4
+relay falls back from OFFBOARD after a 1 s (vehicle) gap, 50 ms of wall at x20. So with an ``executor``
+(the service gives it a one-process pool) the chunks are scored there: ``poll()`` submits a chunk and
+collects the results that are ready, never waiting; at most ``max_inflight`` chunks are out, and steps
+that come meanwhile wait for the next (larger) chunk, so nothing is dropped. :meth:`LiveTruth.finish`
+waits for them. ``scorer()`` gives the score in force at the time, a picklable callable then.
+
 Memory is bounded by what the sim is ahead of the service: truth steps wait only until the recorder has
 passed them (``recorded_until()``, truth time: by default the time of its latest estimate), at most
 ``max_pending_steps`` (oldest dropped, counted).
@@ -31,6 +39,7 @@ import io
 import logging
 import math
 from collections.abc import Callable
+from concurrent.futures import Executor, Future
 from pathlib import Path
 from typing import Any
 
@@ -53,16 +62,21 @@ class LiveTruth:
         self,
         path: str | Path,
         *,
-        score: Callable[[Truth], dict[str, Any]],
+        scorer: Callable[[], Callable[[Truth], dict[str, Any]]],
         key: Callable[[], Any],
         recorder: Recorder,
         recorded_until: Callable[[], float] | None = None,
         chunk_steps: int = CHUNK_STEPS,
         max_pending_steps: int = MAX_PENDING_STEPS,
         max_read_bytes: int = 4 << 20,
+        executor: Executor | None = None,
+        max_inflight: int = 2,
     ) -> None:
         self.path = Path(path)
-        self._score, self._key = score, key
+        self._scorer, self._key = scorer, key
+        self.executor = executor
+        self.max_inflight = max(1, max_inflight)
+        self._inflight: list[tuple[Any, Future[dict[str, Any]]]] = []  # (key, result), oldest first
         self.recorder = recorder
         self._recorded_until = recorded_until or self._latest_estimate
         self.chunk_steps = max(2, chunk_steps)
@@ -107,8 +121,9 @@ class LiveTruth:
     def poll(self) -> int:
         """Read what was appended, score full chunks, compare passed estimates; the new complete steps."""
         new = self._read()
-        if len(self._unscored) > self.chunk_steps:  # all of them in one vectorised pass
-            self._score_chunk()
+        self._collect(block=False)
+        if len(self._unscored) > self.chunk_steps and len(self._inflight) < self.max_inflight:
+            self._score_chunk()  # all of them in one vectorised pass
         self._compare(self._recorded_until())
         return new
 
@@ -179,13 +194,25 @@ class LiveTruth:
         if len(steps) < 2:
             return
         key = self._key()
-        res = self._score(self._truth(steps))
+        score, truth = self._scorer(), self._truth(steps)
+        self._unscored = [steps[-1]]
+        if self.executor is None:
+            self._add(key, score(truth))
+        else:
+            self._inflight.append((key, self.executor.submit(score, truth)))
+
+    def _collect(self, block: bool) -> None:
+        """Add the results of the chunks scored elsewhere, in order: those ready (all, with ``block``)."""
+        while self._inflight and (block or self._inflight[0][1].done()):
+            key, fut = self._inflight.pop(0)
+            self._add(key, fut.result())  # its error ends live scoring (run(), finish())
+
+    def _add(self, key: Any, res: dict[str, Any]) -> None:
         self.keys.add(key)
         for k, v in res.items():
             if ((k.endswith("_s") and k != "step_s") or k == "scored_steps") and isinstance(v, int | float):
                 self.totals[k] = self.totals.get(k, 0.0) + float(v)
         self._last = res
-        self._unscored = [steps[-1]]
 
     def _compare(self, until_s: float) -> None:
         """Compare the recorded estimates up to truth time ``until_s`` with the truth interpolated."""
@@ -228,7 +255,13 @@ class LiveTruth:
                 self._row(row)
         if self._open is not None:
             self._close(self._open)
-        self._score_chunk()
+        try:
+            self._score_chunk()
+            self._collect(block=True)
+        except Exception as exc:  # a scoring error (here or in the executor): score the whole file
+            self.failed = f"{type(exc).__name__}: {exc}"
+            log.warning("live truth scoring stopped (the report scores the whole file): %s", self.failed)
+            return None
         self._compare(math.inf)
         self._est_closed()
         if self.keys and self.keys != {self._key()}:

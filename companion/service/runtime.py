@@ -13,8 +13,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import functools
 import logging
 import multiprocessing
+import os
 import signal
 import tempfile
 import time
@@ -110,9 +112,10 @@ async def before_run(svc: RunHost) -> None:
     svc.truth_offset_s = -svc.first_vehicle_s
     svc.live_truth = LiveTruth(  # scored as the sim writes it: a stop reads only its last second
         truth_path,
-        score=_scorer(svc),
+        scorer=lambda: _scorer(svc),
         key=lambda: (svc.mission.range_m, svc.mission.mode),
         recorder=svc.recorder,
+        executor=_truth_pool(svc),  # off the loop that streams guidance (live_truth module docstring)
     )
     log.info(
         "sim: pid %s -> %s at x%g, truth in %s",
@@ -144,6 +147,14 @@ def banner(svc: RunHost) -> str:
 def _solver_pool(svc: RunHost) -> ProcessPoolExecutor:
     """One worker process for the ILP (spawned, not forked from the running loop); shut down after the run."""
     pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+    svc.executors.append(pool)
+    return pool
+
+
+def _truth_pool(svc: RunHost) -> ProcessPoolExecutor:
+    """One worker process, at niceness +5, for the live truth scoring; shut down once it has finished."""
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=os.nice, initargs=(5,))
     svc.executors.append(pool)
     return pool
 
@@ -198,8 +209,10 @@ async def before_stop(svc: RunHost) -> None:
 
 
 async def after_run(svc: RunHost) -> None:
+    truth_pool = svc.live_truth.executor if svc.live_truth is not None else None
     for pool in svc.executors:
-        pool.shutdown(wait=False, cancel_futures=True)
+        if pool is not truth_pool:  # the report collects its last chunks, then shuts it down
+            pool.shutdown(wait=False, cancel_futures=True)
     if svc.sim is not None:
         await svc.sim.stop()
 
@@ -226,7 +239,11 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
     est: dict[str, Any] | None = None
     truth_bad = False  # read once: the plots then draw without it, with no second warning
     if svc.truth_path and Path(svc.truth_path).exists():
-        live = svc.live_truth.finish() if svc.live_truth is not None else None
+        live = None
+        if svc.live_truth is not None:
+            live = svc.live_truth.finish()
+            if svc.live_truth.executor is not None:
+                svc.live_truth.executor.shutdown(wait=False, cancel_futures=True)
         if live is not None:  # scored during the run (--sim): no O(run) work at the stop
             score, est = live
         else:
@@ -333,15 +350,12 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
 
 
 def _scorer(svc: RunHost) -> Callable[[Truth], dict[str, Any]]:
-    """The report's score on a truth, with the values in force when it is called (RLY_RANGE_M / RLY_MODE
-    may change them during the run; the report scores with those at the end)."""
+    """The report's score on a truth with the values in force now (RLY_RANGE_M / RLY_MODE may change
+    them during the run; the report scores with those at the end): picklable, for the truth pool."""
+    m = svc.mission  # several relays: the k-relay network and its ideal
     trackers = [v.sysid for v in svc.profile.by_role("tracker")]
-
-    def score(truth: Truth) -> dict[str, Any]:
-        m = svc.mission  # several relays: the k-relay network and its ideal
-        return score_truth(truth, m.range_m, m.mode, trackers=trackers, relays=m.relay_sysids)
-
-    return score
+    return functools.partial(score_truth, range_m=m.range_m, mode=m.mode, trackers=trackers,
+                             relays=list(m.relay_sysids))
 
 
 def _router_stats(svc: RunHost) -> dict[str, Any]:
