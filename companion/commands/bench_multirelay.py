@@ -16,6 +16,8 @@ from typing import Any
 from companion.errors import ParameterError
 
 MAX_TRACKERS = 12
+#: Seconds between the partial JSONs a running sweep writes (``complete: false``).
+CHECKPOINT_S = 60.0
 
 
 def check_fleet(args: argparse.Namespace) -> tuple[int, int | None]:
@@ -32,24 +34,25 @@ def check_fleet(args: argparse.Namespace) -> tuple[int, int | None]:
         )
     if args.clairvoyant and k != 1:
         raise ParameterError("--clairvoyant", f"the clairvoyant relay is one relay; got --relays {k}")
-    if args.from_json or args.compare:
-        raise ParameterError(
-            "--relays/--trackers", "--from-json and --compare are for the single-relay bench"
-        )
+    if args.compare:
+        raise ParameterError("--relays/--trackers", "--compare is for the single-relay bench")
     return k, n
 
 
 def run_multi(args: argparse.Namespace) -> int:
     from rich.console import Console
-    from rich.table import Table
 
     from companion.bench import executor
-    from companion.bench.multirelay import CLAIRVOYANT, DEFAULT_MULTI, KTask, aggregate_k, run_k_tasks
+    from companion.bench.multirelay import DEFAULT_MULTI, KTask, aggregate_k, run_k_tasks
     from companion.bench.relay import RunSpec, run_specs
     from companion.commands.bench_relay_settings import bench_settings, write_json
     from companion.core.multirelay.planner import MULTI_PLANNERS
 
     k, n = check_fleet(args)
+    if args.from_json:
+        from companion.commands.bench_multirelay_files import report_files
+
+        return report_files(args, k, n)
     chosen = args.algorithm
     if k >= 2:
         for a in chosen or []:
@@ -91,22 +94,72 @@ def run_multi(args: argparse.Namespace) -> int:
         f"bench relay: {k} relay(s), {n} trackers, {len(scenarios)} scenario(s) x {len(ranges)} "
         f"range(s) x modes {modes}: {n_runs} runs"
     )
-    write_json(Path(args.json), {"settings": "running"})
+    saved = {
+        "relays": k,
+        "trackers": n,
+        "scenarios": scenarios,
+        "ranges_km": ranges,
+        "modes": modes,
+        "algorithms": {m: [s.algorithm for s in specs[m]] for m in modes},
+        "clairvoyant": args.clairvoyant,
+        "lookahead_horizon": settings.lookahead_horizon,
+        "lookahead_s": settings.lookahead.lookahead_s,
+        "lookahead_far_s": settings.lookahead.far_s,
+        "joint_programme": args.joint_programme,
+        "step_s": settings.control_set.step_s,
+        "speeds_mps": list(settings.control_set.speeds_mps),
+        "heading_changes_deg": [math.degrees(a) for a in settings.control_set.yaw_changes_rad],
+        "tracks": settings.tracks_path,
+        "duration_s": settings.duration_s,
+        "noise_run": settings.measurement_run,
+        "relay_start": "every relay at the trackers' true centroid at t0, yaws 2 pi r / k, middle speed",
+    }
+    write_json(Path(args.json), {"settings": saved, "complete": False, "runs": []})
     t0 = time.perf_counter()
+    finished: list[dict[str, Any]] = []
+    last = [time.monotonic()]
 
     def done(task: KTask, runs: list[dict[str, Any]]) -> None:
         console.print(
             f"  scenario {task.scenario} {task.mode} {task.range_km:g} km: "
             + ", ".join(f"{r['algorithm']} {100 * (r['ratio'] or 0):.1f} %" for r in runs)
         )
+        finished.extend(runs)
+        if time.monotonic() - last[0] >= CHECKPOINT_S:  # a sweep stopped midway keeps its finished runs
+            last[0] = time.monotonic()
+            write_json(Path(args.json), {"settings": saved, "complete": False, "runs": finished})
 
     runs, record = run_k_tasks(tasks, execution, done)
     wall = time.perf_counter() - t0
     aggregates = aggregate_k(runs)
+    print_tables(console, aggregates, k, n, len(scenarios))
+    cpu = sum(r["cpu_s"] for r in runs)
+    console.print(f"wall {wall:.1f} s on {record['n_workers']} worker(s); CPU sum of the runs {cpu:.1f} s")
+    doc = {
+        "settings": saved,
+        "complete": True,
+        "execution": record,
+        "timing": {"wall_s": wall, "cpu_s_sum": cpu},
+        "runs": runs,
+        "aggregates": aggregates,
+    }
+    write_json(Path(args.json), doc)
+    console.print(f"wrote {args.json}")
+    return 0
+
+
+def print_tables(console: Any, aggregates: list[dict[str, Any]], k: int, n: int, n_scenarios: int) -> None:
+    """Per mode: connected / ideal per planner and range (k-relay ideal | single-relay ideal)."""
+    from rich.table import Table
+
+    from companion.bench.multirelay import CLAIRVOYANT
+
+    modes = sorted({a["mode"] for a in aggregates}, key=["single", "multi"].index)
+    ranges = sorted({a["range_km"] for a in aggregates})
     for mode in modes:
         table = Table(
             title=f"{k} relay(s), {n} trackers, {mode}-hop: connected / ideal, pooled over "
-            f"{len(scenarios)} scenario(s) (k-relay ideal | single-relay ideal)"
+            f"{n_scenarios} scenario(s) (k-relay ideal | single-relay ideal)"
         )
         table.add_column("planner")
         for rng in ranges:
@@ -115,11 +168,12 @@ def run_multi(args: argparse.Namespace) -> int:
         for alg, h in rows:
             cells = []
             for rng in ranges:
-                a = next(
-                    x
-                    for x in aggregates
-                    if (x["mode"], x["algorithm"], x["horizon_steps"], x["range_km"]) == (mode, alg, h, rng)
-                )
+                cell = (mode, alg, h, rng)
+                a = next((x for x in aggregates
+                          if (x["mode"], x["algorithm"], x["horizon_steps"], x["range_km"]) == cell), None)
+                if a is None:
+                    cells.append("-")
+                    continue
                 pct = [f"{100 * v:.1f}" if v is not None else "-" for v in (a["ratio"], a["ratio_one"])]
                 cells.append(f"{pct[0]} | {pct[1]}" if k > 1 else pct[0])
             table.add_row(alg if alg == CLAIRVOYANT else f"{alg} F{h}", *cells)
@@ -131,34 +185,3 @@ def run_multi(args: argparse.Namespace) -> int:
                 f"ideal bound {'exact' if not gaps else f'bracketed: gap up to {100 * worst:.2f} %'}"
                 " (ratio uses the upper side)"
             )
-    cpu = sum(r["cpu_s"] for r in runs)
-    console.print(f"wall {wall:.1f} s on {record['n_workers']} worker(s); CPU sum of the runs {cpu:.1f} s")
-    doc = {
-        "settings": {
-            "relays": k,
-            "trackers": n,
-            "scenarios": scenarios,
-            "ranges_km": ranges,
-            "modes": modes,
-            "algorithms": {m: [s.algorithm for s in specs[m]] for m in modes},
-            "clairvoyant": args.clairvoyant,
-            "lookahead_horizon": settings.lookahead_horizon,
-            "lookahead_s": settings.lookahead.lookahead_s,
-            "lookahead_far_s": settings.lookahead.far_s,
-            "joint_programme": args.joint_programme,
-            "step_s": settings.control_set.step_s,
-            "speeds_mps": list(settings.control_set.speeds_mps),
-            "heading_changes_deg": [math.degrees(a) for a in settings.control_set.yaw_changes_rad],
-            "tracks": settings.tracks_path,
-            "duration_s": settings.duration_s,
-            "noise_run": settings.measurement_run,
-            "relay_start": "every relay at the trackers' true centroid at t0, yaws 2 pi r / k, middle speed",
-        },
-        "execution": record,
-        "timing": {"wall_s": wall, "cpu_s_sum": cpu},
-        "runs": runs,
-        "aggregates": aggregates,
-    }
-    write_json(Path(args.json), doc)
-    console.print(f"wrote {args.json}")
-    return 0

@@ -80,7 +80,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also write the ratio tables (with intervals) and comparisons as Markdown")
     parser.add_argument("--from-json", metavar="FILE", action="append", default=None,
                         help="do not run: report (tables, intervals, comparisons) the runs of these JSON "
-                             "results of earlier bench relay runs, merged (repeatable)")
+                             "results of earlier bench relay runs, merged (repeatable; k-relay files: "
+                             "tables, pooled over the files' scenarios and noise draws)")
     parser.add_argument("--relays", metavar="K", type=int, default=1,
                         help="relays flown together, 1..3 (default 1; K >= 2 runs the k-relay planners: "
                              "joint, independent, kmeans)")
@@ -143,7 +144,11 @@ def _load(paths: list[str]) -> tuple[dict[str, Any], list[dict[str, Any]], list[
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.relays != 1 or args.trackers is not None or args.clairvoyant:
+    from companion.commands.bench_multirelay_files import k_relay_files
+
+    if args.relays != 1 or args.trackers is not None or args.clairvoyant or (
+        args.from_json and k_relay_files(args.from_json)
+    ):
         from companion.commands.bench_multirelay import run_multi
 
         return run_multi(args)
