@@ -103,3 +103,18 @@ def test_a_profile_file_with_a_relay_that_is_also_a_tracker_exits_2(tmp_path: Pa
                  encoding="utf-8")  # fmt: skip
     r = _companion("run", str(f))
     assert_usage_error(r.returncode, r.stderr, str(f), "system id 5 is both relay and tracker")
+
+
+def test_sim_px4_relays_planned_in_line_at_speed_get_a_warning() -> None:
+    from companion.service.runtime import plan_worker_hint
+
+    p = load_profile("two_relays")  # ArduPlane + PX4, in line
+    hint = plan_worker_hint(p, 20.0)
+    assert hint is not None and "plan_worker=process" in hint and "x20" in hint
+    assert plan_worker_hint(p, 2.0) is None  # slow enough: a plan stays under PX4's timeout
+    proc = p.model_copy(update={"service": p.service.model_copy(update={"plan_worker": "process"})})
+    assert plan_worker_hint(proc, 20.0) is None
+    no_px4 = p.model_copy(update={"vehicles": tuple(
+        v.model_copy(update={"autopilot": "ardupilot"}) if v.role == "relay" else v for v in p.vehicles)})
+    assert plan_worker_hint(no_px4, 20.0) is None
+    assert plan_worker_hint(load_profile("ci"), 20.0) is None  # one relay

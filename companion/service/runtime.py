@@ -104,6 +104,9 @@ async def before_run(svc: RunHost) -> None:
         log_path=base / "sim.log",
         signing_key_file=svc.opt.signing_key_file,
     )
+    hint = plan_worker_hint(p, svc.opt.speedup)
+    if hint:
+        log.warning("%s", hint)
     await sim.start()
     svc.sim = sim
     svc.truth_path = str(truth_path)
@@ -124,6 +127,19 @@ async def before_run(svc: RunHost) -> None:
         svc.opt.speedup,
         truth_path,
     )
+
+
+def plan_worker_hint(profile: Any, speedup: float) -> str | None:
+    """The start-up warning for sim PX4 relays that plans made in line would starve (README, "Planning in a
+    process of its own": at x10-x20 a joint plan holds the loop longer than PX4's offboard timeout)."""
+    relays = profile.by_role("relay")
+    if profile.service.plan_worker != "loop" or len(relays) < 2 or speedup < 5:
+        return None
+    if not any(v.autopilot == "px4" for v in relays):
+        return None
+    return (f"{len(relays)} relays planned in line at x{speedup:g}: a joint plan holds the loop that streams "
+            "the PX4 relay's setpoints, which falls back from OFFBOARD after 1 s of vehicle time "
+            "(use --set service.plan_worker=process)")
 
 
 def banner(svc: RunHost) -> str:
