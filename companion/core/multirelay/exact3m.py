@@ -63,7 +63,8 @@ def _partners(points: FloatArray, base: FloatArray, base_masks: Masks, bits: Mas
               r: float, reach: float) -> tuple[Masks, FloatArray]:
     """For every b of ``bs`` (W, 2), the points a relay linked to it need try - the candidates within R
     of b, the meeting points of b's radius-R circle with the trackers' (the candidates of the trackers
-    plus b), b itself - and what each touches: masks (W, P) (0 where a point is missing) and (W, P, 2)."""
+    plus b), b itself - and what each touches: masks (W, P) and points (W, P, 2); where a row has no such
+    point, b itself stands in (so every point is within R of b and touches what its mask says)."""
     w = bs.shape[0]
     keep = np.hypot(base[None, :, 0] - bs[:, None, 0], base[None, :, 1] - bs[:, None, 1]) <= reach
     delta = points[None, :, :] - bs[:, None, :]  # (W, N, 2)
@@ -74,11 +75,13 @@ def _partners(points: FloatArray, base: FloatArray, base_masks: Masks, bits: Mas
     perp = np.stack([-u[..., 1], u[..., 0]], axis=-1)
     mid = bs[:, None, :] + 0.5 * d[..., None] * u
     new = np.concatenate([mid + h * perp, mid - h * perp], axis=1)  # (W, 2N, 2)
-    new_masks = _touch(points, new.reshape(-1, 2), bits, reach).reshape(w, -1)
-    new_masks = np.where(np.concatenate([meet, meet], axis=1), new_masks, np.int64(0))
-    masks = np.concatenate([np.where(keep, base_masks[None, :], np.int64(0)), new_masks,
-                            _touch(points, bs, bits, reach)[:, None]], axis=1)
+    own = _touch(points, bs, bits, reach)[:, None]
+    valid = np.concatenate([keep, meet, meet, np.ones((w, 1), dtype=bool)], axis=1)
+    masks = np.concatenate([np.broadcast_to(base_masks, keep.shape),
+                            _touch(points, new.reshape(-1, 2), bits, reach).reshape(w, -1), own], axis=1)
     xs = np.concatenate([np.broadcast_to(base, (w, *base.shape)), new, bs[:, None, :]], axis=1)
+    masks = np.where(valid, masks, own)
+    xs = np.where(valid[..., None], xs, bs[:, None, :])
     return masks, xs
 
 
