@@ -309,3 +309,19 @@ def test_a_bad_truth_file_costs_the_score_not_the_report(tmp_path: Path, plots: 
     assert caplog.text.count("not a truth header") == 1  # read once, warned once
     if plots:
         assert json.loads(out.read_text())["files"].get("plots")  # drawn without the truth
+
+
+def test_finish_gives_up_on_a_scoring_process_that_never_answers(tmp_path: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """finish() waits at most FINISH_WAIT_S for the chunks out; then the report scores the whole file."""
+    from companion.service import live_truth
+
+    monkeypatch.setattr(live_truth, "FINISH_WAIT_S", 0.0)
+    path = tmp_path / "truth.csv"
+    _write_steps(path, _rows(100, seed=14), header=True)
+    pool = _HeldExecutor()  # never released
+    live = LiveTruth(path, scorer=lambda: _score("multi"), key=lambda: 0, recorder=Recorder(),
+                     recorded_until=lambda: math.inf, chunk_steps=10, executor=pool)  # fmt: skip
+    live.poll()
+    assert len(pool.held) == 1
+    assert live.finish() is None and "TimeoutError" in live.failed

@@ -38,6 +38,7 @@ import csv
 import io
 import logging
 import math
+import time
 from collections.abc import Callable
 from concurrent.futures import Executor, Future
 from pathlib import Path
@@ -53,6 +54,7 @@ Step = tuple[float, dict[int, tuple[float, float]]]
 CHUNK_STEPS = 64  # complete truth steps per scored chunk (one vectorised pass)
 MAX_PENDING_STEPS = 20_000
 POLL_WALL_S = 1.0
+FINISH_WAIT_S = 5.0  # wall seconds finish() waits for the chunks out (then: score the whole file)
 
 
 class LiveTruth:
@@ -202,10 +204,12 @@ class LiveTruth:
             self._inflight.append((key, self.executor.submit(score, truth)))
 
     def _collect(self, block: bool) -> None:
-        """Add the results of the chunks scored elsewhere, in order: those ready (all, with ``block``)."""
+        """Add the results of the chunks scored elsewhere, in order: those ready (all, with ``block``, within
+        ``FINISH_WAIT_S`` of wall: a TimeoutError then, as any error, ends live scoring)."""
+        deadline = time.monotonic() + FINISH_WAIT_S
         while self._inflight and (block or self._inflight[0][1].done()):
             key, fut = self._inflight.pop(0)
-            self._add(key, fut.result())  # its error ends live scoring (run(), finish())
+            self._add(key, fut.result(timeout=max(0.0, deadline - time.monotonic())))
 
     def _add(self, key: Any, res: dict[str, Any]) -> None:
         self.keys.add(key)
