@@ -50,7 +50,7 @@ def run_multi(args: argparse.Namespace) -> int:
 
     k, n = check_fleet(args)
     if args.from_json:
-        from companion.commands.bench_multirelay_files import report_files
+        from companion.commands.bench_multirelay_report import report_files
 
         return report_files(args, k, n)
     chosen = args.algorithm
@@ -132,6 +132,8 @@ def run_multi(args: argparse.Namespace) -> int:
     runs, record = run_k_tasks(tasks, execution, done)
     wall = time.perf_counter() - t0
     aggregates = aggregate_k(runs)
+    from companion.commands.bench_multirelay_report import print_tables
+
     print_tables(console, aggregates, k, n, len(scenarios))
     cpu = sum(r["cpu_s"] for r in runs)
     console.print(f"wall {wall:.1f} s on {record['n_workers']} worker(s); CPU sum of the runs {cpu:.1f} s")
@@ -146,42 +148,3 @@ def run_multi(args: argparse.Namespace) -> int:
     write_json(Path(args.json), doc)
     console.print(f"wrote {args.json}")
     return 0
-
-
-def print_tables(console: Any, aggregates: list[dict[str, Any]], k: int, n: int, n_scenarios: int) -> None:
-    """Per mode: connected / ideal per planner and range (k-relay ideal | single-relay ideal)."""
-    from rich.table import Table
-
-    from companion.bench.multirelay import CLAIRVOYANT
-
-    modes = sorted({a["mode"] for a in aggregates}, key=["single", "multi"].index)
-    ranges = sorted({a["range_km"] for a in aggregates})
-    for mode in modes:
-        table = Table(
-            title=f"{k} relay(s), {n} trackers, {mode}-hop: connected / ideal, pooled over "
-            f"{n_scenarios} scenario(s) (k-relay ideal | single-relay ideal)"
-        )
-        table.add_column("planner")
-        for rng in ranges:
-            table.add_column(f"{rng:g} km", justify="right")
-        rows = sorted({(a["algorithm"], a["horizon_steps"]) for a in aggregates if a["mode"] == mode})
-        for alg, h in rows:
-            cells = []
-            for rng in ranges:
-                cell = (mode, alg, h, rng)
-                a = next((x for x in aggregates
-                          if (x["mode"], x["algorithm"], x["horizon_steps"], x["range_km"]) == cell), None)
-                if a is None:
-                    cells.append("-")
-                    continue
-                pct = [f"{100 * v:.1f}" if v is not None else "-" for v in (a["ratio"], a["ratio_one"])]
-                cells.append(f"{pct[0]} | {pct[1]}" if k > 1 else pct[0])
-            table.add_row(alg if alg == CLAIRVOYANT else f"{alg} F{h}", *cells)
-        console.print(table)
-        if k > 1:
-            gaps = [a for a in aggregates if a["mode"] == mode and a["gap"] > 0]
-            worst = max((a["gap"] for a in gaps), default=0.0)
-            console.print(
-                f"ideal bound {'exact' if not gaps else f'bracketed: gap up to {100 * worst:.2f} %'}"
-                " (ratio uses the upper side)"
-            )

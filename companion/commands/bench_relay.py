@@ -144,7 +144,7 @@ def _load(paths: list[str]) -> tuple[dict[str, Any], list[dict[str, Any]], list[
 
 
 def run(args: argparse.Namespace) -> int:
-    from companion.commands.bench_multirelay_files import k_relay_files
+    from companion.commands.bench_multirelay_report import k_relay_files
 
     if args.relays != 1 or args.trackers is not None or args.clairvoyant or (
         args.from_json and k_relay_files(args.from_json)

@@ -1,4 +1,5 @@
-"""``companion bench relay --from-json FILE ...`` for k-relay results: report saved runs, merged.
+"""The k-relay bench's tables (:func:`print_tables`), and ``companion bench relay --from-json FILE ...``
+for k-relay results: report saved runs, merged.
 
 Files of one fleet (relays, trackers) and the same bench settings pool: a sweep split over scenarios or
 machines, a sweep stopped midway (its partial file, ``complete: false``; only whole scenarios are kept),
@@ -77,7 +78,6 @@ def report_files(args: argparse.Namespace, k: int, n: int | None) -> int:
     from rich.console import Console
 
     from companion.bench.multirelay import aggregate_k
-    from companion.commands.bench_multirelay import print_tables
     from companion.commands.bench_relay_settings import write_json
 
     saved, runs, sources = load_k_files(args.from_json)
@@ -101,3 +101,42 @@ def report_files(args: argparse.Namespace, k: int, n: int | None) -> int:
                      "sources": sources, "complete": True, "runs": runs, "aggregates": aggregates})
     console.print(f"wrote {out}")
     return 0
+
+
+def print_tables(console: Any, aggregates: list[dict[str, Any]], k: int, n: int, n_scenarios: int) -> None:
+    """Per mode: connected / ideal per planner and range (k-relay ideal | single-relay ideal)."""
+    from rich.table import Table
+
+    from companion.bench.multirelay import CLAIRVOYANT
+
+    modes = sorted({a["mode"] for a in aggregates}, key=["single", "multi"].index)
+    ranges = sorted({a["range_km"] for a in aggregates})
+    for mode in modes:
+        table = Table(
+            title=f"{k} relay(s), {n} trackers, {mode}-hop: connected / ideal, pooled over "
+            f"{n_scenarios} scenario(s) (k-relay ideal | single-relay ideal)"
+        )
+        table.add_column("planner")
+        for rng in ranges:
+            table.add_column(f"{rng:g} km", justify="right")
+        rows = sorted({(a["algorithm"], a["horizon_steps"]) for a in aggregates if a["mode"] == mode})
+        for alg, h in rows:
+            cells = []
+            for rng in ranges:
+                cell = (mode, alg, h, rng)
+                a = next((x for x in aggregates
+                          if (x["mode"], x["algorithm"], x["horizon_steps"], x["range_km"]) == cell), None)
+                if a is None:
+                    cells.append("-")
+                    continue
+                pct = [f"{100 * v:.1f}" if v is not None else "-" for v in (a["ratio"], a["ratio_one"])]
+                cells.append(f"{pct[0]} | {pct[1]}" if k > 1 else pct[0])
+            table.add_row(alg if alg == CLAIRVOYANT else f"{alg} F{h}", *cells)
+        console.print(table)
+        if k > 1:
+            gaps = [a for a in aggregates if a["mode"] == mode and a["gap"] > 0]
+            worst = max((a["gap"] for a in gaps), default=0.0)
+            console.print(
+                f"ideal bound {'exact' if not gaps else f'bracketed: gap up to {100 * worst:.2f} %'}"
+                " (ratio uses the upper side)"
+            )
