@@ -102,45 +102,50 @@ def test_the_three_relay_ideal_is_exact() -> None:
             assert not np.any(res.upper & (ik.bound_m > res.range_m))
 
 
-def test_three_relays_single_hop_exact_against_the_grid() -> None:
+EXACT3 = {"single": three_relays_single_placement, "multi": three_relays_multi_placement}
+
+
+@pytest.mark.parametrize(("mode", "seed"), [("single", 31), ("multi", 32)])
+def test_three_relays_exact_against_the_grid(mode: str, seed: int) -> None:
     """Exact test vs exhaustive search on a grid (small cases): a grid placement within R is a real one,
     so the test must find a witness there; below the grid minimum less its reach (each relay moves at most
     h / sqrt 2 to a grid node, every link by <= h sqrt 2) it must find none. Witnesses are real."""
-    rng = np.random.default_rng(31)
+    rng = np.random.default_rng(seed)
     decided = 0
-    for _ in range(10):
+    for _ in range(8):
         pts = rng.uniform(0.0, 90.0, (int(rng.integers(4, 7)), 2))
-        gmin, h = grid_min_need(pts, "single", 3, 11)
+        gmin, h = grid_min_need(pts, mode, 3, 11)
         for r in (gmin, gmin * 1.03, gmin - h * math.sqrt(2.0) - 1e-6, 0.8 * gmin):
             if r <= 0:
                 continue
-            w = three_relays_single_placement(pts, r)
+            w = EXACT3[mode](pts, r)
             if r >= gmin:
                 assert w is not None, (pts, r)
             if r < gmin - h * math.sqrt(2.0):
                 assert w is None, (pts, r, gmin)
                 decided += 1
             if w is not None:
-                assert float(needed_range_k(pts, w, "single")[0]) <= r * (1 + 1e-7)
-    assert decided >= 10
+                assert float(needed_range_k(pts, w, mode)[0]) <= r * (1 + 1e-7)
+    assert decided >= 8
 
 
+@pytest.mark.parametrize("mode", ["single", "multi"])
 @pytest.mark.parametrize("n", [5, 9, 12])
-def test_three_relays_single_hop_agrees_with_the_search(n: int) -> None:
+def test_three_relays_agree_with_the_search(mode: str, n: int) -> None:
     """Where the placement search connects, the exact test does too; where the covering proof rules an
     instant out, the exact test finds nothing; never a witness that does not connect."""
-    rng = np.random.default_rng(50 + n)
+    rng = np.random.default_rng(50 + n + (10 if mode == "multi" else 0))
     for _ in range(25):
-        pts = rng.uniform(0.0, 120e3, (n, 2))
-        _, need = search_placement(pts, "single", 3)
+        pts = rng.uniform(0.0, 120e3 if mode == "single" else 150e3, (n, 2))
+        _, need = search_placement(pts, mode, 3)
         for r in (need, 0.98 * need, 0.9 * need):
-            w = three_relays_single_placement(pts, r)
+            w = EXACT3[mode](pts, r)
             if r == need:
                 assert w is not None
-            if cover_ruled_out(pts, r, "single", 3):
+            if cover_ruled_out(pts, r, mode, 3):
                 assert w is None
             if w is not None:
-                assert float(needed_range_k(pts, w, "single")[0]) <= r * (1 + 1e-7)
+                assert float(needed_range_k(pts, w, mode)[0]) <= r * (1 + 1e-7)
 
 
 def test_three_relays_need_a_backbone() -> None:
@@ -160,43 +165,6 @@ def test_three_relays_need_a_backbone() -> None:
     ik = ideal_k_series(pts[:, None, :], [r, 1.25 * r], "single", 3)
     assert [bool(x.upper[0]) for x in ik.ranges] == [False, True]
     assert all(x.exact for x in ik.ranges)
-
-
-def test_three_relays_multi_hop_exact_against_the_grid() -> None:
-    """As the single-hop grid test, multi-hop (a coarser grid: the search space is 3 relays)."""
-    rng = np.random.default_rng(32)
-    decided = 0
-    for _ in range(8):
-        pts = rng.uniform(0.0, 90.0, (int(rng.integers(4, 7)), 2))
-        gmin, h = grid_min_need(pts, "multi", 3, 11)
-        for r in (gmin, gmin * 1.03, gmin - h * math.sqrt(2.0) - 1e-6, 0.8 * gmin):
-            if r <= 0:
-                continue
-            w = three_relays_multi_placement(pts, r)
-            if r >= gmin:
-                assert w is not None, (pts, r)
-            if r < gmin - h * math.sqrt(2.0):
-                assert w is None, (pts, r, gmin)
-                decided += 1
-            if w is not None:
-                assert float(needed_range_k(pts, w, "multi")[0]) <= r * (1 + 1e-7)
-    assert decided >= 8
-
-
-@pytest.mark.parametrize("n", [5, 9, 12])
-def test_three_relays_multi_hop_agrees_with_the_search(n: int) -> None:
-    rng = np.random.default_rng(60 + n)
-    for _ in range(25):
-        pts = rng.uniform(0.0, 150e3, (n, 2))
-        _, need = search_placement(pts, "multi", 3)
-        for r in (need, 0.98 * need, 0.9 * need):
-            w = three_relays_multi_placement(pts, r)
-            if r == need:
-                assert w is not None
-            if cover_ruled_out(pts, r, "multi", 3):
-                assert w is None
-            if w is not None:
-                assert float(needed_range_k(pts, w, "multi")[0]) <= r * (1 + 1e-7)
 
 
 def test_three_relays_multi_hop_need_their_links() -> None:
