@@ -76,7 +76,7 @@ async def before_run(svc: RunHost) -> None:
                 p.service.tasking_retries,
             ),
             guidance=tracker_guidance(p.vehicles),
-            executor=_solver_pool(svc),
+            executor=_one_process_pool(svc),  # the ILP
         )
     if svc.opt.mqtt:
         try:
@@ -118,7 +118,7 @@ async def before_run(svc: RunHost) -> None:
         scorer=lambda: _scorer(svc),
         key=lambda: (svc.mission.range_m, svc.mission.mode),
         recorder=svc.recorder,
-        executor=_truth_pool(svc),  # off the loop that streams guidance (live_truth module docstring)
+        executor=_one_process_pool(svc, niceness=5),  # off the guidance loop (live_truth docstring)
     )
     log.info(
         "sim: pid %s -> %s at x%g, truth in %s",
@@ -160,17 +160,11 @@ def banner(svc: RunHost) -> str:
     )
 
 
-def _solver_pool(svc: RunHost) -> ProcessPoolExecutor:
-    """One worker process for the ILP (spawned, not forked from the running loop); shut down after the run."""
-    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-    svc.executors.append(pool)
-    return pool
-
-
-def _truth_pool(svc: RunHost) -> ProcessPoolExecutor:
-    """One worker process, at niceness +5, for the live truth scoring; shut down once it has finished."""
+def _one_process_pool(svc: RunHost, niceness: int = 0) -> ProcessPoolExecutor:
+    """One worker process (spawned, not forked from the running loop; ``niceness`` added to its own),
+    shut down after the run (the live truth's after its last chunks, :func:`make_report`)."""
     pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=os.nice, initargs=(5,))
+                               initializer=os.nice, initargs=(niceness,))  # nice(0) changes nothing
     svc.executors.append(pool)
     return pool
 
