@@ -189,20 +189,19 @@ def test_three_relays_multi_hop_need_their_links() -> None:
 def test_a_linked_relays_partners_are_within_range_and_touch_what_they_say() -> None:
     """exact3m's partners of a middle relay b: every point within R of b (b itself where a row has none),
     and each mask is what the point touches; the witnesses it builds rest on that."""
-    from companion.core.connectivity import component_labels
+    from companion.core.multirelay.cover import component_bits, reach_m, touch
     from companion.core.multirelay.exact3 import middle_candidates
-    from companion.core.multirelay.exact3m import _partners, _touch
+    from companion.core.multirelay.exact3m import _partners
 
     rng = np.random.default_rng(71)
     r = 20e3
-    reach = r * (1 + 1e-9) + 1e-6
+    reach = reach_m(r)
+    assert reach == r * (1 + 1e-9) + 1e-6
     for _ in range(5):
         pts = rng.uniform(0.0, 120e3, (8, 2))
-        d = np.hypot(pts[:, None, 0] - pts[None, :, 0], pts[:, None, 1] - pts[None, :, 1])
-        _, label = np.unique(component_labels(d <= reach), return_inverse=True)
-        bits = np.left_shift(np.int64(1), label.astype(np.int64))
+        bits, _ = component_bits(pts, reach)
         base = candidates(pts, r)
         bs = middle_candidates(pts, r)[::7]
-        masks, xs = _partners(pts, base, _touch(pts, base, bits, reach), bits, bs, r, reach)
+        masks, xs = _partners(pts, base, touch(pts, base, bits, reach), bits, bs, r, reach)
         assert np.all(np.hypot(*(xs - bs[:, None, :]).transpose(2, 0, 1)) <= reach * (1 + 1e-9))
-        assert np.array_equal(masks, _touch(pts, xs.reshape(-1, 2), bits, reach).reshape(masks.shape))
+        assert np.array_equal(masks, touch(pts, xs.reshape(-1, 2), bits, reach).reshape(masks.shape))

@@ -47,25 +47,38 @@ def candidates(points: FloatArray, range_m: float) -> FloatArray:
     return out
 
 
+def reach_m(range_m: float) -> float:
+    """What counts as within ``range_m`` in these proofs: ``R (1 + 1e-9) + 1e-6`` m (module docstring)."""
+    return range_m * (1.0 + _REL) + _ABS
+
+
+def component_bits(points: FloatArray, reach: float) -> tuple[NDArray[np.int64], int]:
+    """Per tracker of ``points`` (N, 2), the bit of its component in the trackers' graph at ``reach``
+    (components numbered 0..m-1), and the mask of all m."""
+    p = np.asarray(points, dtype=np.float64)
+    dtt = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
+    _, label = np.unique(component_labels(dtt <= reach), return_inverse=True)
+    return np.left_shift(np.int64(1), label.astype(np.int64)), (1 << (int(label.max()) + 1)) - 1
+
+
+def touch(points: FloatArray, xs: FloatArray, bits: NDArray[np.int64], reach: float) -> NDArray[np.int64]:
+    """The bits (OR of ``bits`` of the trackers ``points`` within ``reach``) each of ``xs`` (X, 2) touches."""
+    near = np.hypot(xs[:, None, 0] - points[None, :, 0], xs[:, None, 1] - points[None, :, 1]) <= reach
+    out: NDArray[np.int64] = np.bitwise_or.reduce(np.where(near, bits[None, :], np.int64(0)), axis=1)
+    return out
+
+
 def touch_masks(points: FloatArray, range_m: float, mode: str) -> tuple[NDArray[np.int64], int]:
     """What each candidate (:func:`candidates`) touches, as bit masks - single-hop over the trackers,
     multi-hop over the components of the trackers' graph at ``range_m`` - the distinct ones, and the mask
     of everything."""
     p = np.asarray(points, dtype=np.float64)
-    n = p.shape[0]
-    c = candidates(p, range_m)
-    near = np.hypot(c[:, None, 0] - p[None, :, 0], c[:, None, 1] - p[None, :, 1])
-    reach = range_m * (1.0 + _REL) + _ABS
-    touched = near <= reach  # (C, N)
+    reach = reach_m(range_m)
     if mode == "multi":
-        dtt = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
-        _, label = np.unique(component_labels(dtt <= reach), return_inverse=True)
-        m = int(label.max()) + 1
+        bits, full = component_bits(p, reach)
     else:
-        label, m = np.arange(n), n
-    bits = np.left_shift(np.int64(1), label.astype(np.int64))
-    masks = np.bitwise_or.reduce(np.where(touched, bits[None, :], np.int64(0)), axis=1)
-    return np.unique(masks), (1 << m) - 1
+        bits, full = np.left_shift(np.int64(1), np.arange(p.shape[0], dtype=np.int64)), (1 << p.shape[0]) - 1
+    return np.unique(touch(p, candidates(p, range_m), bits, reach)), full
 
 
 def covers(masks: NDArray[np.int64], full: int, k: int) -> bool:

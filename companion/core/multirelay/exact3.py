@@ -29,10 +29,10 @@ from __future__ import annotations
 import numpy as np
 
 from companion.core.geometry import smallest_enclosing_circle
-from companion.core.multirelay.cover import candidates, covers, touch_masks
+from companion.core.multirelay.cover import candidates, covers, reach_m, touch_masks
 from companion.core.multirelay.network import FloatArray
 
-_REL, _ABS = 1e-9, 1e-6
+_REL = 1e-9  # as in :func:`.cover.reach_m`
 
 
 def circle_meetings(centres: FloatArray, radii: FloatArray) -> FloatArray:
@@ -89,7 +89,7 @@ def three_relays_single_placement(points: FloatArray, range_m: float) -> FloatAr
     link each other, or None when none can (exact, module docstring)."""
     p = np.asarray(points, dtype=np.float64)
     r = float(range_m)
-    reach = r * (1.0 + _REL) + _ABS
+    reach = reach_m(r)
     if p.shape[0] == 0:
         return np.zeros((3, 2))
     centre, radius = smallest_enclosing_circle(p)

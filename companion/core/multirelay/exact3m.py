@@ -25,20 +25,12 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.core.connectivity import component_labels
-from companion.core.multirelay.cover import candidates
+from companion.core.multirelay.cover import candidates, component_bits, reach_m, touch
 from companion.core.multirelay.exact3 import middle_candidates
 from companion.core.multirelay.network import FloatArray
 
-_REL, _ABS = 1e-9, 1e-6
+_REL = 1e-9  # as in :func:`.cover.reach_m`
 Masks = NDArray[np.int64]
-
-
-def _touch(points: FloatArray, xs: FloatArray, bits: Masks, reach: float) -> Masks:
-    """The components (bit masks) each of ``xs`` (X, 2) touches."""
-    near = np.hypot(xs[:, None, 0] - points[None, :, 0], xs[:, None, 1] - points[None, :, 1]) <= reach
-    out: Masks = np.bitwise_or.reduce(np.where(near, bits[None, :], np.int64(0)), axis=1)
-    return out
 
 
 def _distinct(masks: Masks, xs: FloatArray) -> tuple[Masks, FloatArray]:
@@ -75,10 +67,10 @@ def _partners(points: FloatArray, base: FloatArray, base_masks: Masks, bits: Mas
     perp = np.stack([-u[..., 1], u[..., 0]], axis=-1)
     mid = bs[:, None, :] + 0.5 * d[..., None] * u
     new = np.concatenate([mid + h * perp, mid - h * perp], axis=1)  # (W, 2N, 2)
-    own = _touch(points, bs, bits, reach)[:, None]
+    own = touch(points, bs, bits, reach)[:, None]
     valid = np.concatenate([keep, meet, meet, np.ones((w, 1), dtype=bool)], axis=1)
     masks = np.concatenate([np.broadcast_to(base_masks, keep.shape),
-                            _touch(points, new.reshape(-1, 2), bits, reach).reshape(w, -1), own], axis=1)
+                            touch(points, new.reshape(-1, 2), bits, reach).reshape(w, -1), own], axis=1)
     xs = np.concatenate([np.broadcast_to(base, (w, *base.shape)), new, bs[:, None, :]], axis=1)
     masks = np.where(valid, masks, own)
     xs = np.where(valid[..., None], xs, bs[:, None, :])
@@ -90,17 +82,14 @@ def three_relays_multi_placement(points: FloatArray, range_m: float) -> FloatArr
     none can (exact, module docstring)."""
     p = np.asarray(points, dtype=np.float64)
     r = float(range_m)
-    reach = r * (1.0 + _REL) + _ABS
+    reach = reach_m(r)
     if p.shape[0] == 0:
         return np.zeros((3, 2))
-    dtt = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
-    _, label = np.unique(component_labels(dtt <= reach), return_inverse=True)
-    full = (1 << (int(label.max()) + 1)) - 1
+    bits, full = component_bits(p, reach)
     if full == 1:
         return np.array([p[0], p[0], p[0]])
-    bits = np.left_shift(np.int64(1), label.astype(np.int64))
     base = candidates(p, r)
-    base_masks = _touch(p, base, bits, reach)
+    base_masks = touch(p, base, bits, reach)
     alone, alone_xs = _distinct(base_masks, base)
     if np.any(alone == full):
         x = alone_xs[int(np.argmax(alone == full))]
@@ -109,8 +98,8 @@ def three_relays_multi_placement(points: FloatArray, range_m: float) -> FloatArr
     if found is not None:
         return found
     bs = middle_candidates(p, r)
-    t_b = _touch(p, bs, bits, reach)
-    near2 = _touch(p, bs, bits, 2.0 * reach)  # a partner of b touches only components within 2 R of b
+    t_b = touch(p, bs, bits, reach)
+    near2 = touch(p, bs, bits, 2.0 * reach)  # a partner of b touches only components within 2 R of b
     worth = np.flatnonzero(np.any((near2[:, None] | alone[None, :]) == full, axis=1))
     for s in range(0, worth.size, 64):
         ws = worth[s : s + 64]
