@@ -57,6 +57,7 @@ from companion.profiles import Profile
 from companion.service.acks import CommandTracker
 from companion.service.drivers.multi import combined_stats
 from companion.service.drivers.replay import ReplayRelayDriver
+from companion.service.fixes import ConnectedCounter, FixLog, GridKeeper
 from companion.service.fleet import Fix, FleetEvent, FleetVehicle
 from companion.service.host import FlightHost, Schedule
 from companion.service.ingest import Ingest, IngestHooks
@@ -66,7 +67,6 @@ from companion.settings import driver_settings, radio_range_m, relay_sysids
 
 __all__ = ["LogClock", "TlogReplay", "replay_tlog", "scan_clock"]
 MAVSDK_COMPONENT = 192
-SCORE_STEP_S = 2.0
 
 
 class TlogReplay:
@@ -104,7 +104,6 @@ class TlogReplay:
         self.recorded: Counter[str] = Counter()
         self.recorded_targets: dict[int, list[tuple[float, float, float]]] = {}  # per relay (t, x_m, y_m)
         self.recorded_targets.update((sid, []) for sid in self.relay_sysids)
-        self.fixes: dict[int, list[tuple[float, float, float]]] = {}
         hooks = IngestHooks(self._on_event, self._on_fix, lambda _t, _m: None, self._on_text)
         self.ingest = Ingest(clock=self.clock, frame=self.frame, fleet=self.fleet, links=self.links,
                              acks=CommandTracker(self.links.send), hooks=hooks, own=self.own)  # fmt: skip
@@ -115,7 +114,13 @@ class TlogReplay:
             for sid in self.relay_sysids
         }
         self.driver: ReplayRelayDriver | None = next(iter(self.drivers.values()), None)
-        self.host = FlightHost(self.mission, self.recorder, self.driver, self._event,
+        trackers = [v.sysid for v in p.by_role("tracker")]
+        self.grid = GridKeeper()  # the reported positions, scored with their ideal (the report)
+        at = (radio_range_m(p), p.radio.mode)
+        self.fix_score = ConnectedCounter(trackers, self.relay_sysids, lambda: at)
+        self.fix_log = FixLog([*trackers, *self.relay_sysids], [self.grid, self.fix_score])
+        self.fixed: set[int] = set()  # every vehicle with a fix
+        self.host = FlightHost(self.mission, self.recorder, self.driver, self._event, fixes=self.fix_log,
                                record_period_s=p.service.record_period_s,
                                stale_after_s=p.estimator.stale_after_s, drivers=self.drivers)  # fmt: skip
         self.read_stats = TlogReadStats()
@@ -134,7 +139,7 @@ class TlogReplay:
         self._event(f"{sysid}: {text}", severity)
 
     def _on_fix(self, v: FleetVehicle, fix: Fix, _t_in: float) -> None:
-        self.fixes.setdefault(v.sysid, []).append((fix.t_s, fix.x_m, fix.y_m))
+        self.fixed.add(v.sysid)
         self.host.on_fix(v, fix, self.clock.t)
 
     # --- what the companion sent ------------------------------------------------------------------------
@@ -237,7 +242,7 @@ class TlogReplay:
             why = "it ends inside its first record" if self.read_stats.truncated else "no MAVLink record"
             raise InputError(f"{self.path}: not a usable tlog: {why}")
         ids = sorted(v.sysid for v in self.profile.vehicles)
-        if not any(self.fixes.get(s) for s in ids):
+        if not self.fixed & set(ids):
             raise InputError(
                 f"{self.path}: no usable GLOBAL_POSITION_INT from the profile's vehicles "
                 f"(system ids {', '.join(map(str, ids))}; heard {self.fleet_ids() or 'none'})"
@@ -248,20 +253,9 @@ class TlogReplay:
 
     # --- report -----------------------------------------------------------------------------------------
     def reported_positions(self) -> Truth:
-        """The fixes of every vehicle on a common 2 s grid (where all of the scored ones are known)."""
-        roles: dict[int, str] = {v.sysid: v.role for v in self.profile.vehicles}
-        scored = [s for s in (*[v.sysid for v in self.profile.by_role("tracker")], *self.relay_sysids)
-                  if self.fixes.get(s)]  # fmt: skip
-        if not scored:
-            return Truth(np.zeros(0), {}, roles)
-        lo = max(self.fixes[s][0][0] for s in scored)
-        hi = min(self.fixes[s][-1][0] for s in scored)
-        t = np.arange(math.ceil(lo / SCORE_STEP_S) * SCORE_STEP_S, hi + 1e-9, SCORE_STEP_S)
-        pos = {}
-        for s in scored:
-            a = np.asarray(self.fixes[s])
-            pos[s] = np.column_stack([np.interp(t, a[:, 0], a[:, 1]), np.interp(t, a[:, 0], a[:, 2])])
-        return Truth(t, pos, roles)
+        """The fixes of every scored vehicle on a common 2 s grid (where all of them are known)."""
+        self.fix_log.flush()
+        return self.grid.truth({v.sysid: v.role for v in self.profile.vehicles})
 
     def agreement(self) -> dict[str, Any]:
         """Distance from each recorded guidance target to the replayed target nearest in time (<= 1 s), of
@@ -304,6 +298,7 @@ class TlogReplay:
                           "skipped_bytes": rs.skipped_bytes, "truncated": rs.truncated,
                           "speedup": self.speedup, "speedup_source": self.speedup_source}  # fmt: skip
         report["guidance_agreement"] = self.agreement()
+        report["on_fixes"] = self.fix_score.as_dict(self.fix_log)  # as the live report counts them
         replayed_s = self.clock.t - self.t_first_s
         report["vehicle_s_per_wall_s"] = replayed_s / self.wall_s if self.wall_s > 0 else None
         return finish(report, report_path, self.recorder, truth, plots=plots, profile=p)

@@ -5,10 +5,11 @@ ingest, periodic tasks on a :class:`~companion.clock.ScaledClock`), the profile 
 (:mod:`companion.offline.profile`, fixes from steppable sim vehicles) and the tlog replay
 (:mod:`companion.offline.tlog`, fixes from a recorded log). Each calls :class:`FlightHost`:
 
-* :meth:`FlightHost.on_fix` - a vehicle's fix, routed by role: trackers to the engine (a re-initialised
-  estimate is announced), targets kept for tasking, a relay's fix triggers the due plan and that relay
-  driver's guidance (position in to guidance out in one pass); with several relays each has its own
-  driver (``drivers``: sysid -> driver) and a joint plan gives each its own path;
+* :meth:`FlightHost.on_fix` - a vehicle's fix, kept (:mod:`~companion.service.fixes`) and routed by
+  role: trackers to the engine (a re-initialised estimate is announced), targets kept for tasking, a
+  relay's fix triggers the due plan and that relay driver's guidance (position in to guidance out in one
+  pass); with several relays each has its own driver (``drivers``: sysid -> driver) and a joint plan
+  gives each its own path;
 * :meth:`FlightHost.on_fleet_event` - discovered / stale / back / reboot, announced; a reboot resets the
   vehicle's estimate;
 * :meth:`FlightHost.plan` - the planning slot on the ``planner.step_s`` grid (a relay fix usually comes
@@ -37,6 +38,7 @@ from typing import Any, Protocol
 from companion.clock import Clock
 from companion.mavlink.dialect import mavlink as mav
 from companion.service.drivers.guidance import PlannedPath
+from companion.service.fixes import FixLog
 from companion.service.fleet import Fix, FleetEvent, FleetVehicle
 from companion.service.mission import Mission
 from companion.service.plan_runner import PlanCancelled, PlanOutcome, PlanRequest, PlanRunner, SyncPlanRunner
@@ -62,14 +64,16 @@ class FlightHost:
     (sysid -> driver; default: ``driver`` for the mission's one relay); ``runner``: where a plan is computed
     (default in line; a worker thread or a planning process with ``service.plan_worker: thread`` /
     ``process``, see :mod:`companion.service.plan_runner`); ``wall_s``: the live service's wall clock (it
-    rate-limits the stale notices; None offline)."""
+    rate-limits the stale notices; None offline); ``fixes``: where every fix is also logged, to score the
+    network on the reported positions (:mod:`companion.service.fixes`)."""
 
     def __init__(self, mission: Mission, recorder: Recorder, driver: GuidedRelay | None,
                  announce: Announce, *, record_period_s: float, stale_after_s: float,
                  on_plan: Callable[[], None] | None = None,
                  drivers: Mapping[int, GuidedRelay] | None = None,
                  runner: PlanRunner | None = None,
-                 wall_s: Callable[[], float] | None = None) -> None:  # fmt: skip
+                 wall_s: Callable[[], float] | None = None,
+                 fixes: FixLog | None = None) -> None:  # fmt: skip
         self.mission = mission
         self.recorder = recorder
         self.driver = driver
@@ -93,9 +97,12 @@ class FlightHost:
         self.counts: Counter[str] = Counter()
         # per plan: its arrival - its slot (vehicle s); preallocated, so a long run's memory stays flat
         self.arrival_s = Series(20_000, 1)
+        self.fixes = fixes  # the trackers' and relays' fixes, to score the network on them (on_fixes)
 
     # --- inputs -----------------------------------------------------------------------------------------
     def on_fix(self, v: FleetVehicle, fix: Fix, t_s: float, t_in_perf: float | None = None) -> None:
+        if self.fixes is not None:
+            self.fixes.add(v.sysid, fix.t_s, fix.x_m, fix.y_m)
         if v.role == "tracker":
             res = self.mission.observe_tracker(v.sysid, fix)
             if res.reason == "reinitialised":

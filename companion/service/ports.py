@@ -24,6 +24,7 @@ if TYPE_CHECKING:
     from companion.service.acks import CommandTracker
     from companion.service.bus import Bus
     from companion.service.drivers.base import RelayDriver
+    from companion.service.fixes import ConnectedCounter, FixLog
     from companion.service.fleet import Fleet
     from companion.service.gcs import Announcer
     from companion.service.health import Health
@@ -80,6 +81,8 @@ class RunHost(Protocol):
     schedule: Schedule
     health: Health
     recorder: Recorder
+    fix_log: FixLog
+    fix_score: ConnectedCounter
     vehicle_states: VehicleStates
     relay_sysid: int | None
     counts: Counter[str]

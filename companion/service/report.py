@@ -271,6 +271,7 @@ def report_table(report: Mapping[str, Any]) -> Any:
         ("ratio", f"{100 * ratio:.2f} %" if isinstance(ratio, float) else "-"),
         *_k_rows(report),
         ("connected (estimated)", fmt(report.get("connected_estimated_s"), " s")),
+        ("connected (reported fixes)", fmt((report.get("on_fixes") or {}).get("connected_s"), " s")),
         (
             "duration (vehicle) / wall",
             f"{fmt(report.get('duration_s'), ' s')} / {fmt(report.get('wall_s'), ' s')}",

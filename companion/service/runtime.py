@@ -328,6 +328,8 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
         files=files,
     )
     report["health"] = svc.health.as_dict()
+    svc.fix_log.flush()  # the network on the fixes received: a real flight's score (a tlog replay's)
+    report["on_fixes"] = svc.fix_score.as_dict(svc.fix_log)
     # how late plans reached the drivers (vehicle s after their slot: 0 in line, the worker's latency x the
     # speed-up with service.plan_worker: thread)
     report["plan_arrival_s"] = p50_p99_max(svc.host.arrival_s.array[:, 0])

@@ -51,6 +51,7 @@ from companion.service.bus import Bus
 from companion.service.component import ServiceComponent, make_signing
 from companion.service.drivers import make_relay_driver, relay_drivers
 from companion.service.drivers.base import DriverContext, RelayDriver
+from companion.service.fixes import counted_fixes
 from companion.service.fleet import Fleet
 from companion.service.gcs import Announcer, severity_name
 from companion.service.health import Health
@@ -169,11 +170,14 @@ class Service(ServiceHooks, ServiceWatch):
             else ProcessPlanRunner(self.clock.now_s) if s.plan_worker == "process"
             else SyncPlanRunner()
         )  # fmt: skip
+        trackers = [v.sysid for v in p.by_role("tracker")]
+        self.fix_log, self.fix_score = counted_fixes(trackers, self.relay_sysids,
+                                                     lambda: (self.mission.range_m, self.mission.mode))
         self.host = FlightHost(
             self.mission, self.recorder, self.driver if self.relay_sysid is not None else None,
             self.announcer.event, record_period_s=s.record_period_s, stale_after_s=self.fleet.stale_after_s,
             on_plan=self._publish_plan, drivers=self.relay_drivers, runner=self.plan_runner,
-            wall_s=time.monotonic,
+            wall_s=time.monotonic, fixes=self.fix_log,
         )  # fmt: skip
         self.schedule = self._schedule()
         self.health = Health(options.speedup, self._say, shed=self._shed)
