@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from companion.core.geometry import smallest_enclosing_circle
 from companion.core.ideal import ideal_series
-from companion.core.multirelay.cover import candidates, cover_ruled_out, touch_masks
+from companion.core.multirelay.cover import candidates, cover_ruled_out, meet, touch_masks
 from companion.core.multirelay.exact2 import two_relays_feasible
 from companion.core.multirelay.exact3 import three_relays_single_placement
 from companion.core.multirelay.exact3m import three_relays_multi_placement
@@ -205,3 +205,23 @@ def test_a_linked_relays_partners_are_within_range_and_touch_what_they_say() -> 
         masks, xs = _partners(pts, base, touch(pts, base, bits, reach), bits, bs, r, reach)
         assert np.all(np.hypot(*(xs - bs[:, None, :]).transpose(2, 0, 1)) <= reach * (1 + 1e-9))
         assert np.array_equal(masks, touch(pts, xs.reshape(-1, 2), bits, reach).reshape(masks.shape))
+
+
+@given(st.lists(st.tuples(st.floats(-5e3, 5e3), st.floats(-5e3, 5e3), st.floats(1.0, 5e3)), min_size=2,
+                max_size=2))  # fmt: skip
+def test_circles_meet_exactly_where_both_radii_hold_and_nowhere_when_apart(
+    circles: list[tuple[float, float, float]],
+) -> None:
+    (x1, y1, r1), (x2, y2, r2) = circles
+    c1, c2 = np.array([x1, y1]), np.array([x2, y2])
+    d = float(np.hypot(*(c2 - c1)))
+    ok, left, right = meet(c1, c2, r1, r2)
+    apart = d > (r1 + r2) * (1 + 1e-6) or d < abs(r1 - r2) * (1 - 1e-6) or d == 0.0
+    inside = abs(r1 - r2) * (1 + 1e-6) < d < (r1 + r2) * (1 - 1e-6)
+    assert not (apart and ok) and not (inside and not ok)
+    if ok:
+        for q in (left, right):  # on both circles (up to the tolerance a tangent is accepted with)
+            assert math.hypot(*(q - c1)) == pytest.approx(r1, abs=1e-4 * max(r1, r2))
+            assert math.hypot(*(q - c2)) == pytest.approx(r2, abs=1e-4 * max(r1, r2))
+        cross = (c2 - c1)[0] * (left - c1)[1] - (c2 - c1)[1] * (left - c1)[0]
+        assert cross >= -1e-6 * d * max(r1, r2)  # left of c1 -> c2

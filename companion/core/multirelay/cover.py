@@ -31,19 +31,32 @@ from companion.core.multirelay.network import FloatArray
 _REL, _ABS = 1e-9, 1e-6
 
 
+def meet(c1: FloatArray, c2: FloatArray, r1: FloatArray | float, r2: FloatArray | float
+         ) -> tuple[NDArray[np.bool_], FloatArray, FloatArray]:  # fmt: skip
+    """Where the circles (c1, r1) and (c2, r2) meet, elementwise over broadcast shapes (..., 2) and (...):
+    whether they do (tangents within ``1e-9`` relative, coincident centres never) and the two points, on
+    the left and the right of c1 -> c2 (..., 2) metres (equal at a tangency; meaningless where they do
+    not meet). The one circle-meeting of these proofs (candidates, vertices, partners)."""
+    delta = np.asarray(c2, dtype=np.float64) - np.asarray(c1, dtype=np.float64)
+    r1a, r2a = np.asarray(r1, dtype=np.float64), np.asarray(r2, dtype=np.float64)
+    d = np.hypot(delta[..., 0], delta[..., 1])
+    ok = (d > 0) & (d <= (r1a + r2a) * (1.0 + _REL)) & (d >= np.abs(r1a - r2a) * (1.0 - _REL))
+    safe = np.where(d > 0, d, 1.0)
+    along = (r1a * r1a - r2a * r2a + d * d) / (2.0 * safe)
+    h = np.sqrt(np.maximum(r1a * r1a - along * along, 0.0))[..., None]
+    u = delta / safe[..., None]
+    perp = np.stack([-u[..., 1], u[..., 0]], axis=-1)
+    base = c1 + along[..., None] * u
+    return ok, base + h * perp, base - h * perp
+
+
 def candidates(points: FloatArray, range_m: float) -> FloatArray:
     """The trackers ``points`` (N, 2) and every pairwise intersection of their circles of radius
     ``range_m`` (tangent pairs once per side; coincident trackers none): (N + 2 P, 2) metres."""
     p = np.asarray(points, dtype=np.float64)
     i, j = np.triu_indices(p.shape[0], k=1)
-    a, b = p[i], p[j]
-    d = np.hypot(b[:, 0] - a[:, 0], b[:, 1] - a[:, 1])
-    ok = (d > 0) & (d <= 2.0 * range_m * (1.0 + _REL))
-    a, b, d = a[ok], b[ok], d[ok]
-    mid = 0.5 * (a + b)
-    h = np.sqrt(np.maximum(range_m * range_m - 0.25 * d * d, 0.0))
-    perp = np.stack([a[:, 1] - b[:, 1], b[:, 0] - a[:, 0]], axis=1) / d[:, None]
-    out: FloatArray = np.concatenate([p, mid + h[:, None] * perp, mid - h[:, None] * perp])
+    ok, left, right = meet(p[i], p[j], range_m, range_m)
+    out: FloatArray = np.concatenate([p, left[ok], right[ok]])
     return out
 
 

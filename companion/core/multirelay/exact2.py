@@ -28,6 +28,7 @@ import numpy as np
 
 from companion.core.connectivity import component_labels
 from companion.core.geometry import sec_batch, smallest_enclosing_circle
+from companion.core.multirelay.cover import meet
 from companion.core.multirelay.network import FloatArray
 
 _TOL = 1e-9
@@ -35,18 +36,9 @@ _TOL = 1e-9
 
 def _vertices(p: FloatArray, r: float) -> FloatArray:
     """Pairwise intersection points (V, 2) of the circles of radius r about p (n, 2) lying in D(p)."""
-    n = p.shape[0]
-    if n < 2:
-        return np.empty((0, 2))
-    i, j = np.triu_indices(n, k=1)
-    a, b = p[i], p[j]
-    d = np.hypot(*(b - a).T)
-    ok = (d <= 2.0 * r) & (d > 0)
-    a, b, d = a[ok], b[ok], d[ok]
-    mid = 0.5 * (a + b)
-    h = np.sqrt(np.maximum(r * r - 0.25 * d * d, 0.0))
-    perp = np.stack([-(b - a)[:, 1], (b - a)[:, 0]], axis=1) / d[:, None]
-    v = np.concatenate([mid + h[:, None] * perp, mid - h[:, None] * perp])
+    i, j = np.triu_indices(p.shape[0], k=1)
+    ok, left, right = meet(p[i], p[j], r, r)
+    v = np.concatenate([left[ok], right[ok]])
     out: FloatArray = v[_inside(v, p, r)]
     return out
 

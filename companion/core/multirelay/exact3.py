@@ -29,26 +29,15 @@ from __future__ import annotations
 import numpy as np
 
 from companion.core.geometry import smallest_enclosing_circle
-from companion.core.multirelay.cover import candidates, covers, reach_m, touch_masks
+from companion.core.multirelay.cover import candidates, covers, meet, reach_m, touch_masks
 from companion.core.multirelay.network import FloatArray
-
-_REL = 1e-9  # as in :func:`.cover.reach_m`
 
 
 def circle_meetings(centres: FloatArray, radii: FloatArray) -> FloatArray:
     """Every point where two of the circles (centres (M, 2), radii (M,)) meet, (P, 2) metres."""
     i, j = np.triu_indices(centres.shape[0], k=1)
-    c1, c2, r1, r2 = centres[i], centres[j], radii[i], radii[j]
-    delta = c2 - c1
-    d = np.hypot(delta[:, 0], delta[:, 1])
-    ok = (d > 0) & (d <= (r1 + r2) * (1.0 + _REL)) & (d >= np.abs(r1 - r2) * (1.0 - _REL))
-    c1, delta, d, r1, r2 = c1[ok], delta[ok], d[ok], r1[ok], r2[ok]
-    along = (r1 * r1 - r2 * r2 + d * d) / (2.0 * d)
-    h = np.sqrt(np.maximum(r1 * r1 - along * along, 0.0))
-    u = delta / d[:, None]
-    perp = np.stack([-u[:, 1], u[:, 0]], axis=1)
-    base = c1 + along[:, None] * u
-    out: FloatArray = np.concatenate([base + h[:, None] * perp, base - h[:, None] * perp])
+    ok, left, right = meet(centres[i], centres[j], radii[i], radii[j])
+    out: FloatArray = np.concatenate([left[ok], right[ok]])
     return out
 
 

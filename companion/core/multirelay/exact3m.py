@@ -25,11 +25,10 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.core.multirelay.cover import candidates, component_bits, reach_m, touch
+from companion.core.multirelay.cover import candidates, component_bits, meet, reach_m, touch
 from companion.core.multirelay.exact3 import middle_candidates
 from companion.core.multirelay.network import FloatArray
 
-_REL = 1e-9  # as in :func:`.cover.reach_m`
 Masks = NDArray[np.int64]
 
 
@@ -59,16 +58,10 @@ def _partners(points: FloatArray, base: FloatArray, base_masks: Masks, bits: Mas
     point, b itself stands in (so every point is within R of b and touches what its mask says)."""
     w = bs.shape[0]
     keep = np.hypot(base[None, :, 0] - bs[:, None, 0], base[None, :, 1] - bs[:, None, 1]) <= reach
-    delta = points[None, :, :] - bs[:, None, :]  # (W, N, 2)
-    d = np.hypot(delta[..., 0], delta[..., 1])
-    meet = (d > 0) & (d <= 2.0 * r * (1.0 + _REL))
-    u = delta / np.where(d > 0, d, 1.0)[..., None]
-    h = np.sqrt(np.maximum(r * r - 0.25 * d * d, 0.0))[..., None]
-    perp = np.stack([-u[..., 1], u[..., 0]], axis=-1)
-    mid = bs[:, None, :] + 0.5 * d[..., None] * u
-    new = np.concatenate([mid + h * perp, mid - h * perp], axis=1)  # (W, 2N, 2)
+    met, left, right = meet(bs[:, None, :], points[None, :, :], r, r)  # (W, N)
+    new = np.concatenate([left, right], axis=1)  # (W, 2N, 2)
     own = touch(points, bs, bits, reach)[:, None]
-    valid = np.concatenate([keep, meet, meet, np.ones((w, 1), dtype=bool)], axis=1)
+    valid = np.concatenate([keep, met, met, np.ones((w, 1), dtype=bool)], axis=1)
     masks = np.concatenate([np.broadcast_to(base_masks, keep.shape),
                             touch(points, new.reshape(-1, 2), bits, reach).reshape(w, -1), own], axis=1)
     xs = np.concatenate([np.broadcast_to(base, (w, *base.shape)), new, bs[:, None, :]], axis=1)
