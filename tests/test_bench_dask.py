@@ -208,7 +208,9 @@ def test_a_sweep_writes_its_finished_runs_as_it_goes(tmp_path: Path, monkeypatch
                  str(tmp_path / "re.json")]) == 0
     capsys.readouterr()
     again = json.loads((tmp_path / "re.json").read_text())
-    assert again["runs"] == partial[0]["runs"] and again["sources"][0]["complete"] is False
+    assert [{k: v for k, v in r.items() if k != "noise_runs"} for r in again["runs"]] == partial[0]["runs"]
+    assert again["sources"][0]["complete"] is False
+    assert {tuple(r["noise_runs"]) for r in again["runs"]} == {(0,)}
     # a scenario with only some of its tasks done is left out of the report, and said so
     ragged = [r for r in full["runs"] if r["scenario"] == 0]
     ragged += [r for r in full["runs"] if r["scenario"] == 1][:1]
@@ -218,4 +220,33 @@ def test_a_sweep_writes_its_finished_runs_as_it_goes(tmp_path: Path, monkeypatch
     capsys.readouterr()
     again = json.loads((tmp_path / "re.json").read_text())
     assert {r["scenario"] for r in again["runs"]} == {0}
-    assert again["sources"][-1] == {"dropped_incomplete_scenarios": [1]}
+    assert again["sources"][-1] == {"dropped_incomplete_scenarios": [{"noise_run": 0, "scenario": 1}]}
+
+
+def test_noise_draws_pool_per_scenario_and_other_settings_do_not(tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    d0 = _relay(tmp_path, "d0", "--workers", "1")
+    d1 = _relay(tmp_path, "d1", "--workers", "1", "--noise-run", "1")
+    argv = ["bench", "relay", "--from-json", str(tmp_path / "d0.json"), "--from-json",
+            str(tmp_path / "d1.json"), "--no-plots", "--compare", "lookahead", "hybrid", "--json",
+            str(tmp_path / "both.json")]
+    assert main(argv) == 0
+    capsys.readouterr()
+    both = json.loads((tmp_path / "both.json").read_text())
+    def key(r: dict[str, Any]) -> tuple[Any, ...]:
+        return r["scenario"], r["range_km"], r["mode"], r["algorithm"], r["horizon_steps"]
+
+    by = {key(r): r for r in both["runs"]}
+    assert len(by) == len(both["runs"]) == len(d0["runs"])  # one run per scenario and cell: the draws summed
+    for r0, r1 in zip(d0["runs"], d1["runs"], strict=True):
+        got = by[key(r0)]
+        assert got["noise_runs"] == [0, 1] and got["connected_s"] == r0["connected_s"] + r1["connected_s"]
+        assert got["ideal_s"] == r0["ideal_s"] + r1["ideal_s"]
+    cmp = both["comparisons"][0]
+    assert cmp["scenarios"] == 2  # the scenarios are the paired units, not scenario x draw
+    # a file of another duration is refused, one line
+    _relay(tmp_path, "short", "--workers", "1", "--duration", "60")
+    argv = ["bench", "relay", "--from-json", str(tmp_path / "d0.json"), "--from-json",
+            str(tmp_path / "short.json"), "--no-plots", "--json", str(tmp_path / "x.json")]
+    assert main(argv) == 2
+    assert "duration_s" in capsys.readouterr().err

@@ -9,6 +9,7 @@ from typing import Any
 import pytest
 from conftest import assert_usage_error
 
+from companion.bench.stats import pooled_ci
 from companion.cli import main
 
 BASE = ["bench", "relay", "--relays", "2", "--trackers", "4", "--ranges", "8,12", "--mode", "multi",
@@ -58,10 +59,19 @@ def test_files_split_over_scenarios_pool_as_one_run(files: Path) -> None:
 def test_noise_draws_pool_as_more_scenario_runs(files: Path) -> None:
     both = _cells(json.loads((files / "both.json").read_text()))
     draw1 = _cells(json.loads((files / "draw1.json").read_text()))
-    merged = _cells(_merge(files, "both", "draw1", extra=("--relays", "2", "--trackers", "4")))
+    doc = _merge(files, "both", "draw1", extra=("--relays", "2", "--trackers", "4"))
+    merged = _cells(doc)
     for cell, (conn, ideal, n) in merged.items():
         assert n == 4
         assert conn == both[cell][0] + draw1[cell][0] and ideal == both[cell][1] + draw1[cell][1]
+    # the interval resamples the 2 scenarios, each with both of its draws (they share its tracks)
+    for a in doc["aggregates"]:
+        rs = [r for r in doc["runs"] if (r["algorithm"], r["range_km"]) == (a["algorithm"], a["range_km"])]
+        per = [[sum(r[key] for r in rs if r["scenario"] == s) for s in (0, 1)]
+               for key in ("connected_s", "ideal_s")]
+        assert a["distinct_scenarios"] == 2 and a["ratio_ci"] == pytest.approx(list(pooled_ci(*per) or []))
+        if a["ratio"] is not None:
+            assert a["ratio_ci"][0] <= a["ratio"] <= a["ratio_ci"][1]
     assert _cells(_merge(files, "both", "a")) == both  # the same runs twice count once
 
 

@@ -43,6 +43,7 @@ from companion.bench.relay import (
     simulate_views,
     tracker_views,
 )
+from companion.bench.stats import pooled_ci
 from companion.core.engine import RelayEngine
 from companion.core.ideal import ideal_series
 from companion.core.multirelay.ideal import ideal_k_series
@@ -203,7 +204,10 @@ def run_k_task(task: KTask) -> list[dict[str, Any]]:
 
 def aggregate_k(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """Pooled ratios per (relays, trackers, mode, algorithm, horizon, range): sum connected over the sums of
-    the ideal's upper side (``ratio``), its certified side (``ratio_lower``) and the single-relay ideal."""
+    the ideal's upper side (``ratio``), its certified side (``ratio_lower``) and the single-relay ideal;
+    ``scenarios`` counts the runs (scenario x noise draw). ``ratio_ci`` / ``ratio_one_ci``: the 95 %
+    bootstrap over the distinct scenarios (:func:`companion.bench.stats.pooled_ci`), a scenario's noise
+    draws resampled together - they share its tracks, so they are not independent."""
     groups: dict[tuple[int, int, str, str, int, float], list[dict[str, Any]]] = {}
     for r in runs:
         key = (r["relays"], r["trackers"], r["mode"], r["algorithm"], r["horizon_steps"], r["range_km"])
@@ -214,6 +218,11 @@ def aggregate_k(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         ideal = sum(r["ideal_s"] for r in rs)
         lower = sum(r["ideal_lower_s"] for r in rs)
         one = sum(r["ideal_one_s"] for r in rs)
+        per: dict[int, np.ndarray] = {}  # scenario -> its draws' connected, ideal, one-relay ideal
+        for r in rs:
+            row = per.setdefault(r["scenario"], np.zeros(3))
+            row += (r["connected_s"], r["ideal_s"], r["ideal_one_s"])
+        sums = np.array([per[s] for s in sorted(per)])
         out.append(
             {
                 "relays": k,
@@ -223,13 +232,16 @@ def aggregate_k(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                 "horizon_steps": h,
                 "range_km": rng,
                 "scenarios": len(rs),
+                "distinct_scenarios": len(per),
                 "connected_s": conn,
                 "ideal_s": ideal,
                 "ideal_lower_s": lower,
                 "ideal_one_s": one,
                 "ratio": conn / ideal if ideal > 0 else None,
+                "ratio_ci": pooled_ci(sums[:, 0], sums[:, 1]),
                 "ratio_lower": conn / lower if lower > 0 else None,
                 "ratio_one": conn / one if one > 0 else None,
+                "ratio_one_ci": pooled_ci(sums[:, 0], sums[:, 2]),
                 "gap": (ideal - lower) / ideal if ideal > 0 else 0.0,
             }
         )

@@ -114,7 +114,7 @@ def print_tables(console: Any, aggregates: list[dict[str, Any]], k: int, n: int,
     for mode in modes:
         table = Table(
             title=f"{k} relay(s), {n} trackers, {mode}-hop: connected / ideal, pooled over "
-            f"{n_scenarios} scenario(s) (k-relay ideal | single-relay ideal)"
+            f"{n_scenarios} scenario run(s) (k-relay ideal (95 % CI over scenarios) | single-relay ideal)"
         )
         table.add_column("planner")
         for rng in ranges:
@@ -130,6 +130,9 @@ def print_tables(console: Any, aggregates: list[dict[str, Any]], k: int, n: int,
                     cells.append("-")
                     continue
                 pct = [f"{100 * v:.1f}" if v is not None else "-" for v in (a["ratio"], a["ratio_one"])]
+                ci = a.get("ratio_ci")
+                if ci is not None:  # the 95 % bootstrap over scenarios (aggregate_k)
+                    pct[0] += f" ({100 * ci[0]:.1f}-{100 * ci[1]:.1f})"
                 cells.append(f"{pct[0]} | {pct[1]}" if k > 1 else pct[0])
             table.add_row(alg if alg == CLAIRVOYANT else f"{alg} F{h}", *cells)
         console.print(table)

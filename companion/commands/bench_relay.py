@@ -113,34 +113,65 @@ def _pairs(args: argparse.Namespace, algorithms: dict[str, list[str]] | None
     return pairs
 
 
+#: Settings that must agree between pooled single-relay files (absent in both is agreement).
+SAME_K1 = ("duration_s", "tracks", "step_s", "lookahead_s", "lookahead_far_s", "lookahead_horizon",
+           "lookahead_endgame", "update_period_s", "speeds_mps", "heading_changes_deg")
+
+
 def _load(paths: list[str]) -> tuple[dict[str, Any], list[dict[str, Any]], list[Any]]:
-    """Settings of the first file, the runs of all (merged, one per key), their execution records."""
+    """Settings of the first file, the runs of all (merged, one per key and noise draw; a scenario's draws
+    pooled into one run, :func:`_pool_draws`), their execution records."""
     settings: dict[str, Any] = {}
     runs: dict[tuple[Any, ...], dict[str, Any]] = {}
     records = []
     for p in paths:
         try:
             doc = json.loads(Path(p).read_text())
-            file_runs = doc["runs"]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+            file_runs, saved = doc["runs"], doc.get("settings", {})
+            draw = int(saved.get("noise_run", 0) or 0)
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
             raise ParameterError("--from-json", f"{p}: not a bench relay JSON ({exc})") from None
-        settings = settings or doc.get("settings", {})
+        if not settings:
+            settings = saved
+        for name in SAME_K1:
+            if saved.get(name) != settings.get(name):
+                raise ParameterError("--from-json", f"{p}: {name} {saved.get(name)!r}, an earlier file "
+                                                    f"{settings.get(name)!r}")  # fmt: skip
         records.append({"file": p, "complete": doc.get("complete", True), "execution": doc.get("execution"),
-                        "timing": doc.get("timing")})
+                        "timing": doc.get("timing"), "noise_run": draw})
         for r in file_runs:
-            key = (r["scenario"], r["range_km"], r["mode"], r["algorithm"], r["horizon_steps"])
+            key = (draw, r["scenario"], r["range_km"], r["mode"], r["algorithm"], r["horizon_steps"])
             old = runs.setdefault(key, r)
             if old["connected_s"] != r["connected_s"]:
-                raise ParameterError("--from-json", f"{p}: run {key} differs from an earlier file's")
+                raise ParameterError("--from-json", f"{p}: run {key[1:]} (noise draw {draw}) differs from "
+                                                    "an earlier file's")  # fmt: skip
     # a partial file (a sweep stopped midway) may hold some of a scenario's tasks: keep whole scenarios
-    per: dict[int, int] = {}
-    for r in runs.values():
-        per[r["scenario"]] = per.get(r["scenario"], 0) + 1
+    per: dict[tuple[int, int], int] = {}
+    for draw, sc, *_ in runs:
+        per[(draw, sc)] = per.get((draw, sc), 0) + 1
     full = max(per.values(), default=0)
-    dropped = sorted(s for s, n in per.items() if n < full)
-    kept = [r for r in runs.values() if r["scenario"] not in dropped]
-    records.append({"dropped_incomplete_scenarios": dropped})
-    return settings, sorted(kept, key=lambda r: (r["scenario"], r["mode"], r["range_km"])), records
+    dropped = sorted(g for g, n in per.items() if n < full)
+    kept = {k: r for k, r in runs.items() if k[:2] not in dropped}
+    records.append({"dropped_incomplete_scenarios": [{"noise_run": d, "scenario": s} for d, s in dropped]})
+    pooled = _pool_draws(kept)
+    return settings, sorted(pooled, key=lambda r: (r["scenario"], r["mode"], r["range_km"])), records
+
+
+def _pool_draws(runs: dict[tuple[Any, ...], dict[str, Any]]) -> list[dict[str, Any]]:
+    """One run per scenario and cell: its noise draws' connected and ideal seconds summed (``noise_runs``
+    lists them). A scenario's draws share its tracks, so the scenario stays the bootstrap's unit and the
+    paired comparison's (the pooled ratio is the same either way)."""
+    out: dict[tuple[Any, ...], dict[str, Any]] = {}
+    for (draw, *cell), r in sorted(runs.items(), key=lambda kv: kv[0]):
+        have = out.get(tuple(cell))
+        if have is None:
+            out[tuple(cell)] = {**r, "noise_runs": [draw]}
+            continue
+        have["connected_s"] += r["connected_s"]
+        have["ideal_s"] += r["ideal_s"]
+        have["noise_runs"].append(draw)
+        have["ratio"] = have["connected_s"] / have["ideal_s"] if have["ideal_s"] > 0 else None
+    return list(out.values())
 
 
 def run(args: argparse.Namespace) -> int:
