@@ -68,6 +68,9 @@ def test_interpolated_between_a_vehicles_fixes_and_a_late_or_foreign_fix_is_igno
     assert grid.t_s.tolist() == [4.0, 6.0, 8.0, 10.0] and set(grid.pos_m) == set(IDS)
     assert np.allclose(grid.pos_m[1][0], [33.0, 16.5])
     assert counter.as_dict(log)["scored_steps"] == 3 and log.grid_points == 4
+    running = counter.running()  # the status payload's figures (MQTT service/status, the page)
+    assert running["on_fixes_scored_s"] == 6.0
+    assert running["on_fixes_connected_s"] == counter.as_dict(log)["connected_s"]
 
 
 def test_a_silent_vehicle_holds_the_grid_back_and_the_others_wait_within_the_bound() -> None:
@@ -86,6 +89,7 @@ def test_a_silent_vehicle_holds_the_grid_back_and_the_others_wait_within_the_bou
 def test_no_score_before_two_grid_points_and_none_without_a_relay() -> None:
     counter = ConnectedCounter([1, 2], [11], lambda: (1e3, "multi"))
     assert counter.as_dict(FixLog(IDS, []))["connected_s"] is None
+    assert counter.running() == {"on_fixes_connected_s": None, "on_fixes_scored_s": None}
     alone = ConnectedCounter([1, 2], [], lambda: (1e3, "multi"))
     log = FixLog([1, 2], [alone])
     for k in range(10):

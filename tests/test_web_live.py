@@ -163,7 +163,8 @@ async def test_tlog_replay_plays_in_the_page(tmp_path: Path) -> None:
                 timeout=60_000,
             )
             await _wait_text(page, "#health", "setpoints")  # the dry relay driver's guidance, counted
-            await _wait_text(page, "#ratio", "no truth in a log")
+            # no truth in a log: the network on the logged fixes, counted as the replay goes
+            await _wait_text(page, "#ratio", "no truth in a log; on the reported fixes: connected")
             await _wait_text(page, "#clock", "offline", timeout_ms=120_000)  # played to the end, held
             assert watch.errors == [] and watch.off_machine() == []
         proc.send_signal(signal.SIGINT)  # ends the hold

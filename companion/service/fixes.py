@@ -127,6 +127,14 @@ class ConnectedCounter:
         self.t_from_s = float(t[0]) if self.t_from_s is None else self.t_from_s
         self.t_to_s = float(t[-1])
 
+    def running(self) -> dict[str, float | None]:
+        """The status payload's figures so far: connected and scored seconds on the fixes (None before the
+        first step; up to a chunk, a minute of service time, behind)."""
+        if not self.steps:
+            return {"on_fixes_connected_s": None, "on_fixes_scored_s": None}
+        return {"on_fixes_connected_s": self.connected_steps * self.step_s,
+                "on_fixes_scored_s": self.steps * self.step_s}  # fmt: skip
+
     def as_dict(self, log: FixLog) -> dict[str, float | int | None]:
         """The report's ``on_fixes`` (``connected_s`` None before two grid points)."""
         return {"connected_s": self.connected_steps * self.step_s if self.steps else None,

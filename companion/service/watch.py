@@ -18,6 +18,7 @@ from companion.service.bus import Bus
 from companion.service.component import ServiceComponent
 from companion.service.drivers.base import RelayDriver
 from companion.service.drivers.multi import relay_engagement
+from companion.service.fixes import ConnectedCounter
 from companion.service.fleet import Fleet, FleetEvent
 from companion.service.gcs import Announcer
 from companion.service.health import Health
@@ -45,6 +46,7 @@ class ServiceWatch:
     engine: RelayEngine
     mission: Mission
     host: FlightHost
+    fix_score: ConnectedCounter
     schedule: Schedule
     health: Health
     driver: RelayDriver
@@ -182,5 +184,6 @@ class ServiceWatch:
             "probability": net_plan.probability if net_plan is not None else None,
             "connected": self._net.connected if self._net is not None else None,
             "vehicles": len(self.fleet),
+            **self.fix_score.running(),  # the network on the fixes received (a real flight's only score)
         }
 

@@ -97,6 +97,7 @@ class PacedReplay:
             "probability": r.mission.last_plan.probability if r.mission.last_plan is not None else None,
             "connected": None,
             "vehicles": len(r.fleet),
+            **(fs.running() if (fs := getattr(r, "fix_score", None)) is not None else {}),  # a tlog replay
         }
 
     def _io_counts(self) -> dict[str, int]:

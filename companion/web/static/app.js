@@ -31,6 +31,14 @@ function connect(delay) {
   };
 }
 
+// no truth (a real flight, a log): the network on the fixes received, as the report's on_fixes counts it
+function onFixes(st, why) {
+  const scored = st && st.on_fixes_scored_s;
+  if (!scored) return `- ${why} (the report scores the reported positions)`;
+  return `- ${why}; on the reported fixes: connected ${fmt(st.on_fixes_connected_s, 0, " s")} of ` +
+    `${fmt(scored, 0, " s")} (${fmt(100 * st.on_fixes_connected_s / scored, 1, " %")}, up to a minute behind)`;
+}
+
 // --- banner, header -------------------------------------------------------------------------------------
 function setBanner(cls, state, detail) {
   const b = $("banner");
@@ -318,8 +326,7 @@ function drawTimeline() {
   const s = snap.truth;
   $("ratio").textContent = s && s.ratio !== null && s.ratio !== undefined
     ? `- connected ${fmt(s.connected_s, 0, " s")} of ideal ${fmt(s.ideal_s, 0, " s")}: ratio ${fmt(100 * s.ratio, 2, " %")} (truth)`
-    : snap.info && snap.info.tlog ? "- no truth in a log (the replay's report scores the reported positions)"
-    : "- no truth in this run (ratio needs the sim or a profile replay)";
+    : onFixes(snap.status, snap.info && snap.info.tlog ? "no truth in a log" : "no truth in this run");
 }
 
 function render() {
