@@ -19,6 +19,7 @@ vehicle, the oldest given up past that (``dropped`` counts them).
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
@@ -40,17 +41,19 @@ class FixLog:
         self.step_s, self.chunk_s, self.max_pending = step_s, chunk_s, max_pending
         self.dropped = 0
         self.grid_points = 0
-        self._fix: dict[int, list[tuple[float, float, float]]] = {s: [] for s in self.sysids}
+        # bounded: a silent vehicle's wait drops the others' oldest fixes in O(1)
+        self._fix: dict[int, deque[tuple[float, float, float]]] = {
+            s: deque(maxlen=max_pending) for s in self.sysids
+        }
         self._next_t: float | None = None  # the next grid point, once every vehicle has reported
 
     def add(self, sysid: int, t_s: float, x_m: float, y_m: float) -> None:
         fixes = self._fix.get(sysid)
         if fixes is None or (fixes and t_s <= fixes[-1][0]):  # not scored; out of order (rising times)
             return
+        if len(fixes) == self.max_pending:
+            self.dropped += 1  # the append below gives the oldest up
         fixes.append((t_s, x_m, y_m))
-        if len(fixes) > self.max_pending:
-            del fixes[0]
-            self.dropped += 1
         if self._next_t is None:
             if all(self._fix.values()):
                 first = max(f[0][0] for f in self._fix.values())
@@ -72,7 +75,8 @@ class FixLog:
             a = np.asarray(fixes)
             pos[s] = np.column_stack([np.interp(t, a[:, 0], a[:, 1]), np.interp(t, a[:, 0], a[:, 2])])
             keep = int(np.searchsorted(a[:, 0], t[-1], side="right")) - 1  # the last fix at or before t[-1]
-            del fixes[:keep]
+            for _ in range(keep):
+                fixes.popleft()
         self._next_t = float(t[-1]) + self.step_s
         self.grid_points += t.size
         for sink in self.sinks:
