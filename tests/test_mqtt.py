@@ -367,8 +367,7 @@ async def test_live_service_publishes_the_documented_schema(mosquitto: Broker, t
     assert len(est) >= 10 and all(isinstance(p["x_m"], float) for p in est)
     states = [p["state"] for t, p, _ in w.messages if t == "e2e/service/status"]
     assert "online" in states and states[-1] == "offline"
-    # the network on the fixes received, running in the status (up to a minute behind the report's end)
-    fixes = json.loads((tmp_path / "r.json").read_text())["on_fixes"]
+    fixes = json.loads((tmp_path / "r.json").read_text())["on_fixes"]  # running in the status, <= the end
     last = [p for t, p, _ in w.messages if t == "e2e/service/status" and p["state"] == "online"][-1]
     assert 0 < last["on_fixes_scored_s"] <= fixes["scored_steps"] * 2.0, (last, fixes)
     assert 0 <= last["on_fixes_connected_s"] <= fixes["connected_s"], (last, fixes)
