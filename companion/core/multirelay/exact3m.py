@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.core.multirelay.cover import candidates, component_bits, meet, reach_m, touch
+from companion.core.multirelay.cover import candidates, component_bits, covers, meet, reach_m, touch
 from companion.core.multirelay.exact3 import middle_candidates
 from companion.core.multirelay.network import FloatArray
 
@@ -87,6 +87,8 @@ def three_relays_multi_placement(points: FloatArray, range_m: float) -> FloatArr
     if np.any(alone == full):
         x = alone_xs[int(np.argmax(alone == full))]
         return np.array([x, x, x])
+    if not covers(alone, full, 3):
+        return None  # the covering proof (:func:`.cover.cover_ruled_out`) on the masks at hand
     found = _case_a(alone, alone_xs, full)
     if found is not None:
         return found

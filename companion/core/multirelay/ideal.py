@@ -9,8 +9,8 @@ Let ``R*_k(t)`` be the least range that k relays placed anywhere need at time t 
   (:func:`.exact2.two_relays_feasible`), so ``lower == upper``.
 * k = 3: exact. The bracket below leaves instants open; at each, the covering proof
   (:func:`.cover.cover_ruled_out`: no 3 relays touch every tracker, single-hop, or every component,
-  multi-hop) rules it out cheaply, or the exact three-relay test settles it (:mod:`.exact3` single-hop,
-  :mod:`.exact3m` multi-hop), so ``lower == upper``.
+  multi-hop; :mod:`.exact3m` runs it on its own candidate masks) rules it out cheaply, or the exact
+  three-relay test settles it (:mod:`.exact3` single-hop, :mod:`.exact3m` multi-hop), so ``lower == upper``.
 
 The bracket: ``lower`` counts the instants with a certificate: the one-relay ideal holds (an extra relay
 can sit anywhere), or the placement search (:func:`.placement.search_placement`, warm-started from the
@@ -197,7 +197,8 @@ def ideal_k_series(
             exact3 = three_relays_single_placement if mode == "single" else three_relays_multi_placement
             for t in np.flatnonzero(upper & ~lower).tolist():
                 pts = a[:, t, :]
-                w = None if cover_ruled_out(pts, r, mode, k) else exact3(pts, r)
+                ruled_out = mode == "single" and cover_ruled_out(pts, r, mode, k)  # exact3m tests it itself
+                w = None if ruled_out else exact3(pts, r)
                 upper[t] = w is not None
                 lower[t] = w is not None and needed_range_k(pts, w, mode)[0] <= r * (1 + 1e-9)
         res_list.append(IdealK(r, lower, upper))
