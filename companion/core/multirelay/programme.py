@@ -18,7 +18,9 @@ two-relay ideal, refined without the pick 91.3 / 96.6 / 92.8 / 99.8 %, with it 9
 ties to the placements lost scenario 3's gain (100 km 100 -> 95.5 %), as did refining from the placements
 as flown, twice over (scenario 0 at 50 km 95.2 -> 81.2 %). Those runs staged each programme in 7-step chunks
 with the far steps in one; it is 3 now, and 1 far step per stage (the latency of a 12-tracker cycle), so
-targets arrive a few cycles sooner than in the runs that chose the design.
+targets arrive a few cycles sooner than in the runs that chose the design. Judged over four noise draws
+(README, "What limits it"), ties decided by the far steps or by the most slack, and a second sweep of the
+refinement, traded ranges or lost; the ties stay with the refined.
 """
 
 from __future__ import annotations
