@@ -1,6 +1,7 @@
 """SIGTERM to ``companion run ci --sim`` as a user runs it: the process exits by itself (status 0), the tlog
 holds every message the service received (read back to its last record, not truncated) and the report is
-complete (scored against the truth, its counters agree with the tlog).
+complete (scored against the truth, its counters agree with the tlog); and the stop leaves no worker process
+behind.
 
 No timed assertion: how long the stop takes is measured by ``companion bench soak`` (``stop_s``).
 """
@@ -8,15 +9,18 @@ No timed assertion: how long the stop takes is measured by ``companion bench soa
 from __future__ import annotations
 
 import json
+import multiprocessing
 import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import pytest
 
 from companion.mavlink.tlog import read_tlog
+from companion.service.runtime import stop_pool
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -74,3 +78,17 @@ def test_a_sigterm_run_exits_with_a_complete_tlog_and_report(tmp_path: Path) -> 
     assert received == rep["counters"]["ingest"]["messages_in"] > 1000  # every message received is in it
     assert sent > 0 and rep["setpoints_sent"] > 0
     assert "companion run report" in out
+
+
+def test_stopping_a_pool_ends_its_worker_even_mid_task() -> None:
+    # the run's pools (live truth, ILP) are spawned; a stop abandons what they compute, and the process
+    # exits without the teardown that would end them: stop_pool itself must leave no worker behind
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+    busy = pool.submit(time.sleep, 3600.0)  # mid-chunk at the stop: shutdown(wait=False) leaves it an hour
+    while not busy.running():
+        time.sleep(0.05)
+    procs = list(pool._processes.values())
+    assert len(procs) == 1 and procs[0].is_alive()
+    stop_pool(pool)
+    procs[0].join(timeout=120.0)  # gone at once; the bound only keeps a broken stop_pool from hanging
+    assert not procs[0].is_alive()

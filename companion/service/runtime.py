@@ -169,6 +169,23 @@ def _one_process_pool(svc: RunHost, niceness: int = 0) -> ProcessPoolExecutor:
     return pool
 
 
+#: how long a stop waits for a terminated pool worker to be gone (it is at once unless the machine stalls)
+STOP_POOL_JOIN_S = 5.0
+
+
+def stop_pool(pool: Any) -> None:
+    """Shut ``pool`` down without waiting and end its workers (a result still running is lost). Alone,
+    ``shutdown(wait=False)`` leaves ending them to the manager thread, which ``run``'s exit without teardown
+    (:func:`companion.cli.entry`) can beat: the worker then outlived the service for good, blocked on its
+    call queue (it holds the write end too) with the service's stderr open, so a reader to EOF hung."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # shutdown() drops the mapping
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        proc.terminate()
+    for proc in procs:
+        proc.join(timeout=STOP_POOL_JOIN_S)
+
+
 def _run_dir(svc: RunHost) -> Path:
     """Where a run's side files go: beside ``--report``, else a fresh temporary directory."""
     if svc.opt.report:
@@ -222,7 +239,7 @@ async def after_run(svc: RunHost) -> None:
     truth_pool = svc.live_truth.executor if svc.live_truth is not None else None
     for pool in svc.executors:
         if pool is not truth_pool:  # the report collects its last chunks, then shuts it down
-            pool.shutdown(wait=False, cancel_futures=True)
+            stop_pool(pool)
     if svc.sim is not None:
         await svc.sim.stop()
 
@@ -253,7 +270,7 @@ def make_report(svc: RunHost, stop_phases: dict[str, float] | None = None) -> di
         if svc.live_truth is not None:
             live = svc.live_truth.finish()
             if svc.live_truth.executor is not None:
-                svc.live_truth.executor.shutdown(wait=False, cancel_futures=True)
+                stop_pool(svc.live_truth.executor)
         if live is not None:  # scored during the run (--sim): no O(run) work at the stop
             score, est = live
         else:
