@@ -19,8 +19,9 @@ ties to the placements lost scenario 3's gain (100 km 100 -> 95.5 %), as did ref
 as flown, twice over (scenario 0 at 50 km 95.2 -> 81.2 %). Those runs staged each programme in 7-step chunks
 with the far steps in one; it is 3 now, and 1 far step per stage (the latency of a 12-tracker cycle), so
 targets arrive a few cycles sooner than in the runs that chose the design. Judged over four noise draws
-(README, "What limits it"), ties decided by the far steps or by the most slack, and a second sweep of the
-refinement, traded ranges or lost; the ties stay with the refined.
+(README, "What limits it"), ties decided by the far steps or by the most slack, a second sweep of the
+refinement, and the others moving on with their trackers past the targets' span (not held at the last
+target) traded ranges or lost; the ties stay with the refined.
 """
 
 from __future__ import annotations
