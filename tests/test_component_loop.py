@@ -5,6 +5,7 @@ reported network follows, and a refused value."""
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -120,10 +121,17 @@ async def test_a_ground_station_sees_tunes_and_commands_the_companion(tmp_path: 
         # 1 % of the range: the companion reports the network disconnected ...
         echo = await _param_set(gcs, to, b"RLY_RANGE_M", 500.0)
         assert float(echo.param_value) == 500.0
+        # (a change applies at the next plan: wait for it, or a 0 the network had at 50 km passes for it
+        # and the next set joins this one, one reconfiguration)
+        def applied(n: int) -> Callable[[], bool]:
+            return lambda: svc.mission.counts["reconfigured"] >= n
+
+        assert await wait_for(applied(1), 60.0)
         mark = len(gcs.received)
         assert await wait_for(lambda: 0.0 in _connected(gcs, mark), 60.0)
         # ... and connected again once it is set back
         await _param_set(gcs, to, b"RLY_RANGE_M", 50_000.0)
+        assert await wait_for(applied(2), 60.0)
         mark = len(gcs.received)
         assert await wait_for(lambda: 1.0 in _connected(gcs, mark), 60.0)
     finally:
