@@ -27,4 +27,5 @@ python3 -m venv .venv
 
 .venv/bin/ruff check .
 .venv/bin/mypy
-.venv/bin/pytest -q --durations=25 "$@"
+# one worker per core (-n auto), each test file on one worker (its module fixtures set up once)
+.venv/bin/pytest -q -n auto --dist loadfile --durations=25 "$@"
