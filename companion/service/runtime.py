@@ -21,7 +21,7 @@ import signal
 import tempfile
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -173,12 +173,13 @@ def _one_process_pool(svc: RunHost, niceness: int = 0) -> ProcessPoolExecutor:
 STOP_POOL_JOIN_S = 5.0
 
 
-def stop_pool(pool: Any) -> None:
+def stop_pool(pool: Executor) -> None:
     """Shut ``pool`` down without waiting and end its workers (a result still running is lost). Alone,
     ``shutdown(wait=False)`` leaves ending them to the manager thread, which ``run``'s exit without teardown
     (:func:`companion.cli.entry`) can beat: the worker then outlived the service for good, blocked on its
     call queue (it holds the write end too) with the service's stderr open, so a reader to EOF hung."""
-    procs = list((getattr(pool, "_processes", None) or {}).values())  # shutdown() drops the mapping
+    # a process pool's workers (other executors have none; shutdown() drops the mapping, so read it first)
+    procs = list((getattr(pool, "_processes", None) or {}).values())
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in procs:
         proc.terminate()
