@@ -129,3 +129,18 @@ def test_bad_files_are_one_line(files: Path, tmp_path: Path, capsys: pytest.Capt
     before = (files / "both.json").read_text()
     assert main(["bench", "relay", "--from-json", both, "--json", both]) == 0  # never over an input
     assert (files / "both.json").read_text() == before
+
+
+def test_files_from_before_the_pair_programme_pool_only_with_runs_without_it(
+        files: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    doc = json.loads((files / "a.json").read_text())
+    assert doc["settings"]["joint_pair_far"] is True
+    old = {**doc, "settings": {k: v for k, v in doc["settings"].items() if k != "joint_pair_far"}}
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    other = json.loads((files / "b.json").read_text())
+    off = {**other, "settings": {**other["settings"], "joint_pair_far": False}}
+    (tmp_path / "off.json").write_text(json.dumps(off))
+    args = ["bench", "relay", "--json", str(tmp_path / "o.json"), "--from-json", str(tmp_path / "old.json")]
+    assert main([*args, "--from-json", str(tmp_path / "off.json")]) == 0
+    code = main([*args, "--from-json", str(files / "b.json")])
+    assert_usage_error(code, capsys.readouterr().err, "--from-json", "joint_pair_far")

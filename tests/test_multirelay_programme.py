@@ -115,10 +115,10 @@ def test_pick_keeps_a_placement_target_that_flies_better() -> None:
 def test_the_joint_planner_refines_in_multi_hop_only_and_when_asked(monkeypatch: pytest.MonkeyPatch) -> None:
     calls: list[str] = []
 
-    def spy(view: TrackerView, xy: np.ndarray, pc: PlannerConfig,
-            t: Targets) -> Generator[None, None, Targets]:
+    def spy(view: TrackerView, xy: np.ndarray, pc: PlannerConfig, t: Targets,
+            pair: bool = True) -> Generator[None, None, Targets]:
         calls.append(pc.mode)
-        return (yield from refine_targets(view, xy, pc, t))
+        return (yield from refine_targets(view, xy, pc, t, pair=pair))
 
     monkeypatch.setattr(planner_module, "refine_targets", spy)
     view = _view(np.array([[0.0, 0.0], [90_000.0, 0.0], [40_000.0, 30_000.0]]), np.zeros((3, 2)))
@@ -139,3 +139,22 @@ def test_bench_records_the_joint_programme(tmp_path: Path) -> None:
     assert code == 0
     doc = json.loads(out.read_text())
     assert doc["settings"]["joint_programme"] is False and len(doc["runs"]) == 1
+
+
+def test_the_pair_programme_is_in_the_pick_when_asked(monkeypatch: pytest.MonkeyPatch) -> None:
+    import companion.core.multirelay.programme as programme_module
+
+    seen: list[bool] = []
+    real = programme_module.pick
+
+    def spy(*args: object) -> np.ndarray:
+        seen.append(len(args) > 5 and args[5] is not None)
+        return real(*args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(programme_module, "pick", spy)
+    view = _view(np.array([[0.0, 0.0], [90_000.0, 0.0], [40_000.0, 30_000.0]]), np.zeros((3, 2)))
+    relays = [RelayState(30_000.0, 10_000.0, 0.0), RelayState(0.0, 10_000.0, 0.0)]
+    pc = PlannerConfig(range_m=50_000.0, mode="multi")
+    for pair in (True, False):
+        make_multi_planner("joint", MultiPlannerConfig(pc, 2, pair_far=pair)).plan(view, relays)
+    assert seen == [True, False]

@@ -73,6 +73,7 @@ class KTask:
     settings: BenchSettings
     clairvoyant: bool = False  # k = 1: also fly the clairvoyant relay (true future known)
     joint_programme: bool = True  # the joint planner's per-relay programme (MultiPlannerConfig.programme)
+    joint_pair_far: bool = True  # the pair's far programme in its pick (MultiPlannerConfig.pair_far)
 
 
 @lru_cache(maxsize=4)
@@ -154,7 +155,9 @@ def run_k_task(task: KTask) -> list[dict[str, Any]]:
                 lookahead=s.lookahead,
             )
             planner = make_multi_planner(
-                spec.algorithm, MultiPlannerConfig(pc, task.relays, programme=task.joint_programme))
+                spec.algorithm,
+                MultiPlannerConfig(pc, task.relays, programme=task.joint_programme,
+                                   pair_far=task.joint_pair_far))
             xy, lat = simulate_k(planner, views, relay_starts(tracks, s, task.relays), dt)
             conn = connected_series_k(tracks.pos_m, xy, range_m, task.mode)
             extra = int(getattr(getattr(planner, "fallbacks", None), "count", 0))

@@ -83,7 +83,7 @@ def run_multi(args: argparse.Namespace) -> int:
     execution = executor.from_args(args, args.workers or os.cpu_count() or 1)
     tasks = [
         KTask(sc, rng, mode, k, n, specs[mode], settings, clairvoyant=args.clairvoyant,
-              joint_programme=args.joint_programme)
+              joint_programme=args.joint_programme, joint_pair_far=args.joint_pair_far)
         for sc in scenarios
         for mode in modes
         for rng in ranges
@@ -106,6 +106,7 @@ def run_multi(args: argparse.Namespace) -> int:
         "lookahead_s": settings.lookahead.lookahead_s,
         "lookahead_far_s": settings.lookahead.far_s,
         "joint_programme": args.joint_programme,
+        "joint_pair_far": args.joint_pair_far,
         "step_s": settings.control_set.step_s,
         "speeds_mps": list(settings.control_set.speeds_mps),
         "heading_changes_deg": [math.degrees(a) for a in settings.control_set.yaw_changes_rad],

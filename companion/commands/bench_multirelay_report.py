@@ -18,7 +18,9 @@ from companion.errors import ParameterError
 
 #: Settings that must agree between pooled files (the fleet is checked first).
 SAME = ("duration_s", "tracks", "step_s", "lookahead_s", "lookahead_far_s", "lookahead_horizon",
-        "joint_programme", "speeds_mps", "heading_changes_deg")
+        "joint_programme", "joint_pair_far", "speeds_mps", "heading_changes_deg")
+#: What a file written before a setting existed planned with.
+BEFORE = {"joint_pair_far": False}
 
 
 def k_relay_files(paths: list[str]) -> bool:
@@ -50,9 +52,9 @@ def load_k_files(paths: list[str]) -> tuple[dict[str, Any], list[dict[str, Any]]
             raise ParameterError("--from-json", f"{p}: {fleet[0]} relays and {fleet[1]} trackers, an earlier "
                                                 f"file {first['relays']} and {first['trackers']}")
         for name in SAME:
-            if saved.get(name) != first.get(name):
-                raise ParameterError("--from-json", f"{p}: {name} {saved.get(name)!r}, an earlier file "
-                                                    f"{first.get(name)!r}")
+            if saved.get(name, BEFORE.get(name)) != first.get(name, BEFORE.get(name)):
+                raise ParameterError("--from-json", f"{p}: {name} {saved.get(name, BEFORE.get(name))!r}, an "
+                                                    f"earlier file {first.get(name, BEFORE.get(name))!r}")
         draw = int(saved.get("noise_run", 0) or 0)
         sources.append({"file": p, "complete": doc.get("complete", True), "noise_run": draw,
                         "runs": len(file_runs)})

@@ -46,6 +46,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--joint-programme", action=argparse.BooleanOptionalAction, default=True,
                         help="--relays 2-3, multi-hop: the joint planner refines its targets by each relay's "
                              "own lookahead programme (MultiPlannerConfig.programme; default on)")
+    parser.add_argument("--joint-pair-far", action=argparse.BooleanOptionalAction, default=True,
+                        help="--relays 2, multi-hop: the joint planner's pick of targets also counts the "
+                             "pair's joint programme past the window (MultiPlannerConfig.pair_far; "
+                             "default on)")
     parser.add_argument("--lookahead-far", metavar="S", type=float, default=1200.0,
                         help="how far past --lookahead-s the lookahead's far programme looks, seconds "
                              "(a coarse grid of 2 minute steps; 0: off; default 1200)")

@@ -8,7 +8,8 @@ mission: they carry state between cycles (targets, clusters, the single-relay pl
 ``joint`` (:class:`JointPlanner`), decomposed so a cycle stays within a few tree searches:
 
 * Strategic level (the long-horizon programme over the joint problem, :mod:`.strategic`, then in
-  multi-hop each relay's own programme with the others on their targets, :mod:`.programme`): target
+  multi-hop each relay's own programme with the others on their targets, :mod:`.programme`, and with
+  two relays their joint programme past the window, :mod:`.pairfar`, in choosing among them): target
   trajectories for the k relays over ``lookahead_s``, refreshed like the single-relay lookahead (estimate
   ``version`` changed, at most every ``min_resolve_s``, at least every ``recompute_s``) and computed over
   the next cycles (``steps_per_cycle`` stages per cycle, 1 when 0; the previous targets serve meanwhile).
@@ -62,12 +63,15 @@ class MultiPlannerConfig:
     planner's ``target_margin``: the fraction of R its targets keep in hand beyond the lookahead's
     uncertainty (0.25, chosen among 0, 0.1, 0.25 and 0.5 on one development scenario; the published
     runs use other seeds); ``programme``: multi-hop, refine its targets by each relay's own programme
-    (:mod:`.programme`; on by default, chosen on development seeds 0-9)."""
+    (:mod:`.programme`; on by default, chosen on development seeds 0-9); ``pair_far``: two relays, count
+    the pair's joint programme past the window in choosing among the refined and placement targets
+    (:mod:`.pairfar`; on by default, judged over six noise draws of the development seeds)."""
 
     planner: PlannerConfig
     relays: int
     target_margin: float = 0.25
     programme: bool = True
+    pair_far: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.relays, int) and 1 <= self.relays <= MAX_RELAYS):
@@ -122,7 +126,7 @@ class JointPlanner:
         cfg = self.config
         t = yield from solve_targets(view, xy, cfg.planner, cfg.target_margin, self.targets)
         if cfg.programme and cfg.planner.mode == "multi":
-            t = yield from refine_targets(view, xy, cfg.planner, t)
+            t = yield from refine_targets(view, xy, cfg.planner, t, pair=cfg.pair_far)
         return t
 
     def _advance(self) -> None:

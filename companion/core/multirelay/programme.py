@@ -22,6 +22,13 @@ targets arrive a few cycles sooner than in the runs that chose the design. Judge
 (README, "What limits it"), ties decided by the far steps or by the most slack, a second sweep of the
 refinement, and the others moving on with their trackers past the targets' span (not held at the last
 target) traded ranges or lost; the ties stay with the refined.
+
+With two relays the pick also counts, for each combination, the best the pair can still do together over
+the far steps from where the window leaves it (:mod:`.pairfar`, a coarse programme over both relays' cells:
+the window can tie a pair the network will soon outgrow with one it will need). Over six noise draws of the
+development seeds (README, "What limits it") it took 150 km from 94.0 to 96.9 % of the two-relay ideal and
+100 km from 97.0 to 97.7 %, for 50 km 94.3 -> 93.1 %; on the held-out seeds 20-39 (N = 6, 50 / 100 / 150 /
+200 km) 94.3 / 93.0 / 93.4 / 100.0 -> 97.5 / 94.4 / 94.5 / 100.0 %.
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ from collections.abc import Generator
 import numpy as np
 
 from companion.core.multirelay.network import FloatArray, needed_range_k
+from companion.core.multirelay.pairfar import PairFar, pair_far
 from companion.core.multirelay.strategic import Targets
 from companion.core.planner.base import PlannerConfig, TrackerView
 from companion.core.planner.strategic import ValueGrid, connect_chance, disk_offsets, solve_steps
@@ -91,9 +99,10 @@ def _every(job: Generator[None, None, ValueGrid], steps: int) -> Generator[None,
 
 
 def refine_targets(view: TrackerView, relays_xy: FloatArray, pc: PlannerConfig,
-                   targets: Targets, chunk: int = 3) -> Generator[None, None, Targets]:
+                   targets: Targets, chunk: int = 3, pair: bool = True) -> Generator[None, None, Targets]:
     """Relay after relay, its programme with the others on their targets and its best path as its new
-    target trajectory (module docstring); one ``yield`` per ``chunk`` coarse steps of each programme."""
+    target trajectory, then the pick (module docstring); one ``yield`` per ``chunk`` coarse steps of each
+    programme and per far step of the pair's (:func:`~companion.core.multirelay.pairfar.pair_far`)."""
     s = pc.lookahead
     k = relays_xy.shape[0]
     v_max = pc.control_set.max_speed_mps
@@ -106,7 +115,8 @@ def refine_targets(view: TrackerView, relays_xy: FloatArray, pc: PlannerConfig,
                          1e-9 / max(pc.range_m, 1.0))
         pts[:, r] = path
     yield
-    pts = pick(view, relays_xy, pc, targets.points_m, pts)
+    far = (yield from pair_far(view, relays_xy, pc)) if pair else None
+    pts = pick(view, relays_xy, pc, targets.points_m, pts, far)
     return Targets(targets.t0_s, targets.step_s, pts)
 
 
@@ -137,14 +147,18 @@ def scores(view: TrackerView, paths_m: FloatArray, pc: PlannerConfig) -> FloatAr
 
 
 def pick(view: TrackerView, relays_xy: FloatArray, pc: PlannerConfig, placed_m: FloatArray,
-         refined_m: FloatArray) -> FloatArray:
+         refined_m: FloatArray, far: PairFar | None = None) -> FloatArray:
     """Per relay the placement target or the refined one: the combination whose flown paths score most
-    (:func:`scores`), ties to the refined ones (they also count the far steps the window does not)."""
+    (:func:`scores`, plus with ``far`` the discounted value of the pair's far programme where the window
+    leaves them), ties to the refined ones (they also count the far steps the window does not)."""
     k = relays_xy.shape[0]
     reach = pc.control_set.max_speed_mps * pc.lookahead.coarse_step_s
     masks = np.array(list(itertools.product((True, False), repeat=k)))  # (C, k), all refined first
     cands = np.where(masks[:, None, :, None], refined_m[None], placed_m[None])  # (C, J + 1, k, 2)
-    sc = scores(view, np.stack([flown(c, relays_xy, reach) for c in cands]), pc)
+    paths = np.stack([flown(c, relays_xy, reach) for c in cands])
+    sc = scores(view, paths, pc)
+    if far is not None:  # the pair's best over the far steps from where the window leaves it
+        sc = sc + pc.lookahead.discount ** (paths.shape[1] - 1) * far.lookup(paths[:, -1, 0], paths[:, -1, 1])
     best = 0
     for i in range(1, sc.size):  # the first of the best (within 1e-9)
         if sc[i] > sc[best] + 1e-9:
