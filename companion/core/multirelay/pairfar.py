@@ -1,8 +1,9 @@
 """The two relays planned jointly past the window: a coarse programme over both relays' cells (multi-hop).
 
 The per-relay programmes (:mod:`.programme`) see the far steps with the other relay as a model (parked on
-its last target), and the pick between placement and refined targets sees only the window. Where the window ties (the pair connects all of it with the margin) nothing sees that the
-network will outgrow where the pair ends up. This module values the pair's positions at the window's end by
+its last target), and the pick between placement and refined targets sees only the window. Where the
+window ties (the pair connects all of it with the margin) nothing sees that the network will outgrow where
+the pair ends up. This module values the pair's positions at the window's end by
 the best the two relays can still do together over the far steps: a backward programme over the joint
 state (relay a's cell, relay b's cell), far steps of ``far_step_s`` after the window, cells of
 ``V_max * far_step_s`` (a far step moves each relay at most one cell, along an axis: a pessimistic reach on
