@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -13,6 +14,7 @@ from companion.core.multirelay.pairfar import PairFar, _dilate, components, pair
 from companion.core.multirelay.programme import pick
 from companion.core.planner import PlannerConfig, TrackerView
 from companion.core.planner.strategic import run_to_end
+from companion.errors import ParameterError
 
 coord = st.floats(-60_000.0, 60_000.0, allow_nan=False)
 points = st.lists(st.tuples(coord, coord), min_size=1, max_size=7)
@@ -51,6 +53,9 @@ def test_the_pair_test_holds_past_sixteen_components() -> None:
     d2 = np.hypot(a2[:, None, 0] - b2[None, :, 0], a2[:, None, 1] - b2[None, :, 1]).astype(np.float32)
     got = pair_connected(a2, b2, d2, two, 6_000.0)
     assert got.tolist() == [[True, False], [True, False], [False, False]]
+    many = np.stack([np.arange(65) * 10_000.0, np.zeros(65)], axis=1)
+    with pytest.raises(ParameterError, match="65 components"):
+        pair_connected(a, b, d, many, 6_000.0)
 
 
 def test_components_are_labelled_in_order_of_first_appearance() -> None:

@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 
 from companion.core.multirelay.network import FloatArray
 from companion.core.planner.base import PlannerConfig, TrackerView
+from companion.errors import ParameterError
 
 F32 = NDArray[np.float32]
 #: The components the pair test tells apart (one bit each); fleets of more trackers get no pair programme.
@@ -86,7 +87,8 @@ def pair_connected(a_cells_m: FloatArray, b_cells_m: FloatArray, d_ab_m: F32, po
     at ``b_cells_m[j]`` (B, 2) connected at ``range_m`` (``d_ab_m``: their distances, (A, B))?"""
     lab, m = components(points_m, range_m)
     if m > MAX_COMPONENTS:
-        raise ValueError(f"{m} components: at most {MAX_COMPONENTS}")
+        raise ParameterError("points_m", f"{m} components at {range_m:.0f} m: the pair test takes at most "
+                                         f"{MAX_COMPONENTS}")
     kind = np.uint16 if m <= 16 else np.uint64  # a bit per component; the narrow type is the fast one
     bits = np.left_shift(np.uint64(1), lab.astype(np.uint64)).astype(kind)
 
