@@ -65,7 +65,8 @@ class MultiPlannerConfig:
     runs use other seeds); ``programme``: multi-hop, refine its targets by each relay's own programme
     (:mod:`.programme`; on by default, chosen on development seeds 0-9); ``pair_far``: two relays, count
     the pair's joint programme past the window in choosing among the refined and placement targets
-    (:mod:`.pairfar`; on by default, judged over six noise draws of the development seeds)."""
+    (:mod:`.pairfar`; on by default, judged over six noise draws of the development seeds and confirmed on
+    the held-out seeds 20-39)."""
 
     planner: PlannerConfig
     relays: int
