@@ -225,3 +225,13 @@ def test_circles_meet_exactly_where_both_radii_hold_and_nowhere_when_apart(
             assert math.hypot(*(q - c2)) == pytest.approx(r2, abs=1e-4 * max(r1, r2))
         cross = (c2 - c1)[0] * (left - c1)[1] - (c2 - c1)[1] * (left - c1)[0]
         assert cross >= -1e-6 * d * max(r1, r2)  # left of c1 -> c2
+
+
+def test_component_bits_number_components_in_order_of_first_appearance() -> None:
+    from companion.core.multirelay.cover import component_bits
+
+    p = np.array([[0.0, 0.0], [100.0, 0.0], [50.0, 0.0], [0.0, 20.0], [120.0, 0.0]])
+    bits, full = component_bits(p, 25.0)
+    assert full == 0b111 and bits.tolist() == [1, 2, 4, 1, 2]
+    bits, full = component_bits(p, 60.0)
+    assert full == 1 and bits.tolist() == [1] * 5

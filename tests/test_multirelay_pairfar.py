@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.core.multirelay.network import needed_range_k
-from companion.core.multirelay.pairfar import PairFar, _dilate, components, pair_connected, pair_far
+from companion.core.multirelay.pairfar import PairFar, _dilate, pair_connected, pair_far
 from companion.core.multirelay.programme import pick
 from companion.core.planner import PlannerConfig, TrackerView
 from companion.core.planner.strategic import run_to_end
@@ -56,14 +56,6 @@ def test_the_pair_test_holds_past_sixteen_components() -> None:
     many = np.stack([np.arange(65) * 10_000.0, np.zeros(65)], axis=1)
     with pytest.raises(ParameterError, match="65 components"):
         pair_connected(a, b, d, many, 6_000.0)
-
-
-def test_components_are_labelled_in_order_of_first_appearance() -> None:
-    p = np.array([[0.0, 0.0], [100.0, 0.0], [50.0, 0.0], [0.0, 20.0], [120.0, 0.0]])
-    lab, m = components(p, 25.0)
-    assert m == 3 and lab.tolist() == [0, 1, 2, 0, 1]
-    lab, m = components(p, 60.0)
-    assert m == 1 and not lab.any()
 
 
 def test_a_far_step_moves_each_relay_one_cell_along_an_axis() -> None:

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.core.multirelay.cover import component_bits, touch
 from companion.core.multirelay.network import FloatArray
 from companion.core.planner.base import PlannerConfig, TrackerView
 from companion.errors import ParameterError
@@ -65,42 +66,23 @@ class PairFar:
         return out
 
 
-def components(points_m: FloatArray, range_m: float) -> tuple[NDArray[np.intp], int]:
-    """Component labels (N,) of the graph over ``points_m`` (N, 2) with links within ``range_m``, and
-    their number; labels 0..m-1 in order of first appearance."""
-    n = points_m.shape[0]
-    d = np.hypot(points_m[:, None, 0] - points_m[None, :, 0], points_m[:, None, 1] - points_m[None, :, 1])
-    adj = d <= range_m
-    lab = np.arange(n)
-    for _ in range(n):
-        new = np.min(np.where(adj, lab[None, :], n), axis=1)
-        if np.array_equal(new, lab):
-            break
-        lab = new
-    _, out = np.unique(lab, return_inverse=True)
-    return out.astype(np.intp), int(out.max()) + 1 if n else 0
-
-
 def pair_connected(a_cells_m: FloatArray, b_cells_m: FloatArray, d_ab_m: F32, points_m: FloatArray,
                    range_m: float) -> NDArray[np.bool_]:
     """(A, B): is the network of ``points_m`` (N, 2) plus relay a at ``a_cells_m[i]`` (A, 2) and relay b
     at ``b_cells_m[j]`` (B, 2) connected at ``range_m`` (``d_ab_m``: their distances, (A, B))?"""
-    lab, m = components(points_m, range_m)
+    bits, full = component_bits(points_m, range_m)  # the covering proof's component masks, as its touch
+    m = full.bit_length()
     if m > MAX_COMPONENTS:
         raise ParameterError("points_m", f"{m} components at {range_m:.0f} m: the pair test takes at most "
                                          f"{MAX_COMPONENTS}")
     kind = np.uint16 if m <= 16 else np.uint64  # a bit per component; the narrow type is the fast one
-    bits = np.left_shift(np.uint64(1), lab.astype(np.uint64)).astype(kind)
 
-    def touch(cells: FloatArray) -> NDArray[np.unsignedinteger]:
-        near = np.hypot(cells[:, None, 0] - points_m[None, :, 0], cells[:, None, 1] - points_m[None, :, 1])
-        out: NDArray[np.unsignedinteger] = np.bitwise_or.reduce(
-            np.where(near <= range_m, bits[None, :], kind(0)), axis=1)
+    def touched(cells: FloatArray) -> NDArray[np.unsignedinteger]:
+        out: NDArray[np.unsignedinteger] = touch(points_m, cells, bits, range_m).view(np.uint64).astype(kind)
         return out
 
-    ma, mb = touch(a_cells_m), touch(b_cells_m)
-    full = kind((1 << m) - 1) if m < 64 else np.uint64(2**64 - 1)
-    every = (ma[:, None] | mb[None, :]) == full
+    ma, mb = touched(a_cells_m), touched(b_cells_m)
+    every = (ma[:, None] | mb[None, :]) == kind(full)
     joined = ((ma[:, None] & mb[None, :]) != 0) | (d_ab_m <= range_m)
     out: NDArray[np.bool_] = every & joined
     return out
