@@ -52,9 +52,9 @@ def load_k_files(paths: list[str]) -> tuple[dict[str, Any], list[dict[str, Any]]
             raise ParameterError("--from-json", f"{p}: {fleet[0]} relays and {fleet[1]} trackers, an earlier "
                                                 f"file {first['relays']} and {first['trackers']}")
         for name in SAME:
-            if saved.get(name, BEFORE.get(name)) != first.get(name, BEFORE.get(name)):
-                raise ParameterError("--from-json", f"{p}: {name} {saved.get(name, BEFORE.get(name))!r}, an "
-                                                    f"earlier file {first.get(name, BEFORE.get(name))!r}")
+            mine, theirs = (d.get(name, BEFORE.get(name)) for d in (saved, first))
+            if mine != theirs:
+                raise ParameterError("--from-json", f"{p}: {name} {mine!r}, an earlier file {theirs!r}")
         draw = int(saved.get("noise_run", 0) or 0)
         sources.append({"file": p, "complete": doc.get("complete", True), "noise_run": draw,
                         "runs": len(file_runs)})
