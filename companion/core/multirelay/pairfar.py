@@ -110,9 +110,9 @@ def pair_far(view: TrackerView, relays_xy: FloatArray,
     if relays_xy.shape[0] != 2 or pc.mode != "multi" or s.far_s <= 0 or not 0 < view.n <= MAX_COMPONENTS:
         return None
     v_max = pc.control_set.max_speed_mps
-    window_s = max(1, math.ceil(s.lookahead_s / s.coarse_step_s - 1e-9)) * s.coarse_step_s
+    window_s = s.n_window_steps * s.coarse_step_s
     step = s.far_step_s
-    n_far = max(1, math.ceil(s.far_s / step - 1e-9))
+    n_far = s.n_far_steps
     cell = v_max * step
     half = math.ceil((window_s + n_far * step) * v_max / cell) + 1
     axis = np.arange(-half, half + 1, dtype=np.float64) * cell

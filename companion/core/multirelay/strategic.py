@@ -97,7 +97,7 @@ def solve_targets(
     targets warm-start the lead-0 search."""
     s = pc.lookahead
     k = relays_xy.shape[0]
-    n_steps = max(1, math.ceil(s.lookahead_s / s.coarse_step_s - 1e-9))
+    n_steps = s.n_window_steps
 
     def goal(lead_s: float) -> float:  # the range a lead's target may need: R less the uncertainty
         return pc.range_m - s.uncertainty_m(lead_s)

@@ -180,6 +180,16 @@ class LookaheadSettings:
         if not 0 < self.discount <= 1:
             raise ParameterError("lookahead.discount", f"must be in (0, 1], got {self.discount!r}")
 
+    @property
+    def n_window_steps(self) -> int:
+        """Coarse steps in the window: ``lookahead_s / coarse_step_s`` rounded up, at least 1."""
+        return max(1, math.ceil(self.lookahead_s / self.coarse_step_s - 1e-9))
+
+    @property
+    def n_far_steps(self) -> int:
+        """Far steps past the window: ``far_s / far_step_s`` rounded up, at least 1."""
+        return max(1, math.ceil(self.far_s / self.far_step_s - 1e-9))
+
     @overload
     def uncertainty_m(self, lead_s: float) -> float: ...
     @overload

@@ -118,10 +118,10 @@ class LookaheadPlanner:
         cfg = self.config
         s = cfg.lookahead
         dt = s.coarse_step_s
-        n_near = max(1, math.ceil(s.lookahead_s / dt - 1e-9)) + 1
+        n_near = s.n_window_steps + 1
         leads = dt * np.arange(n_near, dtype=np.float64)
         if s.far_s > 0 and cfg.mode == "multi":  # the far programme's steps count too
-            n_far = max(1, math.ceil(s.far_s / s.far_step_s - 1e-9))
+            n_far = s.n_far_steps
             leads = np.concatenate([leads, leads[-1] + s.far_step_s * np.arange(1, n_far + 1)])
         u = s.uncertainty_m(leads)
         pos = view.pos_m[None, :, :] + view.vel_mps[None, :, :] * leads[:, None, None]  # (J+1, N, 2)

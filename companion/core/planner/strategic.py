@@ -208,7 +208,7 @@ def far_steps(view: Predictions, relay_xy: FloatArray, range_m: float, mode: Mod
     if settings.far_s <= 0 or mode != "multi":
         return None
     step = settings.far_step_s
-    n_far = max(1, math.ceil(settings.far_s / step - 1e-9))
+    n_far = settings.n_far_steps
     cell = max_speed_mps * step / 2.0
     offsets = disk_offsets(2.0 - 0.25)  # two cells: one far step at V_max
     pad = 2
@@ -271,7 +271,7 @@ def solve_steps(view: Predictions, relay_xy: FloatArray, range_m: float, mode: M
     outside it hold the smallest value of their step (never preferred, finite for interpolation).
     """
     dt = settings.coarse_step_s
-    n_steps = max(1, math.ceil(settings.lookahead_s / dt - 1e-9))
+    n_steps = settings.n_window_steps
     cell = settings.cell_m
     reach_cells = max_speed_mps * dt / cell
     offsets = disk_offsets(reach_cells)
