@@ -144,3 +144,46 @@ def test_files_from_before_the_pair_programme_pool_only_with_runs_without_it(
     assert main([*args, "--from-json", str(tmp_path / "off.json")]) == 0
     code = main([*args, "--from-json", str(files / "b.json")])
     assert_usage_error(code, capsys.readouterr().err, "--from-json", "joint_pair_far")
+
+
+def test_files_from_before_the_target_margin_setting_pool_as_a_quarter(
+        files: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    doc = json.loads((files / "a.json").read_text())
+    assert doc["settings"]["joint_target_margin"] == 0.25
+    old = {**doc, "settings": {k: v for k, v in doc["settings"].items() if k != "joint_target_margin"}}
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    other = json.loads((files / "b.json").read_text())
+    half = {**other, "settings": {**other["settings"], "joint_target_margin": 0.5}}
+    (tmp_path / "half.json").write_text(json.dumps(half))
+    args = ["bench", "relay", "--json", str(tmp_path / "o.json"), "--from-json", str(tmp_path / "old.json")]
+    assert main([*args, "--from-json", str(files / "b.json")]) == 0
+    code = main([*args, "--from-json", str(tmp_path / "half.json")])
+    assert_usage_error(code, capsys.readouterr().err, "--from-json", "joint_target_margin")
+
+
+@pytest.mark.parametrize("margin", ["1", "-0.1", "nan"])
+def test_a_target_margin_outside_zero_to_one_is_one_line(margin: str, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    code = main([*BASE, "--joint-target-margin", margin, "--json", str(tmp_path / "o.json")])
+    assert_usage_error(code, capsys.readouterr().err, "--joint-target-margin", "[0, 1)")
+    assert not (tmp_path / "o.json").exists()
+
+
+def test_the_target_margin_reaches_the_joint_planner(monkeypatch: pytest.MonkeyPatch) -> None:
+    import companion.bench.multirelay as bench_module
+    from companion.bench.relay import BenchSettings, RunSpec
+    from companion.core.multirelay.planner import make_multi_planner
+
+    seen: list[float] = []
+    real = make_multi_planner
+
+    def spy(name: str, config: Any) -> Any:
+        seen.append(config.target_margin)
+        return real(name, config)
+
+    monkeypatch.setattr(bench_module, "make_multi_planner", spy)
+    for margin in (0.25, 0.5):
+        task = bench_module.KTask(0, 12.0, "multi", 2, 4, (RunSpec("joint", 4),),
+                                  BenchSettings(duration_s=60.0), joint_target_margin=margin)
+        assert len(bench_module.run_k_task(task)) == 1
+    assert seen == [0.25, 0.5]

@@ -74,6 +74,7 @@ class KTask:
     clairvoyant: bool = False  # k = 1: also fly the clairvoyant relay (true future known)
     joint_programme: bool = True  # the joint planner's per-relay programme (MultiPlannerConfig.programme)
     joint_pair_far: bool = True  # the pair's far programme in its pick (MultiPlannerConfig.pair_far)
+    joint_target_margin: float = 0.25  # MultiPlannerConfig.target_margin
 
 
 @lru_cache(maxsize=4)
@@ -157,7 +158,7 @@ def run_k_task(task: KTask) -> list[dict[str, Any]]:
             planner = make_multi_planner(
                 spec.algorithm,
                 MultiPlannerConfig(pc, task.relays, programme=task.joint_programme,
-                                   pair_far=task.joint_pair_far))
+                                   pair_far=task.joint_pair_far, target_margin=task.joint_target_margin))
             xy, lat = simulate_k(planner, views, relay_starts(tracks, s, task.relays), dt)
             conn = connected_series_k(tracks.pos_m, xy, range_m, task.mode)
             extra = int(getattr(getattr(planner, "fallbacks", None), "count", 0))

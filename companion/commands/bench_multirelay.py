@@ -36,6 +36,9 @@ def check_fleet(args: argparse.Namespace) -> tuple[int, int | None]:
         raise ParameterError("--clairvoyant", f"the clairvoyant relay is one relay; got --relays {k}")
     if args.compare:
         raise ParameterError("--relays/--trackers", "--compare is for the single-relay bench")
+    m = args.joint_target_margin
+    if not (math.isfinite(m) and 0.0 <= m < 1.0):
+        raise ParameterError("--joint-target-margin", f"must be in [0, 1), got {m!r}")
     return k, n
 
 
@@ -83,7 +86,8 @@ def run_multi(args: argparse.Namespace) -> int:
     execution = executor.from_args(args, args.workers or os.cpu_count() or 1)
     tasks = [
         KTask(sc, rng, mode, k, n, specs[mode], settings, clairvoyant=args.clairvoyant,
-              joint_programme=args.joint_programme, joint_pair_far=args.joint_pair_far)
+              joint_programme=args.joint_programme, joint_pair_far=args.joint_pair_far,
+              joint_target_margin=args.joint_target_margin)
         for sc in scenarios
         for mode in modes
         for rng in ranges
@@ -107,6 +111,7 @@ def run_multi(args: argparse.Namespace) -> int:
         "lookahead_far_s": settings.lookahead.far_s,
         "joint_programme": args.joint_programme,
         "joint_pair_far": args.joint_pair_far,
+        "joint_target_margin": args.joint_target_margin,
         "step_s": settings.control_set.step_s,
         "speeds_mps": list(settings.control_set.speeds_mps),
         "heading_changes_deg": [math.degrees(a) for a in settings.control_set.yaw_changes_rad],

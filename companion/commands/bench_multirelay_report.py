@@ -18,9 +18,9 @@ from companion.errors import ParameterError
 
 #: Settings that must agree between pooled files (the fleet is checked first).
 SAME = ("duration_s", "tracks", "step_s", "lookahead_s", "lookahead_far_s", "lookahead_horizon",
-        "joint_programme", "joint_pair_far", "speeds_mps", "heading_changes_deg")
+        "joint_programme", "joint_pair_far", "joint_target_margin", "speeds_mps", "heading_changes_deg")
 #: What a file written before a setting existed planned with.
-BEFORE = {"joint_pair_far": False}
+BEFORE = {"joint_pair_far": False, "joint_target_margin": 0.25}
 
 
 def k_relay_files(paths: list[str]) -> bool:
