@@ -46,6 +46,7 @@ from companion.bench.relay import (
 from companion.bench.stats import pooled_ci
 from companion.core.engine import RelayEngine
 from companion.core.ideal import ideal_series
+from companion.core.multirelay import TARGET_MARGIN
 from companion.core.multirelay.ideal import ideal_k_series
 from companion.core.multirelay.network import connected_series_k
 from companion.core.multirelay.planner import MultiPlannerConfig, apply_decision, make_multi_planner
@@ -74,7 +75,7 @@ class KTask:
     clairvoyant: bool = False  # k = 1: also fly the clairvoyant relay (true future known)
     joint_programme: bool = True  # the joint planner's per-relay programme (MultiPlannerConfig.programme)
     joint_pair_far: bool = True  # the pair's far programme in its pick (MultiPlannerConfig.pair_far)
-    joint_target_margin: float = 0.25  # MultiPlannerConfig.target_margin
+    joint_target_margin: float = TARGET_MARGIN  # MultiPlannerConfig.target_margin
 
 
 @lru_cache(maxsize=4)

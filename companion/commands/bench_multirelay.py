@@ -22,7 +22,7 @@ CHECKPOINT_S = 60.0
 
 def check_fleet(args: argparse.Namespace) -> tuple[int, int | None]:
     """``--relays`` in 1..3 and ``--trackers`` in 1..12 (or None: 3, or the --tracks file's count)."""
-    from companion.core.multirelay import MAX_RELAYS
+    from companion.core.multirelay import MAX_RELAYS, check_target_margin
 
     k = args.relays
     if not (isinstance(k, int) and 1 <= k <= MAX_RELAYS):
@@ -36,9 +36,7 @@ def check_fleet(args: argparse.Namespace) -> tuple[int, int | None]:
         raise ParameterError("--clairvoyant", f"the clairvoyant relay is one relay; got --relays {k}")
     if args.compare:
         raise ParameterError("--relays/--trackers", "--compare is for the single-relay bench")
-    m = args.joint_target_margin
-    if not (math.isfinite(m) and 0.0 <= m < 1.0):
-        raise ParameterError("--joint-target-margin", f"must be in [0, 1), got {m!r}")
+    check_target_margin(args.joint_target_margin, "--joint-target-margin")
     return k, n
 
 

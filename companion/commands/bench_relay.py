@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 from companion.bench.executor import add_arguments as add_execution_arguments
 from companion.commands.bench_relay_settings import DEFAULT_RANGES, bench_settings, write_json
+from companion.core.multirelay import TARGET_MARGIN
 from companion.errors import ParameterError
 
 if TYPE_CHECKING:
@@ -50,10 +51,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="--relays 2, multi-hop: the joint planner's pick of targets also counts the "
                              "pair's joint programme past the window (MultiPlannerConfig.pair_far; "
                              "default on)")
-    parser.add_argument("--joint-target-margin", metavar="M", type=float, default=0.25,
+    parser.add_argument("--joint-target-margin", metavar="M", type=float, default=TARGET_MARGIN,
                         help="--relays 2-3: the fraction of the range the joint planner's targets keep in "
                              "hand beyond the lookahead's uncertainty (MultiPlannerConfig.target_margin, "
-                             "[0, 1); default 0.25)")
+                             f"[0, 1); default {TARGET_MARGIN})")
     parser.add_argument("--lookahead-far", metavar="S", type=float, default=1200.0,
                         help="how far past --lookahead-s the lookahead's far programme looks, seconds "
                              "(a coarse grid of 2 minute steps; 0: off; default 1200)")

@@ -11,4 +11,19 @@ placement search and the joint planner (pure core, no I/O).
   :mod:`.pairfar` (two relays planned together past the window).
 """
 
+from __future__ import annotations
+
+import math
+
+from companion.errors import ParameterError
+
 MAX_RELAYS = 3
+#: The joint planner's target margin unless told otherwise (:class:`.planner.MultiPlannerConfig`).
+TARGET_MARGIN = 0.25
+
+
+def check_target_margin(value: float, name: str = "target_margin") -> float:
+    """``value`` if it is a target margin (finite, in [0, 1)); else a ParameterError naming ``name``."""
+    if not (math.isfinite(value) and 0.0 <= value < 1.0):
+        raise ParameterError(name, f"must be in [0, 1), got {value!r}")
+    return value

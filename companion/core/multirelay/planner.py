@@ -35,7 +35,7 @@ from typing import Protocol
 
 import numpy as np
 
-from companion.core.multirelay import MAX_RELAYS
+from companion.core.multirelay import MAX_RELAYS, TARGET_MARGIN, check_target_margin
 from companion.core.multirelay.network import FloatArray
 from companion.core.multirelay.placement import kmeans_centres
 from companion.core.multirelay.probability import (
@@ -70,15 +70,14 @@ class MultiPlannerConfig:
 
     planner: PlannerConfig
     relays: int
-    target_margin: float = 0.25
+    target_margin: float = TARGET_MARGIN
     programme: bool = True
     pair_far: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.relays, int) and 1 <= self.relays <= MAX_RELAYS):
             raise ParameterError("relays", f"need 1..{MAX_RELAYS} relays, got {self.relays!r}")
-        if not (math.isfinite(self.target_margin) and 0.0 <= self.target_margin < 1.0):
-            raise ParameterError("target_margin", f"must be in [0, 1), got {self.target_margin!r}")
+        check_target_margin(self.target_margin)
 
 
 class MultiPlanner(Protocol):
