@@ -131,34 +131,22 @@ def test_bad_files_are_one_line(files: Path, tmp_path: Path, capsys: pytest.Capt
     assert (files / "both.json").read_text() == before
 
 
-def test_files_from_before_the_pair_programme_pool_only_with_runs_without_it(
-        files: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.parametrize(("name", "now", "before", "other"), [("joint_pair_far", True, False, True),
+                                                               ("joint_target_margin", 0.25, 0.25, 0.5)])
+def test_files_from_before_a_setting_pool_only_with_runs_planned_as_they_were(
+        name: str, now: object, before: object, other: object, files: Path, tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
     doc = json.loads((files / "a.json").read_text())
-    assert doc["settings"]["joint_pair_far"] is True
-    old = {**doc, "settings": {k: v for k, v in doc["settings"].items() if k != "joint_pair_far"}}
+    assert doc["settings"][name] == now
+    old = {**doc, "settings": {k: v for k, v in doc["settings"].items() if k != name}}
     (tmp_path / "old.json").write_text(json.dumps(old))
-    other = json.loads((files / "b.json").read_text())
-    off = {**other, "settings": {**other["settings"], "joint_pair_far": False}}
-    (tmp_path / "off.json").write_text(json.dumps(off))
+    b = json.loads((files / "b.json").read_text())
+    for label, value in (("as_before", before), ("other", other)):
+        (tmp_path / f"{label}.json").write_text(json.dumps({**b, "settings": {**b["settings"], name: value}}))
     args = ["bench", "relay", "--json", str(tmp_path / "o.json"), "--from-json", str(tmp_path / "old.json")]
-    assert main([*args, "--from-json", str(tmp_path / "off.json")]) == 0
-    code = main([*args, "--from-json", str(files / "b.json")])
-    assert_usage_error(code, capsys.readouterr().err, "--from-json", "joint_pair_far")
-
-
-def test_files_from_before_the_target_margin_setting_pool_as_a_quarter(
-        files: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    doc = json.loads((files / "a.json").read_text())
-    assert doc["settings"]["joint_target_margin"] == 0.25
-    old = {**doc, "settings": {k: v for k, v in doc["settings"].items() if k != "joint_target_margin"}}
-    (tmp_path / "old.json").write_text(json.dumps(old))
-    other = json.loads((files / "b.json").read_text())
-    half = {**other, "settings": {**other["settings"], "joint_target_margin": 0.5}}
-    (tmp_path / "half.json").write_text(json.dumps(half))
-    args = ["bench", "relay", "--json", str(tmp_path / "o.json"), "--from-json", str(tmp_path / "old.json")]
-    assert main([*args, "--from-json", str(files / "b.json")]) == 0
-    code = main([*args, "--from-json", str(tmp_path / "half.json")])
-    assert_usage_error(code, capsys.readouterr().err, "--from-json", "joint_target_margin")
+    assert main([*args, "--from-json", str(tmp_path / "as_before.json")]) == 0
+    code = main([*args, "--from-json", str(tmp_path / "other.json")])
+    assert_usage_error(code, capsys.readouterr().err, "--from-json", name)
 
 
 @pytest.mark.parametrize("margin", ["1", "-0.1", "nan"])
