@@ -209,6 +209,29 @@ def test_stamps_never_step_back(tmp_path: Path) -> None:
     assert w.stats.clock_held == 1
 
 
+def test_a_record_logged_after_the_last_keeps_its_place(tmp_path: Path) -> None:
+    """``write_after_last``: stamped as the record logged just before it, so the stamp-order sort keeps it
+    right there - after a frame of a datagram and before the next frame of the same datagram (same stamp),
+    before what the handling sent later; with nothing logged yet, stamped now."""
+    path = tmp_path / "f.tlog"
+    codec = MavCodec(1, 1)
+    hb, gpi, text = (codec.encode(m) for m in sample_messages()[:3])
+    mark = MavCodec(1, 191).encode(mavlink.MAVLink_debug_vect_message(b"mark", 1, 0.0, 1.0, 0.0))
+    w = TlogWriter(path, flush_interval_s=60.0, now=lambda: T0 - 5.0)
+    w.write_after_last(mark)  # nothing logged yet: now
+    w.write(hb, T0 + 0.5)  # one datagram of two frames, both stamped at its arrival
+    w.write_after_last(mark)  # what handling the first frame did
+    w.write(gpi, T0 + 0.5)
+    w.write(text, T0 + 0.7)  # sent later
+    w.flush()
+    w.write_after_last(mark)  # after a flush: still the last record's stamp
+    w.close()
+    got = [(round(t - T0, 6), m.get_type()) for t, m in read_tlog(path)]
+    assert got == [(-5.0, "DEBUG_VECT"), (0.5, "HEARTBEAT"), (0.5, "DEBUG_VECT"),
+                   (0.5, "GLOBAL_POSITION_INT"), (0.7, "STATUSTEXT"), (0.7, "DEBUG_VECT")]  # fmt: skip
+    assert w.stats.clock_held == 0
+
+
 def test_setup_signing_is_never_logged_and_signatures_are_stripped(tmp_path: Path) -> None:
     path = tmp_path / "s.tlog"
     signed = MavCodec(1, 1, signing_key=key_from_passphrase("secret"))

@@ -110,13 +110,26 @@ class TlogWriter:
         self._lock = threading.Lock()
         self._timer: asyncio.TimerHandle | threading.Timer | None = None
         self._last_us = 0
+        self._appended_us: int | None = None  # the stamp of the last record appended
         self.stats = TlogStats()
 
     def write(self, frame: bytes, t_unix_s: float | None = None) -> None:
         """Log one raw frame stamped ``t_unix_s`` (default: now). Never raises once the file is open."""
         t = self._now() if t_unix_s is None else t_unix_s
+        self._append(frame, max(0, int(t * 1e6)))
+
+    def write_after_last(self, frame: bytes) -> None:
+        """Log ``frame`` with the stamp of the record logged just before it (now if none): the stamp-order
+        sort keeps it right after that record, ahead of later ones of that stamp (a frame about what was
+        done while handling that record, :mod:`companion.service.marks`)."""
+        self._append(frame, None)
+
+    def _append(self, frame: bytes, stamp_us: int | None) -> None:
         clean = unsigned_frame(frame) if frame[:1] == b"\xfd" else frame
         with self._lock:
+            if stamp_us is None:  # after the last record (under the lock: another thread may be logging)
+                stamp_us = self._appended_us
+                stamp_us = stamp_us if stamp_us is not None else max(0, int(self._now() * 1e6))
             if self._file is None:
                 self.stats.dropped += 1
                 return
@@ -125,7 +138,8 @@ class TlogWriter:
                 return
             if clean is not frame:
                 self.stats.signatures_stripped += 1
-            self._records.append((max(0, int(t * 1e6)), clean))
+            self._appended_us = stamp_us
+            self._records.append((stamp_us, clean))
             self._buf_bytes += 8 + len(clean)
             if self._buf_bytes >= self._max_buffer:
                 self._flush_locked()
