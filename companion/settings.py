@@ -15,6 +15,8 @@ from companion.core.kinematics import ControlSet
 from companion.core.planner import LookaheadSettings, PlannerConfig
 from companion.errors import ParameterError
 from companion.profiles import Profile
+from companion.service.fleet import Fleet
+from companion.service.timebase import VehicleTimebase
 
 if TYPE_CHECKING:
     from companion.core.multirelay.engine import MultiRelayEngine
@@ -122,3 +124,32 @@ def relay_guidance(profile: Profile) -> dict[int, str]:
     driver gets its own; one relay: :func:`driver_settings` carries it)."""
     rd = profile.relay_driver.guidance
     return {v.sysid: v.guidance if v.guidance != "auto" else rd for v in profile.relays}
+
+
+#: Vehicle-time timeouts get a floor of wall time (as the ACK timeouts do): at a large speed-up one vehicle
+#: second is a few ms of wall time, shorter than an ordinary scheduling hiccup, so a vehicle would flap
+#: stale / back and the timebase would re-synchronise on every stall.
+TIMEOUT_MIN_WALL_S = 0.25
+REBOOT_CONFIRM_MIN_WALL_S = 0.3
+#: the offset window: ``service.timebase_window_s`` of vehicle time, but never under this much wall time (a
+#: wall hiccup at a large speed-up must not leave only delayed samples in the window)
+TIMEBASE_MIN_WALL_S = 30.0
+
+
+def profile_fleet(profile: Profile, speedup: float) -> Fleet:
+    """The fleet of ``profile`` flown at ``speedup``: its roles, the stale timeout and every vehicle's
+    timebase with their floors of wall time. One place for the live service and the tlog replay (a log
+    recorded at x10 replays with the timebase its recorder had: a 300 s offset window, not 30 s)."""
+    s = profile.service
+    window = max(s.timebase_window_s, TIMEBASE_MIN_WALL_S * speedup)
+    return Fleet(
+        {v.sysid: v.role for v in profile.vehicles},
+        stale_after_s=max(profile.estimator.stale_after_s, TIMEOUT_MIN_WALL_S * speedup),
+        timebase=lambda: VehicleTimebase(
+            window_s=window,
+            reboot_backstep_s=s.reboot_backstep_s,
+            resync_s=max(5.0, TIMEOUT_MIN_WALL_S * speedup),
+            # a reboot is confirmed over a span no wall jitter covers (0.3 s of wall time at least)
+            confirm_s=max(1.0, REBOOT_CONFIRM_MIN_WALL_S * speedup),
+        ),
+    )

@@ -18,8 +18,9 @@ from companion.mavlink.codec import MavCodec
 from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.tlog import TlogWriter
 from companion.offline.profile import WALL_CLOCK_FIELDS, ProfileReplay, replay_profile
-from companion.offline.tlog import replay_tlog
+from companion.offline.tlog import TlogReplay, replay_tlog
 from companion.profiles import apply_overrides, load_profile, parse_profile
+from companion.service.marks import APPLIED, BEGAN, STALE, loop_mark
 
 
 def _comparable(report: dict[str, Any]) -> str:
@@ -121,9 +122,12 @@ ORIGIN = (47.397742, 8.545594, 488.0)  # the ci profile's
 T0_UNIX = 1.7e9
 
 
-def synthesise_tlog(path: Path, *, duration_s: float = 1000.0, speedup: float = 10.0) -> dict[str, int]:
+def synthesise_tlog(path: Path, *, duration_s: float = 1000.0, speedup: float = 10.0,
+                    silent: range = range(0), marks: dict[int, list[tuple[int, float]]] | None = None,
+                    ) -> dict[str, int]:  # fmt: skip
     """A ci-profile fleet on known geometry: relay 1 still at the origin, trackers 2 and 3 at (-+10 km, 0),
-    tracker 4 flying north from (0, 0) at 100 m/s; plus the companion's own HEARTBEAT and guidance."""
+    tracker 4 flying north from (0, 0) at 100 m/s; plus the companion's own HEARTBEAT and guidance. Nothing
+    in the seconds ``silent``; ``marks``: second -> loop marks (kind, service s) logged after its records."""
     frame = LocalFrame(GeoPoint(*ORIGIN))
     codecs = {s: MavCodec(s, 1) for s in (1, 2, 3, 4)}
     own = MavCodec(1, 191)
@@ -133,6 +137,10 @@ def synthesise_tlog(path: Path, *, duration_s: float = 1000.0, speedup: float = 
         for k in range(int(duration_s) + 1):
             t = float(k)
             wall = T0_UNIX + t / speedup
+            for kind, t_s in (marks or {}).get(k, []):
+                w.write(own.encode(loop_mark(kind, t_s)), wall + 3e-4)
+            if k in silent:
+                continue
             for s, codec in codecs.items():
                 x, y, vy = {1: (0.0, 0.0, 0.0), 2: (-10e3, 0.0, 0.0), 3: (10e3, 0.0, 0.0),
                             4: (0.0, 100.0 * t, 100.0)}[s]  # fmt: skip
@@ -178,6 +186,53 @@ def test_tlog_replay_of_known_geometry(tmp_path: Path) -> None:
     assert slow["duration_s"] == pytest.approx(100.0, abs=1.0) and slow["tlog"]["speedup_source"] == "given"
 
 
+def _spied_replay(log: Path) -> tuple[list[float], list[float], dict[str, Any]]:
+    """The ci replay of ``log``: the times it planned at, the times it handed plans to the relay's driver,
+    its report."""
+    r = TlogReplay(load_profile("ci"), log)
+    assert r.driver is not None
+    began: list[float] = []
+    applied: list[float] = []
+    begin, update = r.mission.begin_plan, r.driver.update_plan
+
+    def spy_begin(t_s: float, **kw: Any) -> Any:
+        began.append(t_s)
+        return begin(t_s, **kw)
+
+    def spy_update(path: Any, t_s: float) -> None:
+        applied.append(t_s)
+        update(path, t_s)
+
+    r.mission.begin_plan = spy_begin  # type: ignore[method-assign]
+    r.driver.update_plan = spy_update  # type: ignore[method-assign]
+    r.run()
+    return began, applied, r.report(plots=False)
+
+
+def test_a_log_with_marks_is_planned_and_found_stale_where_they_say(tmp_path: Path) -> None:
+    """The recording service's loop marks, not the replay's grids: a plan at each ``began`` mark's time
+    (10.05 s, then 25.5 s - off the 2 s grid), handed to the relay's driver at its ``applied`` mark (at once;
+    one second later, as from a worker); no other plan. A silence of 20 s finds nobody stale without a
+    ``stale`` mark (the live loop never checked during it); with one, at the mark."""
+    marks = {10: [(BEGAN, 10.05), (APPLIED, 10.05)], 25: [(BEGAN, 25.5)], 26: [(APPLIED, 26.5)]}
+    runs = {}
+    for name, extra in (("no stale mark", {}), ("stale mark", {55: [(STALE, 55.0)]})):
+        log = tmp_path / f"{name}.tlog"
+        synthesise_tlog(log, duration_s=80.0, silent=range(40, 60), marks={**marks, **extra})
+        began, applied, runs[name] = _spied_replay(log)
+        assert began == [10.05, 25.5] and applied == [10.05, 26.5], name
+    for rep in runs.values():
+        assert rep["plans"] == 2 and rep["tlog"]["plans_at"] == "marks", rep["tlog"]
+        assert rep["tlog"]["marks_unmatched"] == 0
+    assert runs["no stale mark"]["counters"]["fleet"].get("stale", 0) == 0
+    assert runs["stale mark"]["counters"]["fleet"]["stale"] == 4 and runs["stale mark"]["tlog"]["marks"] == 5
+    # the same log without marks: plans and stale checks on the replay's own grids, as before
+    plain = tmp_path / "plain.tlog"
+    synthesise_tlog(plain, duration_s=80.0, silent=range(40, 60))
+    rep = replay_tlog(load_profile("ci"), plain, plots=False)
+    assert rep["tlog"]["plans_at"] == "grid" and rep["plans"] > 30 and rep["counters"]["fleet"]["stale"] == 4
+
+
 def test_tlog_recorded_by_a_live_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     log, live_json, out = tmp_path / "live.tlog", tmp_path / "live.json", tmp_path / "replay.json"
     assert main(["run", "ci", "--sim", "--duration", "120", "--speedup", "25", "--tlog", str(log),
@@ -188,9 +243,10 @@ def test_tlog_recorded_by_a_live_run(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert rep["tlog"]["speedup_source"] == "companion"
     assert rep["tlog"]["speedup"] == pytest.approx(25.0, rel=0.05)
     assert rep["messages_in"] == live["messages_in"]  # every message the service received, replayed
-    assert rep["plans"] == pytest.approx(live["plans"], abs=3)
-    # ... so it plans at the same fixes and its guidance is the live guidance (median 0.2 m measured; a
-    # replay on its own time axis, phase-shifted by the start-up, disagreed by 0.2-72 m)
+    # ... and plans where the live service did (its loop marks): the same plans, at the same fixes, so its
+    # guidance is the live guidance (median 0.2 m measured; a replay on its own time axis, phase-shifted
+    # by the start-up, disagreed by 0.2-72 m)
+    assert rep["tlog"]["plans_at"] == "marks" and rep["plans"] == live["plans"] == rep["tlog"]["marks_began"]
     agree = rep["guidance_agreement"]
     assert agree["compared"] > 0.9 * live["setpoints_sent"] and agree["median_m"] < 5.0
     assert rep["duration_s"] == pytest.approx(live["duration_s"], abs=15.0)

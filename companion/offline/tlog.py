@@ -20,9 +20,13 @@ Time: a tlog is stamped in wall time, the vehicles count vehicle time. A log thi
 carries its own clock: with every heartbeat the companion sends SYSTEM_TIME (wall time and service time
 read together), so the replay runs on exactly the live service's time, ``service_ms / 1000 + (t_unix -
 t_unix_of_it) * speedup`` with the speed-up from the first and last of them (``speedup_source``
-"companion"), and plans at the same fixes the live run did. Other logs: the speed-up is inferred from the
-position reports (``Δtime_boot_ms / Δwall``, median over vehicles, "inferred") unless given
-(``speedup``), and service time is ``(t_unix - t_first) * speedup``.
+"companion"). It also carries the live loop's marks (:mod:`companion.service.marks`): where each plan began
+and was applied, where a stale check found a vehicle stale; the replay plans and checks staleness there and
+nowhere else (``tlog.plans_at`` "marks"), so it plans at the same fixes and times the live run did, also
+when that run fell behind or planned on a worker. Other logs (no marks: "grid") are planned on the
+``planner.step_s`` grid and checked on the ``stale_check_period_s`` grid. Without SYSTEM_TIME the speed-up
+is inferred from the position reports (``Δtime_boot_ms / Δwall``, median over vehicles, "inferred") unless
+given (``speedup``), and service time is ``(t_unix - t_first) * speedup``.
 
 Connectivity is scored on the *reported* positions (no truth in a log): the fixes of the trackers and of
 the relays, interpolated to a 2 s grid where all are known, with the bench's rules
@@ -36,7 +40,7 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -62,8 +66,9 @@ from companion.service.fleet import Fix, FleetEvent, FleetVehicle
 from companion.service.host import FlightHost, Schedule
 from companion.service.ingest import Ingest, IngestHooks
 from companion.service.links import Links
+from companion.service.marks import APPLIED, BEGAN, STALE, LogPlanRunner, Mark, MarkFeed, read_mark
 from companion.service.report import Recorder, Truth, build_report, score_truth
-from companion.settings import driver_settings, radio_range_m, relay_sysids
+from companion.settings import driver_settings, profile_fleet, radio_range_m, relay_sysids
 
 __all__ = ["LogClock", "TlogReplay", "replay_tlog", "scan_clock"]
 MAVSDK_COMPONENT = 192
@@ -90,9 +95,8 @@ class TlogReplay:
         )  # fmt: skip
         o = p.origin
         self.frame = FastLocalFrame(GeoPoint(o.lat_deg, o.lon_deg, o.alt_m))
-        from companion.service.fleet import Fleet
-
-        self.fleet = Fleet({v.sysid: v.role for v in p.vehicles}, stale_after_s=p.estimator.stale_after_s)
+        # the fleet and timebases the recording service had at this speed-up (their floors of wall time)
+        self.fleet = profile_fleet(p, self.speedup)
         self.mission = make_mission(p, self.frame, self.fleet)
         self.clock = ManualClock()
         self.t_first_s = 0.0  # service time of the first record
@@ -120,9 +124,13 @@ class TlogReplay:
         self.fix_score = ConnectedCounter(trackers, self.relay_sysids, lambda: at)
         self.fix_log = FixLog([*trackers, *self.relay_sysids], [self.grid, self.fix_score])
         self.fixed: set[int] = set()  # every vehicle with a fix
+        # a log with loop marks: plan and check staleness where the live run did (companion.service.marks)
+        self.plan_feed = MarkFeed() if clock.marks else None
+        self.runner = LogPlanRunner(self.plan_feed) if self.plan_feed is not None else None
         self.host = FlightHost(self.mission, self.recorder, self.driver, self._event, fixes=self.fix_log,
                                record_period_s=p.service.record_period_s,
-                               stale_after_s=p.estimator.stale_after_s, drivers=self.drivers)  # fmt: skip
+                               stale_after_s=self.fleet.stale_after_s, drivers=self.drivers,
+                               runner=self.runner, plan_feed=self.plan_feed)  # fmt: skip
         self.read_stats = TlogReadStats()
         self.wall_s = 0.0
 
@@ -178,9 +186,10 @@ class TlogReplay:
         p = self.profile
         sched = Schedule()
         sched.every(p.service.record_period_s, self.host.record, "recorder")
-        sched.every(p.service.stale_check_period_s, self._stale, "supervisor")
-        if self.driver is not None:
-            sched.every(p.planner.step_s, self.host.plan, "planning")
+        if self.plan_feed is None:  # no marks: stale checks and plans on the replay's own grids
+            sched.every(p.service.stale_check_period_s, self._stale, "supervisor")
+            if self.driver is not None:
+                sched.every(p.planner.step_s, self.host.plan, "planning")
         for sid, drv in self.drivers.items():  # each relay's stream on its own timer, as the live drivers'
             sched.every(1.0 / driver_settings(p, sid).stream_hz, drv.tick, f"relay-{sid}-stream")
         sched.start(0.0)
@@ -189,7 +198,7 @@ class TlogReplay:
         wall0 = time.perf_counter()
         t0: float | None = None
         try:
-            for t_unix, msg in reader:
+            for t_unix, msg, marks in self._with_marks(reader):
                 if t0 is None:
                     t0 = t_unix
                     if self.anchor is not None:  # the grids start with the log, as the live timers did
@@ -201,18 +210,54 @@ class TlogReplay:
                     break
                 sched.until(now)
                 self.clock.set(now)
-                self.counts["records"] += 1
-                if self._is_own(msg):
-                    self._recorded_guidance(msg, now)
-                else:
-                    self.ingest.receive(self.endpoint, bytes(msg.get_msgbuf()), f"tlog:{msg.get_srcSystem()}")
+                if self.plan_feed is not None:  # what the live run planned while it handled this record
+                    self.plan_feed.pending.extend(marks)
+                if msg is not None:
+                    self.counts["records"] += 1
+                    if self._is_own(msg):
+                        self._recorded_guidance(msg, now)
+                    else:
+                        data, src = bytes(msg.get_msgbuf()), f"tlog:{msg.get_srcSystem()}"
+                        self.ingest.receive(self.endpoint, data, src)
+                self._play_marks()
                 self.wall_s += time.perf_counter() - wall0
                 yield now
                 wall0 = time.perf_counter()
             self.wall_s += time.perf_counter() - wall0
         finally:
             self.read_stats = reader.stats
+            if self.runner is not None:
+                self.runner.finish()
         self._check()
+
+    def _with_marks(self, reader: Iterable[tuple[float, MAVLinkMessage]]
+                    ) -> Iterator[tuple[float, MAVLinkMessage | None, list[Mark]]]:  # fmt: skip
+        """Each record with the loop marks logged right after it (``msg`` None: marks before any record)."""
+        cur: tuple[float, MAVLinkMessage | None] | None = None
+        marks: list[Mark] = []
+        for t_unix, msg in reader:
+            mark = read_mark(msg) if self._is_own(msg) else None
+            if mark is not None:
+                self.counts["marks"] += 1
+                marks.append(mark)
+                continue
+            if cur is not None or marks:
+                yield (*(cur or (t_unix, None)), marks)
+            cur, marks = (t_unix, msg), []
+        if cur is not None or marks:
+            yield (*(cur or (self.anchor[0] if self.anchor else 0.0, None)), marks)
+
+    def _play_marks(self) -> None:
+        """The marks left once a record is handled, in order: a plan began (planned here) or was applied, a
+        stale check found a vehicle stale."""
+        feed, runner = self.plan_feed, self.runner
+        while feed is not None and runner is not None and feed.pending:
+            if feed.pending[0].kind == BEGAN:
+                self.host.plan(self.clock.t)  # takes the mark
+            elif (mark := feed.take(APPLIED)) is not None:
+                runner.apply_next(mark.t_s)
+            elif (mark := feed.take(STALE)) is not None:
+                self._stale(mark.t_s)
 
     def _service_s(self, t_unix: float, t0_unix: float) -> float:
         """Service time of a record stamped ``t_unix``: on the live service's clock when the log carries it
@@ -296,7 +341,10 @@ class TlogReplay:
         report["scored_on"] = "reported positions (tlog fixes interpolated to a 2 s grid)"
         report["tlog"] = {"path": str(self.path), "records": rs.records, "unknown_id": rs.unknown_id,
                           "skipped_bytes": rs.skipped_bytes, "truncated": rs.truncated,
-                          "speedup": self.speedup, "speedup_source": self.speedup_source}  # fmt: skip
+                          "speedup": self.speedup, "speedup_source": self.speedup_source,
+                          "plans_at": "marks" if self.plan_feed is not None else "grid",
+                          "marks": self.counts["marks"],
+                          **(dict(self.plan_feed.counts) if self.plan_feed is not None else {})}  # fmt: skip
         report["guidance_agreement"] = self.agreement()
         report["on_fixes"] = self.fix_score.as_dict(self.fix_log)  # as the live report counts them
         replayed_s = self.clock.t - self.t_first_s

@@ -10,9 +10,11 @@ from pathlib import Path
 
 from companion.mavlink.dialect import mavlink as mav
 from companion.mavlink.tlog import read_tlog
+from companion.service.marks import read_mark
 
 _GPI = mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 _SYSTIME = mav.MAVLINK_MSG_ID_SYSTEM_TIME
+_DEBUG_VECT = mav.MAVLINK_MSG_ID_DEBUG_VECT
 
 
 @dataclass(frozen=True, slots=True)
@@ -21,7 +23,8 @@ class LogClock:
     service's first own SYSTEM_TIME (None if it sent none), ``own_speedup`` from its first to last one
     (None under 0.2 s of wall time or 1 s of service time), ``vehicle_speedup`` = Δtime_boot_ms / Δwall of
     GLOBAL_POSITION_INT, median over vehicles (None if too short); ``records`` read and the system ids that
-    sent GLOBAL_POSITION_INT (``positions_from``), whether it ends inside a record."""
+    sent GLOBAL_POSITION_INT (``positions_from``), whether it ends inside a record, and the recording
+    service's loop marks (``marks``, :mod:`companion.service.marks`)."""
 
     anchor: tuple[float, float] | None
     own_speedup: float | None
@@ -29,6 +32,7 @@ class LogClock:
     records: int = 0
     positions_from: frozenset[int] = frozenset()
     truncated: bool = False
+    marks: int = 0
 
 
 def scan_clock(path: str | Path, own: tuple[int, int]) -> LogClock:
@@ -37,7 +41,7 @@ def scan_clock(path: str | Path, own: tuple[int, int]) -> LogClock:
     last: dict[int, tuple[float, float]] = {}
     own_first: tuple[float, float] | None = None
     own_last: tuple[float, float] | None = None
-    records = 0
+    records = marks = 0
     reader = read_tlog(path)
     for t_unix, msg in reader:
         records += 1
@@ -49,6 +53,8 @@ def scan_clock(path: str | Path, own: tuple[int, int]) -> LogClock:
         elif mid == _SYSTIME and (msg.get_srcSystem(), msg.get_srcComponent()) == own:
             own_last = (msg.time_unix_usec / 1e6, msg.time_boot_ms / 1000.0)
             own_first = own_first or own_last
+        elif mid == _DEBUG_VECT and (msg.get_srcSystem(), msg.get_srcComponent()) == own and read_mark(msg):
+            marks += 1
     ratios = []
     for s, (w0, b0) in first.items():
         w1, b1 = last[s]
@@ -62,4 +68,5 @@ def scan_clock(path: str | Path, own: tuple[int, int]) -> LogClock:
         if span >= 0.2 and own_last[1] - own_first[1] >= 1.0:
             own_rate = (own_last[1] - own_first[1]) / span
     vehicle_rate = statistics.median(ratios) if ratios else None
-    return LogClock(own_first, own_rate, vehicle_rate, records, frozenset(first), reader.stats.truncated)
+    return LogClock(own_first, own_rate, vehicle_rate, records, frozenset(first), reader.stats.truncated,
+                    marks)

@@ -15,7 +15,9 @@ ingest, periodic tasks on a :class:`~companion.clock.ScaledClock`), the profile 
 * :meth:`FlightHost.plan` - the planning slot on the ``planner.step_s`` grid (a relay fix usually comes
   first): the snapshot is taken here, the planner runs on the host's runner (in line; the live service's
   ``service.plan_worker: thread`` / ``process`` puts it on a worker thread / in a planning process), and
-  the new paths go to the drivers and ``on_plan`` when it is done;
+  the new paths go to the drivers and ``on_plan`` when it is done; the live service marks in its tlog where
+  each plan began and was applied, and the tlog replay plans at those marks instead of its own grid
+  (:mod:`companion.service.marks`);
 * :meth:`FlightHost.record` - one report sample (estimates, relay, estimated connectivity; the truth time
   when the sim runs in-process).
 
@@ -36,10 +38,12 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from companion.clock import Clock
+from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
 from companion.service.drivers.guidance import PlannedPath
 from companion.service.fixes import FixLog
 from companion.service.fleet import Fix, FleetEvent, FleetVehicle
+from companion.service.marks import APPLIED, BEGAN, MarkFeed, loop_mark
 from companion.service.mission import Mission
 from companion.service.plan_runner import PlanCancelled, PlanOutcome, PlanRequest, PlanRunner, SyncPlanRunner
 from companion.service.report import Recorder
@@ -65,7 +69,9 @@ class FlightHost:
     (default in line; a worker thread or a planning process with ``service.plan_worker: thread`` /
     ``process``, see :mod:`companion.service.plan_runner`); ``wall_s``: the live service's wall clock (it
     rate-limits the stale notices; None offline); ``fixes``: where every fix is also logged, to score the
-    network on the reported positions (:mod:`companion.service.fixes`)."""
+    network on the reported positions (:mod:`companion.service.fixes`); ``marks``: where the loop marks go
+    (the live service's tlog), ``plan_feed``: the marks a tlog replay plans at
+    (:mod:`companion.service.marks`)."""
 
     def __init__(self, mission: Mission, recorder: Recorder, driver: GuidedRelay | None,
                  announce: Announce, *, record_period_s: float, stale_after_s: float,
@@ -73,7 +79,9 @@ class FlightHost:
                  drivers: Mapping[int, GuidedRelay] | None = None,
                  runner: PlanRunner | None = None,
                  wall_s: Callable[[], float] | None = None,
-                 fixes: FixLog | None = None) -> None:  # fmt: skip
+                 fixes: FixLog | None = None,
+                 marks: Callable[[MAVLinkMessage], None] | None = None,
+                 plan_feed: MarkFeed | None = None) -> None:  # fmt: skip
         self.mission = mission
         self.recorder = recorder
         self.driver = driver
@@ -98,6 +106,9 @@ class FlightHost:
         # per plan: its arrival - its slot (vehicle s); preallocated, so a long run's memory stays flat
         self.arrival_s = Series(20_000, 1)
         self.fixes = fixes  # the trackers' and relays' fixes, to score the network on them (on_fixes)
+        self.marks = marks  # the live service's tlog: where each plan began and was applied
+        self.plan_feed = plan_feed  # a replay of a log with those marks: the marks to plan at
+        self.plans_begun = 0
 
     # --- inputs -----------------------------------------------------------------------------------------
     def on_fix(self, v: FleetVehicle, fix: Fix, t_s: float, t_in_perf: float | None = None) -> None:
@@ -161,24 +172,36 @@ class FlightHost:
     # --- slots ------------------------------------------------------------------------------------------
     def plan(self, t_s: float) -> None:
         """A planning chance at ``t_s``: when due, the snapshot here and the planner's part on the runner
-        (in line, or a worker thread: then a slot due while one is in flight is only counted)."""
+        (in line, or a worker thread: then a slot due while one is in flight is only counted). Replaying a
+        log with plan marks (``plan_feed``): a plan where the live run began one, at its time."""
         m = self.mission
-        if not self.runner.ready:  # the live runner before its task runs / after the stop
+        if self.plan_feed is not None:
+            t_mark = self.plan_feed.take_began()
+            req = m.begin_plan(t_mark, force=True) if t_mark is not None else None
+        elif not self.runner.ready:  # the live runner before its task runs / after the stop
             return
-        if self.runner.busy:
+        elif self.runner.busy:
             m.skip_busy(t_s)
             return
-        req = m.begin_plan(t_s)
+        else:
+            req = m.begin_plan(t_s)
         if req is not None:
+            self.plans_begun += 1
+            self._mark(BEGAN, req.t_s, self.plans_begun)
             self.runner.submit(
-                req.t_s, m.job(req), functools.partial(self._apply, req)
+                req.t_s, m.job(req), functools.partial(self._apply, req, self.plans_begun)
             )
 
-    def _apply(self, req: PlanRequest, out: PlanOutcome) -> None:
+    def _mark(self, kind: int, t_s: float, number: int) -> None:
+        if self.marks is not None:
+            self.marks(loop_mark(kind, t_s, number))
+
+    def _apply(self, req: PlanRequest, number: int, out: PlanOutcome) -> None:
         """A computed plan, on the host's thread: kept, each path to its driver, the latency recorded."""
         if out.error is not None:
             self._plan_failed(out.error)
             return
+        self._mark(APPLIED, out.t_s, number)
         paths = self.mission.finish_plan(req, out.plans)
         self.arrival_s.add(out.t_s - req.t_s)
         plan = self.mission.last_plan

@@ -72,6 +72,12 @@ class Links:
             self.tlog.write(frame, self._wall())
         return frame
 
+    def log_only(self, msg: MAVLinkMessage) -> None:
+        """``msg`` into the tlog only, right after the record logged last (a plan mark,
+        :mod:`companion.service.marks`); never sent, not counted as out."""
+        if self.tlog is not None:
+            self.tlog.write_after_last(self.codec.encode(msg))
+
     def send(self, msg: MAVLinkMessage, target_system: int, target_component: int = 0) -> bool:
         """Pack, log and send ``msg`` to where ``target_system`` lives (0 = broadcast). True if sent."""
         frame = self.pack(msg)

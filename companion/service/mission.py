@@ -220,11 +220,12 @@ class Mission:
             states.append(st)
         return states
 
-    def begin_plan(self, t_s: float) -> PlanRequest | None:
+    def begin_plan(self, t_s: float, *, force: bool = False) -> PlanRequest | None:
         """A due slot's snapshot, taken on the caller's thread (module docstring): the pending parameter
         changes applied, the slot accounted, every relay's state and a copy of the tracker view; None (not
-        due / cannot plan, counted). :meth:`compute` plans from it alone, :meth:`finish_plan` keeps it."""
-        if not self.plan_due(t_s):
+        due / cannot plan, counted). :meth:`compute` plans from it alone, :meth:`finish_plan` keeps it.
+        ``force``: due whatever the grid says (a tlog replay plans where the live run did)."""
+        if not (force or self.plan_due(t_s)):
             return None
         if self._pending:
             self._apply_pending()

@@ -52,7 +52,6 @@ from companion.service.component import ServiceComponent, make_signing
 from companion.service.drivers import make_relay_driver, relay_drivers
 from companion.service.drivers.base import DriverContext, RelayDriver
 from companion.service.fixes import counted_fixes
-from companion.service.fleet import Fleet
 from companion.service.gcs import Announcer, severity_name
 from companion.service.health import Health
 from companion.service.hooks import ServiceHooks
@@ -68,18 +67,17 @@ from companion.service.report import Recorder
 from companion.service.telemetry import (
     VehicleStates,
 )
-from companion.service.timebase import VehicleTimebase
 from companion.service.watch import ServiceWatch
-from companion.settings import driver_settings, make_engine, radio_range_m, relay_guidance, relay_sysids
+from companion.settings import (
+    driver_settings,
+    make_engine,
+    profile_fleet,
+    radio_range_m,
+    relay_guidance,
+    relay_sysids,
+)
 
 log = logging.getLogger("companion.service")
-
-TIMEBASE_MIN_WALL_S = 30.0
-#: Vehicle-time timeouts get a floor of wall time (as the ACK timeouts do): at a large speed-up one vehicle
-#: second is a few ms of wall time, shorter than an ordinary scheduling hiccup, so a vehicle would flap
-#: stale / back and the timebase would re-synchronise on every stall.
-TIMEOUT_MIN_WALL_S = 0.25
-REBOOT_CONFIRM_MIN_WALL_S = 0.3
 
 
 class _Stop(Exception):
@@ -113,20 +111,7 @@ class Service(ServiceHooks, ServiceWatch):
         self.tlog = TlogWriter(options.tlog, overwrite=options.force) if options.tlog else None
         self.links = Links(self.router, codec, self.tlog)
         s = p.service
-        # the offset window: timebase_window_s of vehicle time, but never under 30 s of wall time (a wall
-        # hiccup at a large speed-up must not leave only delayed samples in the window)
-        window = max(s.timebase_window_s, TIMEBASE_MIN_WALL_S * options.speedup)
-        self.fleet = Fleet(
-            {v.sysid: v.role for v in p.vehicles},
-            stale_after_s=max(p.estimator.stale_after_s, TIMEOUT_MIN_WALL_S * options.speedup),
-            timebase=lambda: VehicleTimebase(
-                window_s=window,
-                reboot_backstep_s=s.reboot_backstep_s,
-                resync_s=max(5.0, TIMEOUT_MIN_WALL_S * options.speedup),
-                # a reboot is confirmed over a span no wall jitter covers (0.3 s of wall time at least)
-                confirm_s=max(1.0, REBOOT_CONFIRM_MIN_WALL_S * options.speedup),
-            ),
-        )
+        self.fleet = profile_fleet(p, options.speedup)
         self.acks = CommandTracker(self.links.send, options.speedup)
         self.announcer = Announcer(
             self.links.to_observers, self.boot_ms, self._publish_event, heartbeat_send=self.links.broadcast
@@ -178,6 +163,7 @@ class Service(ServiceHooks, ServiceWatch):
             self.announcer.event, record_period_s=s.record_period_s, stale_after_s=self.fleet.stale_after_s,
             on_plan=self._publish_plan, drivers=self.relay_drivers, runner=self.plan_runner,
             wall_s=time.monotonic, fixes=self.fix_log,
+            marks=self.links.log_only if self.tlog is not None else None,  # the replay plans at them
         )  # fmt: skip
         self.schedule = self._schedule()
         self.health = Health(options.speedup, self._say, shed=self._shed)

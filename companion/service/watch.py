@@ -25,6 +25,7 @@ from companion.service.health import Health
 from companion.service.host import FlightHost, Schedule
 from companion.service.ingest import Ingest
 from companion.service.links import Links
+from companion.service.marks import STALE, loop_mark
 from companion.service.mission import Mission, NetworkState
 from companion.service.telemetry import VehicleStates, estimate_payloads, network_payload
 
@@ -148,7 +149,10 @@ class ServiceWatch:
 
     def _supervise(self, now: float) -> None:
         self.component.tick()
-        for ev in self.fleet.check_stale(now):
+        events = self.fleet.check_stale(now)
+        if events and self.host.marks is not None:  # a tlog replay finds them stale here, not on its grid
+            self.host.marks(loop_mark(STALE, now))
+        for ev in events:
             self._on_event(ev)
         tot = self.ingest.codec_totals()
         seen = (tot.bad_data, tot.unknown_id, tot.bad_signature)
