@@ -57,6 +57,21 @@ def test_view_extrapolates_the_kalman_mean_exactly() -> None:
         np.testing.assert_allclose(v.radius_m, 30.0 * np.hypot(*pred.vel_mps.T))
 
 
+def test_a_peek_does_not_choose_the_planners_view() -> None:
+    """Only a planner's view fixes the prediction later views are moved on from (the anchor's time): the
+    status, a page or the recorder looking at some wall-timed moment (``peek``) keep nothing, so the
+    planner's view of an update is the same whenever they looked - live, or in a tlog replay."""
+    e = engine()
+    feed(e, 60.0)
+    e.view(60.3, peek=True)
+    assert e._anchor is None  # the cache is what this pins
+    planned = e.view(61.0)
+    assert e._anchor is not None and e._anchor.t_s == 61.0
+    e.view(62.5, peek=True)  # a peek after a plan moves on from the plan's anchor, and keeps it
+    assert e._anchor.t_s == 61.0 and np.array_equal(e.view(61.0).pos_m, planned.pos_m)
+    np.testing.assert_allclose(e.view(70.0, peek=True).pos_m, e.bank.predict_all(70.0).pos_m, atol=1e-6)
+
+
 def test_uncertainty_grows_once_estimates_are_stale() -> None:
     e = engine()
     feed(e, 30.0)

@@ -269,6 +269,22 @@ def test_bank_decimates_counts_and_predicts() -> None:
         bank.filter("nobody")
 
 
+def test_bank_decimates_on_the_vehicles_own_clock_when_given() -> None:
+    """The same messages keep the same measurements however their service times jitter: a 30.0 s gap on
+    the vehicle's clock is kept even when the service times say 29.999 s (a mapping a millisecond off),
+    and a 29.8 s one is decimated even when they say 30.001 s; without the vehicle's clock, and when it went
+    back, service time decides."""
+    on_clock, on_service = EstimatorBank(update_period_s=30.0), EstimatorBank(update_period_s=30.0)
+    rows = [(0.0, 100.0), (29.999, 130.0), (60.001, 159.8), (60.2, 160.0)]  # (service s, vehicle clock s)
+    kept = [on_clock.update(1, t, [30.0 * t, 0.0], [30.0, 0.0], clock).reason for t, clock in rows]
+    assert kept == ["initialised", "accepted", "decimated", "accepted"]
+    assert [on_service.update(1, t, [30.0 * t, 0.0], [30.0, 0.0]).reason for t, _ in rows] == [
+        "initialised", "decimated", "accepted", "decimated"]  # fmt: skip
+    back = EstimatorBank(update_period_s=30.0)
+    back.update(1, 0.0, [0.0, 0.0], [30.0, 0.0], 500.0)
+    assert back.update(1, 31.0, [930.0, 0.0], [30.0, 0.0], 2.0).reason == "accepted"  # clock went back
+
+
 def test_bank_every_message_and_a_nan_first_message() -> None:
     bank = EstimatorBank()
     assert bank.update(3, 0.0, [float("nan"), 0.0], [0.0, 0.0]).reason == "nonfinite"

@@ -160,15 +160,23 @@ class RelayEngine:
 
     # --- estimates ---------------------------------------------------------------------------------------
     def observe(self, vid: Hashable, t_s: float, pos_m: Sequence[float],
-                vel_mps: Sequence[float]) -> UpdateResult:
-        """Feed one tracker measurement; returns the bank's verdict (``accepted``, ``decimated``, ...)."""
-        res = self.bank.update(vid, t_s, pos_m, vel_mps)
+                vel_mps: Sequence[float], clock_s: float = math.nan) -> UpdateResult:  # fmt: skip
+        """Feed one tracker measurement (``clock_s``: on the vehicle's own clock, for the decimation, see
+        :class:`~companion.core.estimator_bank.EstimatorBank`); returns the bank's verdict (``accepted``,
+        ``decimated``, ...)."""
+        res = self.bank.update(vid, t_s, pos_m, vel_mps, clock_s)
         if res.accepted:
             self.version += 1
         return res
 
-    def view(self, t_s: float, ids: Sequence[Hashable] | None = None) -> TrackerView:
-        """The trackers predicted to ``t_s`` as the planner sees them (all known trackers by default)."""
+    def view(self, t_s: float, ids: Sequence[Hashable] | None = None, *, peek: bool = False) -> TrackerView:
+        """The trackers predicted to ``t_s`` as the planner sees them (all known trackers by default).
+
+        The prediction is made once per estimate update, at the first view after it, and moved on from there
+        (the cached anchor). ``peek`` (status, pages, the recorder): the anchor if there is one, else a
+        prediction made for this call only - so only the planner's views choose the anchor's time, and the
+        planner's view of an update is the same whenever anything else looked (live, or a tlog replayed
+        with its plans at the live service's marks)."""
         anchor = self._anchor
         if anchor is None or anchor.version != self.version or ids is not None:
             pred = self.bank.predict_all(t_s, ids)
@@ -176,7 +184,7 @@ class RelayEngine:
             anchor = _Anchor(self.version, float(t_s), pred.ids, pred.pos_m, pred.vel_mps, pred.last_update_s,
                              speed, uncertainty_radius_m(speed, self.config.uncertainty_k_s),
                              float(pred.last_update_s.min()) if len(pred.ids) else math.inf)
-            if ids is None:
+            if ids is None and not peek:
                 self._anchor = anchor
         pos = anchor.pos_m + anchor.vel_mps * (t_s - anchor.t_s)
         radius = anchor.radius_m

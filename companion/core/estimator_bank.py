@@ -52,6 +52,14 @@ class _Slot:
     filt: TrackerFilter
     last_s: float
     counts: Counter[str] = field(default_factory=Counter)
+    last_clock_s: float = math.nan  # the vehicle's own clock at the last accepted measurement
+
+
+def _gap_s(slot: _Slot, t_s: float, clock_s: float) -> float:
+    """Time since the slot's last accepted measurement: on the vehicle's clock when both times are known
+    and it did not go back (a reboot resets the slot first), else on service time."""
+    gap = clock_s - slot.last_clock_s
+    return gap if gap >= 0.0 else t_s - slot.last_s  # NaN (a clock unknown) is not >= 0
 
 
 class EstimatorBank:
@@ -59,7 +67,11 @@ class EstimatorBank:
 
     ``update_period_s`` decimates: after an accepted measurement, later ones less than ``update_period_s``
     seconds newer are dropped as ``decimated`` before touching the filter (the bench refreshes every
-    30 s; 0 = use every message). Counters of every outcome are kept per vehicle and in total.
+    30 s; 0 = use every message). Newer on the vehicle's own clock when the caller gives it (``clock_s``:
+    MAVLink's ``time_boot_ms``): the same messages then keep the same measurements whatever the jitter of
+    their mapping onto service time - live, or a tlog replayed (a stamp-derived offset a millisecond off
+    otherwise moves a measurement 30.0 s after the last one to 29.999 s, and the next one is kept).
+    Counters of every outcome are kept per vehicle and in total.
     """
 
     def __init__(self, config: EstimatorConfig | None = None, update_period_s: float = 0.0) -> None:
@@ -89,9 +101,10 @@ class EstimatorBank:
             raise ParameterError("vehicle", f"no estimate for vehicle {vid!r}") from None
 
     def update(
-        self, vid: VehicleId, t_s: float, pos: Vec2, vel: Vec2
+        self, vid: VehicleId, t_s: float, pos: Vec2, vel: Vec2, clock_s: float = math.nan
     ) -> UpdateResult:
-        """Feed one measurement of vehicle ``vid``; returns what became of it."""
+        """Feed one measurement of vehicle ``vid`` (``clock_s``: its time on the vehicle's own clock, NaN
+        unknown: the decimation counts service time); returns what became of it."""
         slot = self._slots.get(vid)
         if slot is None:
             try:
@@ -99,7 +112,7 @@ class EstimatorBank:
             except ParameterError:
                 res = REJECTED_NONFINITE
             else:
-                self._slots[vid] = _Slot(filt, float(t_s))
+                self._slots[vid] = _Slot(filt, float(t_s), last_clock_s=float(clock_s))
                 res = _INITIALISED
             self.counts[res.reason] += 1
             if res.accepted:
@@ -115,12 +128,12 @@ class EstimatorBank:
             res = REJECTED_NONFINITE
         elif not t_s > slot.last_s:
             res = REJECTED_OLD
-        elif t_s - slot.last_s < self._min_gap_s:
+        elif _gap_s(slot, t_s, clock_s) < self._min_gap_s:
             res = _DECIMATED
         else:
             res = slot.filt.update(t_s, pos, vel)
             if res.accepted:
-                slot.last_s = slot.filt.t_s
+                slot.last_s, slot.last_clock_s = slot.filt.t_s, float(clock_s)
         slot.counts[res.reason] += 1
         self.counts[res.reason] += 1
         return res

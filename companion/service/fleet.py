@@ -63,6 +63,7 @@ class Fix:
     lon_deg: float
     alt_m: float
     heading_rad: float = math.nan  # compass heading from GLOBAL_POSITION_INT.hdg (NaN if unknown)
+    clock_s: float = math.nan  # the vehicle's own clock (time_boot_ms / 1000; NaN if unknown)
 
     @property
     def speed_mps(self) -> float:

@@ -156,7 +156,7 @@ class Mission:
 
     # --- inputs -----------------------------------------------------------------------------------------
     def observe_tracker(self, sysid: int, fix: Fix) -> UpdateResult:
-        res = self.engine.observe(sysid, fix.t_s, (fix.x_m, fix.y_m), (fix.vx_mps, fix.vy_mps))
+        res = self.engine.observe(sysid, fix.t_s, (fix.x_m, fix.y_m), (fix.vx_mps, fix.vy_mps), fix.clock_s)
         self.counts[f"estimator_{res.reason}"] += 1
         return res
 
@@ -290,7 +290,7 @@ class Mission:
         """Tracker estimates at ``t_s``: sysid -> (x_m, y_m, vx_mps, vy_mps)."""
         if len(self.engine.bank) == 0:
             return {}
-        view = self.engine.view(t_s)
+        view = self.engine.view(t_s, peek=True)
         return {
             int(vid): (float(p[0]), float(p[1]), float(v[0]), float(v[1]))  # type: ignore[call-overload]
             for vid, p, v in zip(view.ids, view.pos_m, view.vel_mps, strict=True)

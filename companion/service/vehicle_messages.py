@@ -132,7 +132,8 @@ class VehicleMessages:
             self.counts[key] += 1
             self._warn(key, "system %d: GLOBAL_POSITION_INT rejected (" + reason + ")", v.sysid)
             return
-        fix = Fix(t_s, e, n, msg.relative_alt / 1000.0, ve, vn, lat, lon, alt, heading_rad(hdg))
+        fix = Fix(t_s, e, n, msg.relative_alt / 1000.0, ve, vn, lat, lon, alt, heading_rad(hdg),
+                  msg.time_boot_ms / 1000.0)  # fmt: skip
         v.fix = fix
         v.counts["positions"] += 1
         self.counts["positions"] += 1

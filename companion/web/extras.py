@@ -93,7 +93,7 @@ def links_payload(mission: Any, t_s: float, drivers: Mapping[int, Any] | None = 
     engine = mission.engine
     if len(engine.bank) == 0:
         return out
-    view = engine.view(t_s)
+    view = engine.view(t_s, peek=True)
     ids = [int(i) for i in view.ids]
     pos = np.asarray(view.pos_m, dtype=float).reshape(-1, 2)
     radius = np.asarray(view.radius_m, dtype=float)

@@ -13,6 +13,7 @@ decimation and tracker views (the same estimates the single-relay engine makes),
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Hashable, Sequence
 
@@ -42,12 +43,13 @@ class MultiRelayEngine:
         return self.multi.relays
 
     def observe(
-        self, vid: Hashable, t_s: float, pos_m: Sequence[float], vel_mps: Sequence[float]
-    ) -> UpdateResult:
-        return self.estimates.observe(vid, t_s, pos_m, vel_mps)
+        self, vid: Hashable, t_s: float, pos_m: Sequence[float], vel_mps: Sequence[float],
+        clock_s: float = math.nan,
+    ) -> UpdateResult:  # fmt: skip
+        return self.estimates.observe(vid, t_s, pos_m, vel_mps, clock_s)
 
-    def view(self, t_s: float) -> TrackerView:
-        return self.estimates.view(t_s)
+    def view(self, t_s: float, *, peek: bool = False) -> TrackerView:
+        return self.estimates.view(t_s, peek=peek)
 
     def plan(self, t_s: float, relays: Sequence[RelayState]) -> tuple[RelayPlan, ...]:
         """One cycle for all k relays (module docstring); ``latency_s`` counts prediction + planning."""
