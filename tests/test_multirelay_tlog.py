@@ -28,9 +28,10 @@ def test_a_two_relay_tlog_replays_both_relays_and_the_k_relay_score(tmp_path: Pa
     assert main(["replay", "two_relays", *RANGE, "--tlog", str(log), "--report", str(out), "--no-plots"]) == 0
     live, rep = json.loads(live_json.read_text()), json.loads(out.read_text())
     assert rep["tlog"]["speedup_source"] == "companion" and rep["messages_in"] == live["messages_in"]
-    # the replay plans at every slot; a live run that fell behind (load) skipped some, and counted them
-    missed = live["counters"]["mission"].get("plan_slots_missed", 0)
-    assert rep["plans"] == pytest.approx(live["plans"] + missed, abs=3)
+    # the replay plans where the live service did (its loop marks), also where it fell behind and skipped
+    # slots: the same plans, each applied where it was
+    assert rep["tlog"]["plans_at"] == "marks" and rep["tlog"]["marks_unmatched"] == 0
+    assert rep["plans"] == live["plans"] == rep["tlog"]["marks_began"] == rep["tlog"]["marks_applied"]
     # both relays replayed, each with the engagement the live run had (a recorded takeover - or the sim's
     # offboard-loss failsafe under load - pauses that relay in the replay too)
     assert rep["relays"] == live["relays"] == 2
@@ -48,15 +49,9 @@ def test_a_two_relay_tlog_replays_both_relays_and_the_k_relay_score(tmp_path: Pa
     assert abs(fixes["scored_steps"] - rep_fixes["scored_steps"]) <= 1, (fixes, rep_fixes)
     assert 0.0 < rep["connected_s"] < rep["ideal_s"], rep  # a non-trivial window
     assert rep["connected_s"] == pytest.approx(fixes["connected_s"], abs=STEP_S), (fixes, rep_fixes)
-    health = live["health"]
-    if health["episode_count"] > 0:
-        # a machine too busy for x10: the live plans came late (17.9 s once, at load 5-9) where the replay
-        # plans on time, so the guidance and the score are not the replay's; the service said so, and by
-        # how much (the agreement below is measured when it keeps up)
-        assert health["max_lag_s"] > 0.0 and live["counters"]["events"] > 0, health
-        return
-    # each relay's recorded guidance is the replayed one: nearly every target compared (a match must be
-    # within 1 s), the median within what a relay flies in that second - a different plan is km away
+    # each relay's recorded guidance is the replayed one, also when the live run fell behind (its plans
+    # late, slots skipped: the marks say where): nearly every target compared (a match must be within 1 s),
+    # the median within what a relay flies in that second - a different plan is km away
     agree = rep["guidance_agreement"]["relays"]
     for sid in ("1", "11"):
         assert agree[sid]["compared"] > 0.9 * live["per_relay"][sid]["setpoints_sent"], agree
