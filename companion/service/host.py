@@ -173,7 +173,7 @@ class FlightHost:
     def plan(self, t_s: float) -> None:
         """A planning chance at ``t_s``: when due, the snapshot here and the planner's part on the runner
         (in line, or a worker thread: then a slot due while one is in flight is only counted). Replaying a
-        log with plan marks (``plan_feed``): a plan where the live run began one, at its time."""
+        log with loop marks (``plan_feed``): a plan where the live run began one, at its time."""
         m = self.mission
         if self.plan_feed is not None:
             t_mark = self.plan_feed.take_began()

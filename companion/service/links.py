@@ -73,7 +73,7 @@ class Links:
         return frame
 
     def log_only(self, msg: MAVLinkMessage) -> None:
-        """``msg`` into the tlog only, right after the record logged last (a plan mark,
+        """``msg`` into the tlog only, right after the record logged last (a loop mark,
         :mod:`companion.service.marks`); never sent, not counted as out."""
         if self.tlog is not None:
             self.tlog.write_after_last(self.codec.encode(msg))
