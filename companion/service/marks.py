@@ -33,7 +33,7 @@ from dataclasses import dataclass, replace
 
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.dialect import mavlink as mav
-from companion.service.plan_runner import Done, Job, PlanOutcome
+from companion.service.plan_runner import Done, Job, PlanOutcome, SyncPlanRunner
 
 NAME = b"mark"
 BEGAN, APPLIED, STALE = 0, 1, 2
@@ -84,16 +84,14 @@ class MarkFeed:
         return None if mark is None else mark.t_s
 
 
-class LogPlanRunner:
+class LogPlanRunner(SyncPlanRunner):
     """The replay's runner for a log with marks: computes at once, hands the plan back at its ``applied``
-    mark (:meth:`apply_next` when the replay reaches it; at once when it is the next mark of ``feed``)."""
-
-    busy = False
-    ready = True
+    mark (:meth:`apply_next` when the replay reaches it; at once when it is the next mark of ``feed``);
+    never busy, nothing to start or stop (the in-line runner's)."""
 
     def __init__(self, feed: MarkFeed) -> None:
+        super().__init__()
         self.feed = feed
-        self.counts: Counter[str] = Counter()
         self._held: deque[tuple[PlanOutcome, Done]] = deque()
 
     def submit(self, t_s: float, job: Job, done: Done) -> None:
@@ -119,12 +117,3 @@ class LogPlanRunner:
         """The end of the log: a plan still held was never applied live (a stop interrupted it)."""
         self.feed.counts["marks_unmatched"] += len(self._held)
         self._held.clear()
-
-    def start(self) -> None:
-        """Nothing to start."""
-
-    async def run(self) -> None:
-        """Nothing to own."""
-
-    async def close(self) -> None:
-        """Nothing to stop."""
