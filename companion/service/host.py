@@ -187,12 +187,13 @@ class FlightHost:
             req = m.begin_plan(t_s)
         if req is not None:
             self.plans_begun += 1
-            self._mark(BEGAN, req.t_s, self.plans_begun)
+            self.mark(BEGAN, req.t_s, self.plans_begun)
             self.runner.submit(
                 req.t_s, m.job(req), functools.partial(self._apply, req, self.plans_begun)
             )
 
-    def _mark(self, kind: int, t_s: float, number: int) -> None:
+    def mark(self, kind: int, t_s: float, number: int = 0) -> None:
+        """A loop mark (:mod:`companion.service.marks`) into the live service's tlog; nothing without one."""
         if self.marks is not None:
             self.marks(loop_mark(kind, t_s, number))
 
@@ -201,7 +202,7 @@ class FlightHost:
         if out.error is not None:
             self._plan_failed(out.error)
             return
-        self._mark(APPLIED, out.t_s, number)
+        self.mark(APPLIED, out.t_s, number)
         paths = self.mission.finish_plan(req, out.plans)
         self.arrival_s.add(out.t_s - req.t_s)
         plan = self.mission.last_plan

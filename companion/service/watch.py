@@ -25,7 +25,7 @@ from companion.service.health import Health
 from companion.service.host import FlightHost, Schedule
 from companion.service.ingest import Ingest
 from companion.service.links import Links
-from companion.service.marks import STALE, loop_mark
+from companion.service.marks import STALE
 from companion.service.mission import Mission, NetworkState
 from companion.service.telemetry import VehicleStates, estimate_payloads, network_payload
 
@@ -150,8 +150,8 @@ class ServiceWatch:
     def _supervise(self, now: float) -> None:
         self.component.tick()
         events = self.fleet.check_stale(now)
-        if events and self.host.marks is not None:  # a tlog replay finds them stale here, not on its grid
-            self.host.marks(loop_mark(STALE, now))
+        if events:  # a tlog replay finds them stale here, not on its grid
+            self.host.mark(STALE, now)
         for ev in events:
             self._on_event(ev)
         tot = self.ingest.codec_totals()
